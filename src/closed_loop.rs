@@ -1,0 +1,219 @@
+//! The closed loop in pure Rust: the controller sampled at a fixed period with a zero-order hold,
+//! against the exact reference plant, with direct feedthrough or a one-step delay. This is the
+//! oracle for the Rapier plant, the FMUs and the HIL link.
+
+use crate::control::{ControlError, Controller, ControllerParams, Inputs, Outputs};
+use crate::model::{positive, ParamError};
+use crate::plant::{ArmState, PlantParams, ReferencePlant};
+
+/// How the controller's command reaches the plant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Coupling {
+    /// The plant gets the command computed from its own outputs at the same communication point
+    /// (a Gauss-Seidel master, or the controller FMU's direct feedthrough honoured).
+    #[default]
+    DirectFeedthrough,
+    /// The plant gets the command of the previous communication point (a Jacobi master).
+    OneStepDelay,
+}
+
+/// One push on the end effector: `force` between `start` and `end`, reached through
+/// raised-cosine ramps of length `ramp` (0 for a step).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PushSegment {
+    pub start: f64,
+    pub end: f64,
+    pub force: [f64; 2],
+    pub ramp: f64,
+}
+
+impl PushSegment {
+    /// Envelope in [0, 1] and its time derivative.
+    fn envelope(&self, t: f64) -> (f64, f64) {
+        if t < self.start || t >= self.end {
+            return (0.0, 0.0);
+        }
+        let r = self.ramp.min(0.5 * (self.end - self.start));
+        if r <= 0.0 {
+            return (1.0, 0.0);
+        }
+        let w = std::f64::consts::PI / r;
+        let blend = |s: f64| (0.5 * (1.0 - (w * s).cos()), 0.5 * w * (w * s).sin());
+        if t < self.start + r {
+            blend(t - self.start)
+        } else if t > self.end - r {
+            let (e, de) = blend(self.end - t);
+            (e, -de)
+        } else {
+            (1.0, 0.0)
+        }
+    }
+}
+
+/// A push profile: the sum of its segments.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Push {
+    pub segments: Vec<PushSegment>,
+}
+
+impl Push {
+    pub fn none() -> Self {
+        Push::default()
+    }
+
+    /// A single step push.
+    pub fn constant(force: [f64; 2], start: f64, end: f64) -> Self {
+        Push {
+            segments: vec![PushSegment {
+                start,
+                end,
+                force,
+                ramp: 0.0,
+            }],
+        }
+    }
+
+    /// The force and its rate at t.
+    pub fn at(&self, t: f64) -> ([f64; 2], [f64; 2]) {
+        let mut f = [0.0; 2];
+        let mut df = [0.0; 2];
+        for s in &self.segments {
+            let (e, de) = s.envelope(t);
+            for i in 0..2 {
+                f[i] += e * s.force[i];
+                df[i] += de * s.force[i];
+            }
+        }
+        (f, df)
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        for (k, s) in self.segments.iter().enumerate() {
+            let name = |f: &str| format!("push[{k}].{f}");
+            crate::model::finite(&name("start"), s.start)?;
+            crate::model::finite(&name("end"), s.end)?;
+            crate::model::non_negative(&name("ramp"), s.ramp)?;
+            for i in 0..2 {
+                crate::model::finite(&name(&format!("force[{}]", i + 1)), s.force[i])?;
+            }
+            if s.end < s.start {
+                return Err(ParamError::new(
+                    name("end"),
+                    s.end,
+                    "must not be before start",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A closed-loop experiment on the reference plant.
+#[derive(Debug, Clone)]
+pub struct LoopConfig {
+    pub controller: ControllerParams,
+    pub plant: PlantParams,
+    pub push: Push,
+    pub coupling: Coupling,
+    /// Controller sample period (s).
+    pub h: f64,
+    pub duration: f64,
+    /// Give the controller the push's exact rate as Ḟ (otherwise Ḟ = 0, "unknown").
+    pub force_rate: bool,
+}
+
+impl Default for LoopConfig {
+    /// The paper's experiment (section V) without a push: 1 ms, 5 s.
+    fn default() -> Self {
+        LoopConfig {
+            controller: ControllerParams::default(),
+            plant: PlantParams::default(),
+            push: Push::none(),
+            coupling: Coupling::DirectFeedthrough,
+            h: 1e-3,
+            duration: 5.0,
+            force_rate: false,
+        }
+    }
+}
+
+/// One communication point of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t: f64,
+    /// The measurements the controller saw at t.
+    pub inputs: Inputs,
+    pub outputs: Outputs,
+    /// The torque the plant integrates over [t, t + h].
+    pub applied: [f64; 2],
+    /// The push at t.
+    pub f_ext: [f64; 2],
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoopError {
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    #[error("at t = {t:.3} s the controller refused: {source}")]
+    Control { t: f64, source: ControlError },
+}
+
+/// Runs the loop; the samples run from t = 0 to the last point before `duration`.
+pub fn run(cfg: &LoopConfig) -> Result<Vec<Sample>, LoopError> {
+    positive("h", cfg.h)?;
+    positive("duration", cfg.duration)?;
+    cfg.push.validate()?;
+    let controller = Controller::new(cfg.controller.clone())?;
+    let mut plant = ReferencePlant::new(cfg.plant)?;
+    let n = (cfg.duration / cfg.h).round() as usize;
+    let mut samples = Vec::with_capacity(n);
+    let mut previous: Option<[f64; 2]> = None;
+    for k in 0..n {
+        let t = k as f64 * cfg.h;
+        let (f_ext, df_ext) = cfg.push.at(t);
+        let inputs = measure(
+            &plant,
+            f_ext,
+            if cfg.force_rate { df_ext } else { [0.0; 2] },
+        );
+        let outputs = controller
+            .evaluate(t, &inputs)
+            .map_err(|source| LoopError::Control { t, source })?;
+        let applied = match cfg.coupling {
+            Coupling::DirectFeedthrough => outputs.u,
+            Coupling::OneStepDelay => previous.unwrap_or(outputs.u),
+        };
+        previous = Some(outputs.u);
+        plant.step(applied, f_ext, cfg.h);
+        samples.push(Sample {
+            t,
+            inputs,
+            outputs,
+            applied,
+            f_ext,
+        });
+    }
+    Ok(samples)
+}
+
+/// The controller's inputs from the plant's state and sensor.
+pub fn measure(plant: &ReferencePlant, f_ext: [f64; 2], df: [f64; 2]) -> Inputs {
+    let s: &ArmState = plant.state();
+    Inputs {
+        theta: s.q,
+        dtheta: s.qd,
+        theta_m: s.theta_m,
+        dtheta_m: s.dtheta_m,
+        f: plant.sensor_force(f_ext),
+        df,
+    }
+}
+
+/// Largest |ΔP| = |P − P_d| over the samples with `t` in [from, to).
+pub fn max_tracking_error(samples: &[Sample], from: f64, to: f64) -> f64 {
+    samples
+        .iter()
+        .filter(|s| s.t >= from && s.t < to)
+        .map(|s| (s.outputs.p[0] - s.outputs.p_d[0]).hypot(s.outputs.p[1] - s.outputs.p_d[1]))
+        .fold(0.0, f64::max)
+}

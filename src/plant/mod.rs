@@ -1,0 +1,166 @@
+//! Plants of the flexible-joint arm: the exact reference (Spong's model integrated by RK4), which
+//! is the oracle of every other plant, FMU and HIL test; and the Rapier arm.
+
+pub mod reference;
+
+pub use reference::ReferencePlant;
+
+use crate::model::{finite, non_negative, positive, ArmParams, ParamError};
+
+/// An optional wall: a half-plane with a penalty contact (INTERFACE.md `wall_*`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wall {
+    /// A point of the wall surface, `wall_p` (m).
+    pub point: [f64; 2],
+    /// Its outward normal (toward free space), `wall_n`; normalised when used.
+    pub normal: [f64; 2],
+    /// Contact stiffness `wall_k` (N/m).
+    pub k: f64,
+    /// Contact damping `wall_c` (N·s/m).
+    pub c: f64,
+}
+
+impl Default for Wall {
+    /// A wall at x = 0.25 m facing +x: the paper's path (x from 0.343 to 0.15 m) runs into it.
+    fn default() -> Self {
+        Wall {
+            point: [0.25, 0.0],
+            normal: [1.0, 0.0],
+            k: 1000.0,
+            c: 10.0,
+        }
+    }
+}
+
+impl Wall {
+    pub fn unit_normal(&self) -> [f64; 2] {
+        let n = self.normal[0].hypot(self.normal[1]);
+        [self.normal[0] / n, self.normal[1] / n]
+    }
+
+    /// Penetration depth of a point (m), positive inside the wall.
+    pub fn depth(&self, p: [f64; 2]) -> f64 {
+        let n = self.unit_normal();
+        -((p[0] - self.point[0]) * n[0] + (p[1] - self.point[1]) * n[1])
+    }
+
+    /// The penalty contact force acting on the robot for a penetration `depth` and a velocity
+    /// `v` of the contact point: `F = max(0, k d − c v·n) n`; it never pulls.
+    pub fn force_at_depth(&self, depth: f64, v: [f64; 2]) -> [f64; 2] {
+        if depth <= 0.0 {
+            return [0.0; 2];
+        }
+        let n = self.unit_normal();
+        let vn = v[0] * n[0] + v[1] * n[1];
+        let mag = (self.k * depth - self.c * vn).max(0.0);
+        [mag * n[0], mag * n[1]]
+    }
+
+    /// The contact force on a point at p moving at v.
+    pub fn force(&self, p: [f64; 2], v: [f64; 2]) -> [f64; 2] {
+        self.force_at_depth(self.depth(p), v)
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        for i in 0..2 {
+            finite(&format!("wall_p[{}]", i + 1), self.point[i])?;
+            finite(&format!("wall_n[{}]", i + 1), self.normal[i])?;
+        }
+        positive("wall_n", self.normal[0].hypot(self.normal[1]))?;
+        positive("wall_k", self.k)?;
+        non_negative("wall_c", self.c)
+    }
+}
+
+/// Parameters of a plant (INTERFACE.md, FlexibleJointArm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantParams {
+    pub arm: ArmParams,
+    /// Initial link angles `theta_0` (rad); the motors start there at rest, springs relaxed.
+    pub theta_0: [f64; 2],
+    /// Motor viscous friction `b_m` (N·m·s/rad); the law does not model it.
+    pub b_m: [f64; 2],
+    pub wall: Option<Wall>,
+    /// Integration steps per communication step, `substeps`.
+    pub substeps: u32,
+    /// Rotor 2 carried by link 1 (the complete model of the physical arm); Rapier plant only.
+    pub rotor2_on_link1: bool,
+}
+
+impl Default for PlantParams {
+    fn default() -> Self {
+        PlantParams {
+            arm: ArmParams::default(),
+            theta_0: [0.0, std::f64::consts::FRAC_PI_2],
+            b_m: [0.0; 2],
+            wall: None,
+            substeps: 10,
+            rotor2_on_link1: false,
+        }
+    }
+}
+
+impl PlantParams {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        self.arm.validate()?;
+        for i in 0..2 {
+            finite(&format!("theta_0[{}]", i + 1), self.theta_0[i])?;
+            non_negative(&format!("b_m[{}]", i + 1), self.b_m[i])?;
+        }
+        if let Some(w) = &self.wall {
+            w.validate()?;
+        }
+        if self.substeps == 0 || self.substeps > 100_000 {
+            return Err(ParamError::new(
+                "substeps",
+                self.substeps as f64,
+                "must be between 1 and 100000",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The state of the reduced flexible-joint model.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ArmState {
+    pub q: [f64; 2],
+    pub qd: [f64; 2],
+    pub theta_m: [f64; 2],
+    pub dtheta_m: [f64; 2],
+}
+
+impl ArmState {
+    /// At rest in pose `theta_0` with relaxed springs.
+    pub fn at_rest(theta_0: [f64; 2]) -> Self {
+        ArmState {
+            q: theta_0,
+            qd: [0.0; 2],
+            theta_m: theta_0,
+            dtheta_m: [0.0; 2],
+        }
+    }
+
+    pub fn to_array(&self) -> [f64; 8] {
+        let s = self;
+        [
+            s.q[0],
+            s.q[1],
+            s.qd[0],
+            s.qd[1],
+            s.theta_m[0],
+            s.theta_m[1],
+            s.dtheta_m[0],
+            s.dtheta_m[1],
+        ]
+    }
+
+    pub fn from_array(a: [f64; 8]) -> Self {
+        ArmState {
+            q: [a[0], a[1]],
+            qd: [a[2], a[3]],
+            theta_m: [a[4], a[5]],
+            dtheta_m: [a[6], a[7]],
+        }
+    }
+}
