@@ -3,5 +3,6 @@
 
 pub mod closed_loop;
 pub mod control;
+pub mod fmi;
 pub mod model;
 pub mod plant;

@@ -1,0 +1,610 @@
+//! The ImpedanceController FMU: the corrected law of CONTROL.md bound to the FMI layer.
+//!
+//! The controller has no state of its own: u is a pure function of the inputs, the parameters and
+//! the communication point t (CONTROL.md, "Derivatives: exact, not numerical"), so the outputs are
+//! recomputed whenever an input, a parameter or t changed, and `do_step` only advances t.
+
+use super::model::{Context, InstanceArgs, Logger, Model, ModelError, Reader, StepOutcome};
+use super::registry::{self, ModelEntry};
+use super::table::{
+    Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder, Unit,
+    Variability, Vr,
+};
+use crate::control::{Controller, ControllerParams, CosineLine, Gains, Inputs, Path};
+use crate::model::ArmParams;
+use num_dual::Dual64;
+use std::sync::OnceLock;
+
+pub const ENTRY: ModelEntry = ModelEntry {
+    description,
+    instantiate,
+};
+
+// Value references, in table order (checked when the table is built). Pairs `x[1]`, `x[2]` take
+// two consecutive references.
+pub const THETA: Vr = 1;
+pub const DTHETA: Vr = 3;
+pub const THETA_M: Vr = 5;
+pub const DTHETA_M: Vr = 7;
+pub const F: Vr = 9;
+pub const DF: Vr = 11;
+/// The first and the last input; the twelve inputs are `[THETA, THETA + 12)`, in the order of
+/// [`Inputs::named`].
+pub const INPUTS: std::ops::Range<Vr> = THETA..THETA + 12;
+pub const U: Vr = 13;
+pub const P: Vr = 15;
+pub const P_D: Vr = 17;
+pub const TAU_D: Vr = 19;
+pub const E_TAU: Vr = 21;
+pub const V: Vr = 23;
+pub const SATURATED: Vr = 24;
+pub const L: Vr = 25;
+pub const M: Vr = 27;
+pub const LC: Vr = 29;
+pub const I: Vr = 31;
+pub const M_ELBOW: Vr = 33;
+pub const M_TIP: Vr = 34;
+pub const G: Vr = 35;
+pub const K: Vr = 36;
+pub const I_M: Vr = 38;
+pub const D_D: Vr = 40;
+pub const K_D: Vr = 42;
+pub const K_TAU: Vr = 44;
+pub const K_THETA: Vr = 46;
+pub const P_O: Vr = 48;
+pub const P_F: Vr = 50;
+pub const T_F: Vr = 52;
+pub const U_MAX: Vr = 53;
+
+/// Log categories of this model, besides the layer's standard ones.
+pub const LOG_SAMPLING: &str = "logSampling";
+pub const LOG_SATURATION: &str = "logSaturation";
+
+pub fn description() -> &'static ModelDescription {
+    static CELL: OnceLock<ModelDescription> = OnceLock::new();
+    registry::cached(&CELL, build_description)
+}
+
+fn expect(vr: Vr, want: Vr, name: &str) {
+    assert_eq!(
+        vr, want,
+        "`{name}` got value reference {vr}, its constant says {want}"
+    );
+}
+
+/// The two variables `name[1]`, `name[2]` made by `make`, at value reference `want`.
+fn pair(
+    b: &mut TableBuilder,
+    want: Vr,
+    name: &str,
+    mut make: impl FnMut(&mut TableBuilder, &str, usize) -> Vr,
+) {
+    for i in 0..2 {
+        let n = format!("{name}[{}]", i + 1);
+        let vr = make(b, &n, i);
+        expect(vr, want + i as Vr, &n);
+    }
+}
+
+fn build_description() -> ModelDescription {
+    let arm = ArmParams::default();
+    let gains = Gains::default();
+    let ctl = ControllerParams::default();
+    let Path::Cosine(line) = ctl.path else {
+        unreachable!("the default path is the paper's cosine line")
+    };
+    let start = Inputs::default();
+    let mut b = TableBuilder::new();
+    let axis = ["x", "y"];
+    let joint = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
+
+    pair(&mut b, THETA, "theta", |b, n, i| {
+        b.real_input(
+            n,
+            "rad",
+            start.theta[i],
+            &format!("link angle q of {}", joint[i]),
+        )
+    });
+    pair(&mut b, DTHETA, "dtheta", |b, n, i| {
+        b.real_input(
+            n,
+            "rad/s",
+            start.dtheta[i],
+            &format!("link velocity of {}", joint[i]),
+        )
+    });
+    pair(&mut b, THETA_M, "theta_m", |b, n, i| {
+        let d = format!("motor angle after the gear of {}", joint[i]);
+        b.real_input(n, "rad", start.theta_m[i], &d)
+    });
+    pair(&mut b, DTHETA_M, "dtheta_m", |b, n, i| {
+        let d = format!("motor velocity after the gear of {}", joint[i]);
+        b.real_input(n, "rad/s", start.dtheta_m[i], &d)
+    });
+    pair(&mut b, F, "F", |b, n, i| {
+        let d = format!("force on the end effector, workspace {}", axis[i]);
+        b.real_input(n, "N", start.f[i], &d)
+    });
+    pair(&mut b, DF, "dF", |b, n, i| {
+        let d = format!(
+            "rate of the end-effector force, workspace {}; 0 when unknown \
+             (fmi2SetRealInputDerivatives of F[{}] sets it too)",
+            axis[i],
+            i + 1
+        );
+        b.real_input(n, "N/s", start.df[i], &d)
+    });
+
+    // Direct feedthrough (CONTROL.md, "Derivatives"): u needs q̈ and q⃛, so every input; the
+    // first law needs q and q̇ only; θ̇_Md needs q̈ (θ_M and F) but not θ̇_M or Ḟ.
+    let range = |from: Vr, to: Vr| (from..to).collect::<Vec<_>>();
+    let all = range(THETA, DF + 2);
+    let q_only = range(THETA, THETA + 2);
+    let q_qd = range(THETA, DTHETA + 2);
+    let e_tau = range(THETA, THETA_M + 2);
+    let lyapunov = range(THETA, F + 2);
+    pair(&mut b, U, "u", |b, n, i| {
+        let d = format!(
+            "motor torque command of {}, within +-u_max[{}]",
+            joint[i],
+            i + 1
+        );
+        b.real_output(n, Some("N.m"), Some(all.clone()), &d)
+    });
+    pair(&mut b, P, "p", |b, n, i| {
+        let d = format!("end-effector position P = f(q), workspace {}", axis[i]);
+        b.real_output(n, Some("m"), Some(q_only.clone()), &d)
+    });
+    pair(&mut b, P_D, "p_d", |b, n, i| {
+        let d = format!(
+            "planned end-effector position P_d(t), workspace {}",
+            axis[i]
+        );
+        b.real_output(n, Some("m"), Some(vec![]), &d)
+    });
+    pair(&mut b, TAU_D, "tau_d", |b, n, i| {
+        let d = format!("desired spring torque (first law) of {}", joint[i]);
+        b.real_output(n, Some("N.m"), Some(q_qd.clone()), &d)
+    });
+    pair(&mut b, E_TAU, "e_tau", |b, n, i| {
+        let d = format!(
+            "spring-torque error K(theta_m - theta) - tau_d of {}",
+            joint[i]
+        );
+        b.real_output(n, Some("N.m"), Some(e_tau.clone()), &d)
+    });
+    expect(
+        b.real_output(
+            "V",
+            None,
+            Some(lyapunov),
+            "value of the Lyapunov function (18); mixed units, compare it with itself only",
+        ),
+        V,
+        "V",
+    );
+    expect(
+        b.boolean_output(
+            "saturated",
+            Some(all),
+            "true while a torque limit u_max is active on either joint",
+        ),
+        SATURATED,
+        "saturated",
+    );
+
+    let fixed = Variability::Fixed;
+    let tunable = Variability::Tunable;
+    pair(&mut b, L, "l", |b, n, i| {
+        b.real_parameter(
+            n,
+            "m",
+            arm.l[i],
+            fixed,
+            &format!("length of link {}", i + 1),
+        )
+    });
+    pair(&mut b, M, "m", |b, n, i| {
+        b.real_parameter(n, "kg", arm.m[i], fixed, &format!("mass of link {}", i + 1))
+    });
+    pair(&mut b, LC, "lc", |b, n, i| {
+        let d = format!(
+            "distance from joint {0} to the centre of mass of link {0}",
+            i + 1
+        );
+        b.real_parameter(n, "m", arm.lc[i], fixed, &d)
+    });
+    pair(&mut b, I, "I", |b, n, i| {
+        let d = format!("inertia of link {} about its centre of mass", i + 1);
+        b.real_parameter(n, "kg.m2", arm.inertia[i], fixed, &d)
+    });
+    let one = |b: &mut TableBuilder, want: Vr, n: &str, unit, x: f64, var, d: &str| {
+        expect(b.real_parameter(n, unit, x, var, d), want, n);
+    };
+    one(
+        &mut b,
+        M_ELBOW,
+        "m_elbow",
+        "kg",
+        arm.m_elbow,
+        fixed,
+        "mass lumped at the elbow (joint-2 drive)",
+    );
+    one(
+        &mut b,
+        M_TIP,
+        "m_tip",
+        "kg",
+        arm.m_tip,
+        fixed,
+        "mass at the tip (force sensor and tool)",
+    );
+    one(
+        &mut b,
+        G,
+        "g",
+        "m/s2",
+        arm.g,
+        fixed,
+        "gravity along -y; 0 for an arm in the horizontal plane",
+    );
+    pair(&mut b, K, "K", |b, n, i| {
+        let d = format!("joint spring stiffness of {}", joint[i]);
+        b.real_parameter(n, "N.m/rad", arm.k[i], fixed, &d)
+    });
+    pair(&mut b, I_M, "I_M", |b, n, i| {
+        let d = format!("motor inertia reflected through the gear, {}", joint[i]);
+        b.real_parameter(n, "kg.m2", arm.i_m[i], fixed, &d)
+    });
+    pair(&mut b, D_D, "D_d", |b, n, i| {
+        let d = format!("desired workspace damping along {}", axis[i]);
+        b.real_parameter(n, "N.s/m", gains.d_d[i], tunable, &d)
+    });
+    pair(&mut b, K_D, "K_d", |b, n, i| {
+        let d = format!("desired workspace stiffness along {}", axis[i]);
+        b.real_parameter(n, "N/m", gains.k_d[i], tunable, &d)
+    });
+    pair(&mut b, K_TAU, "K_tau", |b, n, i| {
+        let d = format!("spring-torque error gain of {} (second law)", joint[i]);
+        b.real_parameter(n, "1/s", gains.k_tau[i], tunable, &d)
+    });
+    pair(&mut b, K_THETA, "K_theta", |b, n, i| {
+        let d = format!(
+            "motor-velocity error gain of {} (third law); keep K_theta*h/I_M below 1",
+            joint[i]
+        );
+        b.real_parameter(n, "N.m.s/rad", gains.k_theta[i], tunable, &d)
+    });
+    pair(&mut b, P_O, "p_o", |b, n, i| {
+        let d = format!("start of the planned straight line, workspace {}", axis[i]);
+        b.real_parameter(n, "m", line.p_o[i], fixed, &d)
+    });
+    pair(&mut b, P_F, "p_f", |b, n, i| {
+        let d = format!("end of the planned straight line, workspace {}", axis[i]);
+        b.real_parameter(n, "m", line.p_f[i], fixed, &d)
+    });
+    one(
+        &mut b,
+        T_F,
+        "t_f",
+        "s",
+        line.t_f,
+        fixed,
+        "duration of the cosine blend; the path holds p_f after t_f",
+    );
+    pair(&mut b, U_MAX, "u_max", |b, n, i| {
+        let d = format!("torque limit of {}; u is clipped to +-u_max", joint[i]);
+        b.real_parameter(n, "N.m", ctl.u_max[i], tunable, &d)
+    });
+
+    let n_m = |kg, m, s, rad| (kg, m, s, rad);
+    let units = [
+        ("rad", n_m(0, 0, 0, 1)),
+        ("rad/s", n_m(0, 0, -1, 1)),
+        ("N", n_m(1, 1, -2, 0)),
+        ("N/s", n_m(1, 1, -3, 0)),
+        ("N.m", n_m(1, 2, -2, 0)),
+        ("m", n_m(0, 1, 0, 0)),
+        ("kg", n_m(1, 0, 0, 0)),
+        ("kg.m2", n_m(1, 2, 0, 0)),
+        ("m/s2", n_m(0, 1, -2, 0)),
+        ("N.m/rad", n_m(1, 2, -2, -1)),
+        ("N.s/m", n_m(1, 0, -1, 0)),
+        ("N/m", n_m(1, 0, -2, 0)),
+        ("1/s", n_m(0, 0, -1, 0)),
+        ("N.m.s/rad", n_m(1, 2, -1, -1)),
+        ("s", n_m(0, 0, 1, 0)),
+    ]
+    .map(|(name, (kg, m, s, rad))| Unit::si(name, kg, m, s, rad));
+
+    let mut log_categories = super::standard_log_categories();
+    log_categories.push(LogCategory {
+        name: LOG_SAMPLING,
+        description: "sampled-data caution: K_theta*h/I_M too large for the step size",
+    });
+    log_categories.push(LogCategory {
+        name: LOG_SATURATION,
+        description: "a torque limit u_max became active or was released",
+    });
+
+    ModelDescription {
+        model_name: "ImpedanceController",
+        model_identifier: "ImpedanceController",
+        description: "Backstepping impedance controller for a 2-link flexible-joint arm \
+                      (Jiang & Irie 2020, corrected)",
+        guid: String::new(),
+        units: units.to_vec(),
+        log_categories,
+        default_experiment: DefaultExperiment {
+            start_time: 0.0,
+            stop_time: 5.0,
+            step_size: 0.001,
+        },
+        capabilities: Capabilities {
+            can_handle_variable_communication_step_size: true,
+            can_interpolate_inputs: true,
+            max_output_derivative_order: 0,
+            can_get_and_set_fmu_state: true,
+            can_serialize_fmu_state: true,
+            provides_directional_derivative: true,
+            can_be_instantiated_only_once_per_process: false,
+        },
+        variables: b.into_variables(),
+        equations_html: EQUATIONS_HTML,
+    }
+}
+
+/// The equations, for `documentation/index.html` (CONTROL.md, "The three laws, corrected").
+const EQUATIONS_HTML: &str = r#"<h2>Equations</h2>
+<p>The corrected backstepping impedance law of Jiang &amp; Irie (2020). q = theta, P = f(q) the
+end-effector position, J its Jacobian, M, C, g the link-side inertia, Coriolis (from the
+Christoffel symbols of M) and gravity terms, K the joint stiffness, I_M the reflected motor
+inertia, P_d the planned path.</p>
+<pre>
+Reference joint motion:  qdot_r = J^-1 Pdot_d,   qddot_r = J^-1 (Pddot_d - Jdot qdot_r)
+First law:   tau_d = M qddot_r + C(q, qdot) qdot_r + g(q) - J^T (D_d dPdot + K_d dP),
+             dP = P - P_d,  dPdot = Pdot - Pdot_d
+Spring torque error:  e_tau = K (theta_m - q) - tau_d
+Second law:  dtheta_md = qdot + K^-1 (taudot_d - K_tau e_tau - J^-1 dPdot)
+Third law:   u = I_M dtheta_md' - K_theta e_theta + tau_d,   e_theta = dtheta_m - dtheta_md
+Torque limit: u is clipped to [-u_max, u_max]; `saturated` tells when.
+Lyapunov function (18): V = 1/2 dPdot^T M_P dPdot + 1/2 dP^T K_d dP + 1/2 e_tau^T e_tau
+                           + 1/2 e_theta^T K I_M e_theta
+Path: P_d = p_o + 1/2 (p_f - p_o)(1 - cos(pi t / t_f)) for t &lt; t_f, p_f afterwards.
+</pre>
+<p>taudot_d and dtheta_md' are exact time derivatives along the model flow,
+qddot = M^-1 (K (theta_m - q) + J^T F - C qdot - g), its derivative using dtheta_m and dF
+(forward-mode automatic differentiation), not numerical differences. Every output is a pure
+function of the inputs, the parameters and the communication point t: a master sets the inputs at
+t, reads u at the same t, then calls fmi2DoStep(t, h).</p>
+<p>Sampled-data caution: at step h the motor loop is stable only while K_theta h / I_M &lt; 2 and
+well damped below 1; the FMU logs a warning (category logSampling) when a step exceeds it. With the
+default I_M[2] = 0.003 and K_theta[2] = 4.5 at h = 1 ms the ratio is 1.5: stable when u reaches the
+plant in the same step, divergent behind a one-step delay (a Jacobi master). K_theta[2] = 2 is
+stable either way.</p>
+"#;
+
+fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
+    Ok(Box::new(ControllerFmu::default()))
+}
+
+/// One instance of the controller.
+#[derive(Debug, Default)]
+pub struct ControllerFmu {
+    /// Built from the parameters by `parameters_changed`.
+    controller: Option<Controller>,
+    /// The step size last checked against the sampled-data caution, to warn once per change.
+    checked_h: Option<f64>,
+    /// Whether a torque limit was active at the last output update (to log changes only).
+    was_saturated: bool,
+}
+
+fn params_from(ctx: &Context<'_>) -> ControllerParams {
+    let v = &*ctx.values;
+    ControllerParams {
+        arm: ArmParams {
+            l: v.real2(L),
+            m: v.real2(M),
+            lc: v.real2(LC),
+            inertia: v.real2(I),
+            m_elbow: v.real(M_ELBOW),
+            m_tip: v.real(M_TIP),
+            g: v.real(G),
+            k: v.real2(K),
+            i_m: v.real2(I_M),
+        },
+        gains: Gains {
+            d_d: v.real2(D_D),
+            k_d: v.real2(K_D),
+            k_tau: v.real2(K_TAU),
+            k_theta: v.real2(K_THETA),
+        },
+        path: Path::Cosine(CosineLine {
+            p_o: v.real2(P_O),
+            p_f: v.real2(P_F),
+            t_f: v.real(T_F),
+        }),
+        u_max: v.real2(U_MAX),
+        ..ControllerParams::default()
+    }
+}
+
+fn inputs_from(ctx: &Context<'_>) -> Inputs {
+    Inputs::from_array(std::array::from_fn(|i| ctx.values.real(THETA + i as Vr)))
+}
+
+impl ControllerFmu {
+    fn controller(&self) -> Result<&Controller, ModelError> {
+        self.controller.as_ref().ok_or_else(|| {
+            ModelError::error(
+                "logStatusError",
+                "the controller's parameters were never checked",
+            )
+        })
+    }
+}
+
+impl Model for ControllerFmu {
+    fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
+        let c = Controller::new(params_from(ctx)).map_err(|e| {
+            ModelError::error(
+                "logStatusError",
+                format!("{e}; set a valid value (INTERFACE.md, section ImpedanceController)"),
+            )
+        })?;
+        self.controller = Some(c);
+        // New gains or inertias: check the sampling ratio again at the next step.
+        self.checked_h = None;
+        Ok(())
+    }
+
+    fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
+        let c = self.controller()?;
+        let out = c
+            .evaluate(ctx.time, &inputs_from(ctx))
+            .map_err(|e| ModelError::error("logStatusError", format!("t = {}: {e}", ctx.time)))?;
+        let v = &mut *ctx.values;
+        v.set_real2(U, out.u);
+        v.set_real2(P, out.p);
+        v.set_real2(P_D, out.p_d);
+        v.set_real2(TAU_D, out.tau_d);
+        v.set_real2(E_TAU, out.e_tau);
+        v.set_real(V, out.v);
+        v.set_boolean(SATURATED, out.saturated);
+        if out.saturated != self.was_saturated && ctx.log.enabled(LOG_SATURATION) {
+            let msg = if out.saturated {
+                format!(
+                    "t = {}: torque limit active, u before the limit = ({:.4}, {:.4}) N.m",
+                    ctx.time, out.u_unlimited[0], out.u_unlimited[1]
+                )
+            } else {
+                format!("t = {}: torque limit released", ctx.time)
+            };
+            ctx.log.log(super::model::Status::Ok, LOG_SATURATION, &msg);
+        }
+        self.was_saturated = out.saturated;
+        Ok(())
+    }
+
+    fn do_step(&mut self, ctx: &mut Context<'_>, h: f64) -> Result<StepOutcome, ModelError> {
+        if self.checked_h != Some(h) {
+            for w in self.controller()?.sampling_check(h) {
+                ctx.log.log(
+                    super::model::Status::Warning,
+                    LOG_SAMPLING,
+                    &format!("step h = {h} s: {w}"),
+                );
+            }
+            self.checked_h = Some(h);
+        }
+        Ok(StepOutcome::Complete)
+    }
+
+    fn set_input_derivative(
+        &mut self,
+        ctx: &mut Context<'_>,
+        vr: Vr,
+        order: i32,
+        value: f64,
+    ) -> Result<(), ModelError> {
+        // Only Ḟ enters the law (q⃛ needs it); the law's other inputs are measured directly and
+        // their rates are inputs of their own.
+        match (vr, order) {
+            (F, 1) | (F2, 1) => {
+                ctx.values.set_real(DF + (vr - F), value);
+                Ok(())
+            }
+            (F | F2, _) => Err(ModelError::error(
+                "logStatusError",
+                format!("derivative order {order} of F is not used; only order 1 (dF) is"),
+            )),
+            _ => Err(ModelError::error(
+                "logStatusError",
+                format!(
+                    "input derivatives are taken for F[1], F[2] (value references {F}, {F2}) \
+                     only, not for value reference {vr}; set dtheta, dtheta_m directly"
+                ),
+            )),
+        }
+    }
+
+    fn directional_derivative(
+        &mut self,
+        ctx: &mut Context<'_>,
+        unknowns: &[Vr],
+        knowns: &[Vr],
+        dv_known: &[f64],
+        dv_unknown: &mut [f64],
+    ) -> Result<(), ModelError> {
+        let c = self.controller()?;
+        let x = inputs_from(ctx);
+        Controller::check_inputs(ctx.time, &x)
+            .map_err(|e| ModelError::error("logStatusError", e.to_string()))?;
+        let mut seed = [0.0; 12];
+        for (&vr, &dv) in knowns.iter().zip(dv_known) {
+            if !INPUTS.contains(&vr) {
+                return Err(ModelError::error(
+                    "logStatusError",
+                    format!("value reference {vr} is no input of the controller"),
+                ));
+            }
+            seed[(vr - THETA) as usize] += dv;
+        }
+        let base = x.to_array();
+        let xd = crate::control::InputsOf::from_array(std::array::from_fn(|i| {
+            Dual64::new(base[i], seed[i])
+        }));
+        let terms = c.law(Dual64::from(ctx.time), &xd);
+        let u_re = terms.u.0.map(|d| d.re);
+        let (u_lim, _) = c.limit(u_re);
+        for (out, &vr) in dv_unknown.iter_mut().zip(unknowns) {
+            let j = |base: Vr| (vr - base) as usize;
+            *out = match vr {
+                // A clipped joint's torque does not move with the inputs.
+                U | U2 if u_lim[j(U)] != u_re[j(U)] => 0.0,
+                U | U2 => terms.u.0[j(U)].eps,
+                P | P2 => terms.p.0[j(P)].eps,
+                P_D | P_D2 => terms.p_d.0[j(P_D)].eps,
+                TAU_D | TAU_D2 => terms.tau_d.0[j(TAU_D)].eps,
+                E_TAU | E_TAU2 => terms.e_tau.0[j(E_TAU)].eps,
+                V => terms.v.eps,
+                _ => {
+                    return Err(ModelError::error(
+                        "logStatusError",
+                        format!("value reference {vr} is no Real output of the controller"),
+                    ))
+                }
+            };
+        }
+        Ok(())
+    }
+
+    fn restore_state(
+        &mut self,
+        ctx: &mut Context<'_>,
+        r: &mut Reader<'_>,
+    ) -> Result<(), ModelError> {
+        let flags = r
+            .bytes(1)
+            .map_err(|e| ModelError::error("logStatusError", e))?[0];
+        self.was_saturated = flags & 1 != 0;
+        self.parameters_changed(ctx)
+    }
+
+    fn save_state(&self, out: &mut Vec<u8>) {
+        out.push(self.was_saturated as u8);
+    }
+
+    fn reset(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
+        *self = ControllerFmu::default();
+        Ok(())
+    }
+}
+
+const F2: Vr = F + 1;
+const U2: Vr = U + 1;
+const P2: Vr = P + 1;
+const P_D2: Vr = P_D + 1;
+const TAU_D2: Vr = TAU_D + 1;
+const E_TAU2: Vr = E_TAU + 1;

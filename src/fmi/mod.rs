@@ -1,0 +1,104 @@
+//! The FMI layer shared by every FMU of the project.
+//!
+//! # One binary, several FMUs
+//!
+//! The crate's cdylib (`target/release/libflexjoint.so`) exports the FMI 2.0 functions once
+//! ([`fmi2`]). Every FMU of the project ships a copy of that same library renamed to its model
+//! identifier (`binaries/linux64/ImpedanceController.so`, `.../FlexibleJointArm.so`, …), and
+//! `fmi2Instantiate` picks the model whose GUID it is given ([`registry::by_guid`]). The GUID is a
+//! hash of the model's variable table ([`table::ModelDescription::finish`]), so it is stable
+//! across builds and changes whenever the table does: an FMU whose binary and
+//! `modelDescription.xml` disagree is refused at instantiation, with a log line.
+//!
+//! # Writing a model
+//!
+//! A model is three things, in its own file (`src/fmi/controller.rs` is the worked example; the
+//! plant goes to `src/plant/fmu.rs`, the HIL adapter to `src/hil/fmu.rs`):
+//!
+//! 1. **The variable table**, built once with [`table::TableBuilder`] and kept by
+//!    [`registry::cached`]. Value references are dense from [`table::FIRST_VR`] in table order;
+//!    declare them as constants and check them while building (see `controller.rs`). Give
+//!    every output its input dependencies (`Some(vec![])` for none), every variable a
+//!    description, every Real a unit from the table's `units`. The table is the one source of
+//!    the model description (FMI 2.0 now, FMI 3.0 later), the documentation page and the layer's
+//!    run-time checks.
+//! 2. **A type implementing [`model::Model`]**. The layer has already checked the state machine,
+//!    value references, types, causality and variability (no write to an output, no write to a
+//!    fixed parameter after initialization, no non-finite Real) and stored what the master set in
+//!    [`model::Values`]; the model reads its inputs and parameters there and writes its outputs
+//!    in `update_outputs`. Errors are [`model::ModelError`]s with a message that says what to
+//!    do; a panic is caught and becomes `fmi2Fatal` for that call. Internal state that is not in
+//!    `Values` is saved and restored byte-exactly by `save_state`/`restore_state` (FMU state and
+//!    its serialization are then free).
+//! 3. **One line in [`registry::MODELS`]**, with a `ModelEntry { description, instantiate }`
+//!    exported by the model's file.
+//!
+//! ```ignore
+//! // src/plant/fmu.rs
+//! pub const ENTRY: ModelEntry = ModelEntry { description, instantiate };
+//! pub fn description() -> &'static ModelDescription {
+//!     static CELL: OnceLock<ModelDescription> = OnceLock::new();
+//!     registry::cached(&CELL, build_description)
+//! }
+//! fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
+//!     Ok(Box::new(PlantFmu::default()))
+//! }
+//! impl Model for PlantFmu {
+//!     fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> { … }
+//!     fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> { … }
+//!     fn do_step(&mut self, ctx: &mut Context<'_>, h: f64) -> Result<StepOutcome, ModelError> { … }
+//!     fn save_state(&self, out: &mut Vec<u8>) { … }
+//!     fn restore_state(&mut self, ctx: &mut Context<'_>, r: &mut Reader<'_>) -> Result<(), ModelError> { … }
+//!     fn reset(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> { … }
+//! }
+//! ```
+//!
+//! Packaging ([`package::write_all`], `cargo run --release -- fmu`) then writes
+//! `fmu/<modelIdentifier>.fmu` for every registered model, and the tests in `tests/fmi2.rs` that
+//! iterate over the registry (model description valid, GUID check, state round trip) cover it.
+//!
+//! # Rules the layer keeps
+//!
+//! - No global mutable state: every instance owns its values, model, logger and FMU states. The
+//!   only statics are the immutable model descriptions, built once.
+//! - `unsafe` only in the FFI functions, each block with its `SAFETY:` argument.
+//! - Every entry point catches panics; every pointer argument is checked.
+//! - Communication steps may vary; a step must start at the current communication point.
+
+pub mod controller;
+pub mod model;
+pub mod registry;
+pub mod table;
+
+pub use model::{
+    Context, InstanceArgs, Logger, Model, ModelError, NoLog, Reader, Status, StepOutcome, Values,
+};
+pub use registry::{ModelEntry, MODELS};
+pub use table::{ModelDescription, Variable, Vr};
+
+/// Log categories every model declares: the layer logs under them, models may too.
+pub fn standard_log_categories() -> Vec<table::LogCategory> {
+    use table::LogCategory as C;
+    vec![
+        C {
+            name: "logStatusWarning",
+            description: "calls that return fmi2Warning, and model warnings",
+        },
+        C {
+            name: "logStatusDiscard",
+            description: "calls that return fmi2Discard",
+        },
+        C {
+            name: "logStatusError",
+            description: "calls that return fmi2Error: what was wrong and what to do",
+        },
+        C {
+            name: "logStatusFatal",
+            description: "calls that return fmi2Fatal (a caught panic); free the instance",
+        },
+        C {
+            name: "logCalls",
+            description: "every FMI call with its arguments (verbose)",
+        },
+    ]
+}
