@@ -160,13 +160,27 @@ pub enum LoopError {
 
 /// Runs the loop; the samples run from t = 0 to the last point before `duration`.
 pub fn run(cfg: &LoopConfig) -> Result<Vec<Sample>, LoopError> {
+    match run_partial(cfg) {
+        (samples, None) => Ok(samples),
+        (_, Some(e)) => Err(e),
+    }
+}
+
+/// Like [`run`], but keeps the samples up to a failure (a diverging loop in a sweep).
+pub fn run_partial(cfg: &LoopConfig) -> (Vec<Sample>, Option<LoopError>) {
+    let mut samples = Vec::new();
+    let err = run_into(cfg, &mut samples).err();
+    (samples, err)
+}
+
+fn run_into(cfg: &LoopConfig, samples: &mut Vec<Sample>) -> Result<(), LoopError> {
     positive("h", cfg.h)?;
     positive("duration", cfg.duration)?;
     cfg.push.validate()?;
     let controller = Controller::new(cfg.controller.clone())?;
     let mut plant = ReferencePlant::new(cfg.plant)?;
     let n = (cfg.duration / cfg.h).round() as usize;
-    let mut samples = Vec::with_capacity(n);
+    samples.reserve(n);
     let mut previous: Option<[f64; 2]> = None;
     for k in 0..n {
         let t = k as f64 * cfg.h;
@@ -193,7 +207,7 @@ pub fn run(cfg: &LoopConfig) -> Result<Vec<Sample>, LoopError> {
             f_ext,
         });
     }
-    Ok(samples)
+    Ok(())
 }
 
 /// The controller's inputs from the plant's state and sensor.

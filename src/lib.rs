@@ -4,5 +4,7 @@
 pub mod closed_loop;
 pub mod control;
 pub mod fmi;
+pub mod hil;
 pub mod model;
 pub mod plant;
+pub mod runner;

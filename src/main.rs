@@ -2,26 +2,58 @@
 //! sweeps and the robot driver.
 
 use clap::{Parser, Subcommand};
-use flexjoint::closed_loop::{self, LoopConfig, Push, PushSegment};
+use flexjoint::runner::{self, scenario::RunSpec, scenario::Scenario, sweep::Sweep};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(
     version,
-    about = "Backstepping impedance control of a flexible-joint arm (Jiang & Irie 2020)"
+    about = "Backstepping impedance control of a flexible-joint arm (Jiang & Irie 2020), as FMUs",
+    long_about = "Without a subcommand: the paper's experiment (section V), the controller FMU and \
+                  the plant FMU co-simulated at 1 ms for 5 s with a push on the end effector; \
+                  writes out/paper/results.csv, the figures and summary.txt."
 )]
 struct Cli {
+    /// Where the FMUs are (and are written when missing or stale).
+    #[arg(long, global = true, default_value = "fmu")]
+    fmu_dir: PathBuf,
     #[command(subcommand)]
     command: Option<Command>,
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Write fmu/<modelIdentifier>.fmu for every model (FMI 2.0 Co-Simulation, linux64).
+    Fmu,
+    /// Run a scenario file (TOML; see scenarios/ and the README).
+    Run {
+        scenario: PathBuf,
+        /// Output folder; default out/<scenario name>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Run a sweep file: a grid or random samples of scenario fields, on all cores.
+    Sweep {
+        sweep: PathBuf,
+        /// Output folder; default out/sweep-<name>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Run the robot-side driver of an HIL session (`--sim`: the simulated robot).
+    Driver(flexjoint::hil::DriverArgs),
+}
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        None => paper(),
+        None => main_job(&cli.fmu_dir),
+        Some(Command::Fmu) => flexjoint::fmi::package::write_all(&cli.fmu_dir)
+            .map(|paths| paths.iter().for_each(|p| println!("wrote {}", p.display())))
+            .map_err(Into::into),
+        Some(Command::Run { scenario, out }) => run_file(&cli.fmu_dir, &scenario, out),
+        Some(Command::Sweep { sweep, out }) => sweep_file(&cli.fmu_dir, &sweep, out),
+        Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -32,42 +64,48 @@ fn main() -> ExitCode {
     }
 }
 
-/// The paper's experiment on the exact reference loop, with a push in x then one in y.
-fn paper() -> Result<(), Box<dyn std::error::Error>> {
-    let cfg = LoopConfig {
-        push: Push {
-            segments: vec![
-                PushSegment {
-                    start: 1.0,
-                    end: 2.5,
-                    force: [3.0, 0.0],
-                    ramp: 0.2,
-                },
-                PushSegment {
-                    start: 3.0,
-                    end: 4.0,
-                    force: [0.0, -2.0],
-                    ramp: 0.2,
-                },
-            ],
-        },
-        ..LoopConfig::default()
-    };
-    let t0 = std::time::Instant::now();
-    let samples = closed_loop::run(&cfg)?;
-    let wall = t0.elapsed().as_secs_f64();
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+/// The paper's experiment through the FMUs, with the default push.
+fn main_job(fmu_dir: &std::path::Path) -> Result<()> {
+    let start = std::time::Instant::now();
+    runner::ensure_fmus(fmu_dir)?;
+    let spec = RunSpec::default();
+    runner::run_and_report(&spec, fmu_dir, &PathBuf::from("out").join(&spec.name))?;
     println!(
-        "paper experiment (reference loop, 1 ms, 5 s): {} samples",
-        samples.len()
+        "  total wall time:             {:.3} s",
+        start.elapsed().as_secs_f64()
     );
-    println!(
-        "  tracking error while free (0-1 s): {:.3} mm",
-        1e3 * closed_loop::max_tracking_error(&samples, 0.0, 1.0)
-    );
-    println!(
-        "  wall time {:.3} s, real-time factor {:.0}",
-        wall,
-        cfg.duration / wall
-    );
+    Ok(())
+}
+
+fn run_file(fmu_dir: &std::path::Path, file: &std::path::Path, out: Option<PathBuf>) -> Result<()> {
+    let spec = Scenario::from_file(file)?;
+    if spec.backend == runner::scenario::Backend::Fmu {
+        runner::ensure_fmus(fmu_dir)?;
+    }
+    let out = out.unwrap_or_else(|| PathBuf::from("out").join(&spec.name));
+    let result = runner::run_and_report(&spec, fmu_dir, &out)?;
+    match result.error {
+        Some(e) => Err(format!("the run stopped early: {e}").into()),
+        None => Ok(()),
+    }
+}
+
+fn sweep_file(
+    fmu_dir: &std::path::Path,
+    file: &std::path::Path,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    let sweep = Sweep::from_file(file)?;
+    if sweep
+        .points
+        .iter()
+        .any(|p| p.spec.backend == runner::scenario::Backend::Fmu)
+    {
+        runner::ensure_fmus(fmu_dir)?;
+    }
+    let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("sweep-{}", sweep.name)));
+    runner::sweep::run(&sweep, fmu_dir, &out)?;
     Ok(())
 }

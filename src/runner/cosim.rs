@@ -1,0 +1,337 @@
+//! A co-simulation master for the controller and plant FMUs, importing them through the `fmi`
+//! crate exactly as a tool would: unzip, load the binary, instantiate, set parameters by name,
+//! initialize, then step at the communication step in the chosen coupling order.
+
+use super::results::Record;
+use super::scenario::RunSpec;
+use crate::closed_loop::Coupling;
+use crate::control::{ControllerParams, Path};
+use crate::model::ArmParams;
+use crate::plant::PlantParams;
+use fmi::fmi2::import::Fmi2Import;
+use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
+use fmi::traits::FmiImport;
+use fmi_schema::fmi2::ScalarVariableElement;
+use std::collections::HashMap;
+use std::path::Path as FsPath;
+
+/// A parameter value for an FMU variable.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Value {
+    Real(f64),
+    Integer(i32),
+    Boolean(bool),
+}
+
+impl std::fmt::Display for Value {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Value::Real(v) => write!(f, "{v}"),
+            Value::Integer(v) => write!(f, "{v}"),
+            Value::Boolean(v) => write!(f, "{v}"),
+        }
+    }
+}
+
+fn pair(out: &mut Vec<(String, Value)>, name: &str, v: [f64; 2]) {
+    for (i, x) in v.iter().enumerate() {
+        out.push((format!("{name}[{}]", i + 1), Value::Real(*x)));
+    }
+}
+
+fn arm_parameters(out: &mut Vec<(String, Value)>, a: &ArmParams) {
+    pair(out, "l", a.l);
+    pair(out, "m", a.m);
+    pair(out, "lc", a.lc);
+    pair(out, "I", a.inertia);
+    out.push(("m_elbow".into(), Value::Real(a.m_elbow)));
+    out.push(("m_tip".into(), Value::Real(a.m_tip)));
+    out.push(("g".into(), Value::Real(a.g)));
+    pair(out, "K", a.k);
+    pair(out, "I_M", a.i_m);
+}
+
+/// The controller FMU's parameters (INTERFACE.md names) for these settings.
+pub fn controller_parameters(c: &ControllerParams) -> Vec<(String, Value)> {
+    let mut out = Vec::new();
+    arm_parameters(&mut out, &c.arm);
+    pair(&mut out, "D_d", c.gains.d_d);
+    pair(&mut out, "K_d", c.gains.k_d);
+    pair(&mut out, "K_tau", c.gains.k_tau);
+    pair(&mut out, "K_theta", c.gains.k_theta);
+    if let Path::Cosine(line) = &c.path {
+        pair(&mut out, "p_o", line.p_o);
+        pair(&mut out, "p_f", line.p_f);
+        out.push(("t_f".into(), Value::Real(line.t_f)));
+    }
+    pair(&mut out, "u_max", c.u_max);
+    out
+}
+
+/// The plant FMU's parameters (INTERFACE.md names) for these settings.
+pub fn plant_parameters(p: &PlantParams) -> Vec<(String, Value)> {
+    let mut out = Vec::new();
+    arm_parameters(&mut out, &p.arm);
+    pair(&mut out, "theta_0", p.theta_0);
+    pair(&mut out, "b_m", p.b_m);
+    out.push(("wall".into(), Value::Boolean(p.wall.is_some())));
+    if let Some(w) = &p.wall {
+        pair(&mut out, "wall_p", w.point);
+        pair(&mut out, "wall_n", w.normal);
+        out.push(("wall_k".into(), Value::Real(w.k)));
+        out.push(("wall_c".into(), Value::Real(w.c)));
+    }
+    out.push(("substeps".into(), Value::Integer(p.substeps as i32)));
+    if p.rotor2_on_link1 {
+        out.push(("rotor2_on_link1".into(), Value::Boolean(true)));
+    }
+    out
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CosimError {
+    #[error("cannot load {path}: {source} (build the FMUs with `cargo run --release -- fmu`)")]
+    Load { path: String, source: fmi::Error },
+    #[error("{fmu}: no variable `{name}` in its modelDescription.xml")]
+    UnknownVariable { fmu: String, name: String },
+    #[error("{fmu}: {call} failed at t = {t:.4} s: {status} (see the FMU's log above)")]
+    Call {
+        fmu: String,
+        call: &'static str,
+        t: f64,
+        status: String,
+    },
+}
+
+/// One imported, instantiated FMU with its variables by name.
+pub struct Slave {
+    name: String,
+    // The instance borrows the unpacked FMU's directory: keep the import alive after it.
+    instance: InstanceCS,
+    _import: Fmi2Import,
+    vars: HashMap<String, (u32, Kind)>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Real,
+    Integer,
+    Boolean,
+    Other,
+}
+
+impl Slave {
+    pub fn load(path: &FsPath, instance_name: &str) -> Result<Self, CosimError> {
+        let shown = path.display().to_string();
+        let load_err = |source| CosimError::Load {
+            path: shown.clone(),
+            source,
+        };
+        let import: Fmi2Import = fmi::import::from_path(path).map_err(load_err)?;
+        let vars = import
+            .model_description()
+            .get_model_variables()
+            .map(|v| {
+                let kind = match v.elem {
+                    ScalarVariableElement::Real(_) => Kind::Real,
+                    ScalarVariableElement::Integer(_) => Kind::Integer,
+                    ScalarVariableElement::Boolean(_) => Kind::Boolean,
+                    _ => Kind::Other,
+                };
+                (v.name.clone(), (v.value_reference, kind))
+            })
+            .collect();
+        let instance = import
+            .instantiate_cs(instance_name, false, true)
+            .map_err(load_err)?;
+        Ok(Slave {
+            name: import.model_description().model_name.clone(),
+            instance,
+            _import: import,
+            vars,
+        })
+    }
+
+    fn fail<E: std::fmt::Debug>(&self, call: &'static str, t: f64, e: E) -> CosimError {
+        CosimError::Call {
+            fmu: self.name.clone(),
+            call,
+            t,
+            status: format!("{e:?}"),
+        }
+    }
+
+    /// Value references of `names`, in order.
+    pub fn vrs(&self, names: &[&str]) -> Result<Vec<u32>, CosimError> {
+        names
+            .iter()
+            .map(|n| {
+                self.vars
+                    .get(*n)
+                    .map(|v| v.0)
+                    .ok_or_else(|| CosimError::UnknownVariable {
+                        fmu: self.name.clone(),
+                        name: n.to_string(),
+                    })
+            })
+            .collect()
+    }
+
+    pub fn set(&mut self, name: &str, value: Value) -> Result<(), CosimError> {
+        let &(vr, kind) = self
+            .vars
+            .get(name)
+            .ok_or_else(|| CosimError::UnknownVariable {
+                fmu: self.name.clone(),
+                name: name.to_string(),
+            })?;
+        let r = match (value, kind) {
+            (Value::Real(v), Kind::Real) => self.instance.set_real(&[vr], &[v]),
+            (Value::Integer(v), Kind::Integer) => self.instance.set_integer(&[vr], &[v]),
+            (Value::Boolean(v), Kind::Boolean) => self.instance.set_boolean(&[vr], &[v as i32]),
+            (v, k) => {
+                return Err(self.fail("set", 0.0, format!("{name} is {k:?}, given {v}")));
+            }
+        };
+        r.map(|_| ()).map_err(|e| self.fail("fmi2Set", 0.0, e))
+    }
+
+    pub fn setup(&mut self, params: &[(String, Value)], stop: f64) -> Result<(), CosimError> {
+        self.instance
+            .setup_experiment(None, 0.0, Some(stop))
+            .map_err(|e| self.fail("fmi2SetupExperiment", 0.0, e))?;
+        for (name, value) in params {
+            self.set(name, *value)?;
+        }
+        self.instance
+            .enter_initialization_mode()
+            .map_err(|e| self.fail("fmi2EnterInitializationMode", 0.0, e))?;
+        Ok(())
+    }
+
+    pub fn exit_init(&mut self) -> Result<(), CosimError> {
+        self.instance
+            .exit_initialization_mode()
+            .map(|_| ())
+            .map_err(|e| self.fail("fmi2ExitInitializationMode", 0.0, e))
+    }
+
+    pub fn get(&mut self, vrs: &[u32], out: &mut [f64], t: f64) -> Result<(), CosimError> {
+        self.instance
+            .get_real(vrs, out)
+            .map(|_| ())
+            .map_err(|e| self.fail("fmi2GetReal", t, e))
+    }
+
+    pub fn put(&mut self, vrs: &[u32], values: &[f64], t: f64) -> Result<(), CosimError> {
+        self.instance
+            .set_real(vrs, values)
+            .map(|_| ())
+            .map_err(|e| self.fail("fmi2SetReal", t, e))
+    }
+
+    pub fn get_bool(&mut self, vr: u32, t: f64) -> Result<bool, CosimError> {
+        let mut v = [0];
+        self.instance
+            .get_boolean(&[vr], &mut v)
+            .map_err(|e| self.fail("fmi2GetBoolean", t, e))?;
+        Ok(v[0] != 0)
+    }
+
+    pub fn step(&mut self, t: f64, h: f64) -> Result<(), CosimError> {
+        self.instance
+            .do_step(t, h, true)
+            .map(|_| ())
+            .map_err(|e| self.fail("fmi2DoStep", t, e))
+    }
+
+    pub fn terminate(&mut self) {
+        let _ = self.instance.terminate();
+    }
+}
+
+/// The plant's outputs, in the order the controller takes them as inputs.
+const PLANT_TO_CONTROLLER: [&str; 10] = [
+    "theta[1]",
+    "theta[2]",
+    "dtheta[1]",
+    "dtheta[2]",
+    "theta_m[1]",
+    "theta_m[2]",
+    "dtheta_m[1]",
+    "dtheta_m[2]",
+    "F[1]",
+    "F[2]",
+];
+const CONTROLLER_OUT: [&str; 11] = [
+    "u[1]", "u[2]", "p_d[1]", "p_d[2]", "tau_d[1]", "tau_d[2]", "e_tau[1]", "e_tau[2]", "V",
+    "p[1]", "p[2]",
+];
+
+/// Runs the scenario through the two FMUs in `fmu_dir`. On a failed call the records so far are
+/// returned with the error.
+pub fn run(spec: &RunSpec, fmu_dir: &FsPath) -> (Vec<Record>, Option<CosimError>) {
+    let mut records = Vec::new();
+    let err = run_into(spec, fmu_dir, &mut records).err();
+    (records, err)
+}
+
+fn run_into(spec: &RunSpec, fmu_dir: &FsPath, records: &mut Vec<Record>) -> Result<(), CosimError> {
+    let mut ctl = Slave::load(&fmu_dir.join("ImpedanceController.fmu"), "controller")?;
+    let mut plant = Slave::load(&fmu_dir.join("FlexibleJointArm.fmu"), "plant")?;
+    ctl.setup(&controller_parameters(&spec.controller), spec.duration)?;
+    plant.setup(&plant_parameters(&spec.plant), spec.duration)?;
+    ctl.exit_init()?;
+    plant.exit_init()?;
+
+    let mut plant_out: Vec<&str> = PLANT_TO_CONTROLLER.to_vec();
+    plant_out.extend(["p[1]", "p[2]"]);
+    let plant_out = plant.vrs(&plant_out)?;
+    let plant_in = plant.vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])?;
+    let ctl_in = ctl.vrs(&PLANT_TO_CONTROLLER)?;
+    let ctl_out = ctl.vrs(&CONTROLLER_OUT)?;
+    let saturated = ctl.vrs(&["saturated"])?[0];
+
+    let n = (spec.duration / spec.step).round() as usize;
+    records.reserve(n);
+    let mut y = [0.0; 12];
+    let mut c = [0.0; 11];
+    let mut previous_u: Option<[f64; 2]> = None;
+    for k in 0..n {
+        let t = k as f64 * spec.step;
+        let (f_ext, _) = spec.push.at(t);
+        // The push is the plant's input at t; its sensor output F depends on it directly.
+        plant.put(&plant_in[2..], &f_ext, t)?;
+        plant.get(&plant_out, &mut y, t)?;
+        ctl.put(&ctl_in, &y[..10], t)?;
+        ctl.get(&ctl_out, &mut c, t)?;
+        let u = [c[0], c[1]];
+        let applied = match spec.coupling {
+            Coupling::DirectFeedthrough => u,
+            Coupling::OneStepDelay => previous_u.unwrap_or(u),
+        };
+        previous_u = Some(u);
+        plant.put(&plant_in[..2], &applied, t)?;
+        records.push(Record {
+            t,
+            theta: [y[0], y[1]],
+            dtheta: [y[2], y[3]],
+            theta_m: [y[4], y[5]],
+            dtheta_m: [y[6], y[7]],
+            f: [y[8], y[9]],
+            p: [y[10], y[11]],
+            f_ext,
+            u,
+            p_d: [c[2], c[3]],
+            tau_d: [c[4], c[5]],
+            e_tau: [c[6], c[7]],
+            v: c[8],
+            saturated: ctl.get_bool(saturated, t)?,
+        });
+        ctl.step(t, spec.step)?;
+        plant.step(t, spec.step)?;
+    }
+    ctl.terminate();
+    plant.terminate();
+    Ok(())
+}

@@ -1,0 +1,160 @@
+//! The runner: co-simulates the controller and the plant (through their FMUs, or the exact
+//! reference loop), writes the results CSV and the paper's figures, prints a summary; scenario
+//! files and sweeps.
+
+pub mod cosim;
+pub mod figures;
+pub mod results;
+pub mod scenario;
+pub mod sweep;
+
+use crate::closed_loop::{self, LoopConfig};
+use results::{Record, Summary};
+use scenario::{Backend, RunSpec};
+use std::path::Path;
+use std::time::Instant;
+
+/// A finished (or failed) run.
+#[derive(Debug)]
+pub struct RunOutput {
+    pub records: Vec<Record>,
+    pub summary: Summary,
+    /// Wall time of the co-simulation alone (s).
+    pub wall_time: f64,
+    /// Why the run ended early, if it did.
+    pub error: Option<String>,
+}
+
+impl RunOutput {
+    /// Simulated seconds per wall-clock second.
+    pub fn real_time_factor(&self, spec: &RunSpec) -> f64 {
+        self.records.len() as f64 * spec.step / self.wall_time
+    }
+}
+
+/// Runs the scenario with its backend; `fmu_dir` holds the FMUs for [`Backend::Fmu`].
+pub fn simulate(spec: &RunSpec, fmu_dir: &Path) -> RunOutput {
+    let start = Instant::now();
+    let (records, error) = match spec.backend {
+        Backend::Reference => {
+            let cfg = LoopConfig {
+                controller: spec.controller.clone(),
+                plant: spec.plant,
+                push: spec.push.clone(),
+                coupling: spec.coupling,
+                h: spec.step,
+                duration: spec.duration,
+                force_rate: false,
+            };
+            let (samples, err) = closed_loop::run_partial(&cfg);
+            (
+                samples.iter().map(Record::from_sample).collect(),
+                err.map(|e| e.to_string()),
+            )
+        }
+        Backend::Fmu => {
+            let (records, err) = cosim::run(spec, fmu_dir);
+            (records, err.map(|e| e.to_string()))
+        }
+    };
+    let wall_time = start.elapsed().as_secs_f64();
+    let summary = Summary::of(spec, &records);
+    RunOutput {
+        records,
+        summary,
+        wall_time,
+        error,
+    }
+}
+
+/// Runs a scenario and writes `results.csv`, the figures and `summary.txt` into `out_dir`.
+pub fn run_and_report(
+    spec: &RunSpec,
+    fmu_dir: &Path,
+    out_dir: &Path,
+) -> Result<RunOutput, Box<dyn std::error::Error>> {
+    std::fs::create_dir_all(out_dir)
+        .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
+    let out = simulate(spec, fmu_dir);
+    if out.records.is_empty() {
+        return Err(out
+            .error
+            .unwrap_or_else(|| "the run produced no samples".into())
+            .into());
+    }
+    let csv = out_dir.join("results.csv");
+    results::write_csv(&csv, &out.records)?;
+    let pictures = figures::write_all(out_dir, &out.records).map_err(|e| {
+        format!("cannot draw the figures: {e} (are fonts installed? fonts-dejavu-core)")
+    })?;
+    let mut text = Vec::new();
+    let backend = match spec.backend {
+        Backend::Fmu => "controller and plant FMUs",
+        Backend::Reference => "exact reference loop",
+    };
+    let coupling = match spec.coupling {
+        closed_loop::Coupling::DirectFeedthrough => "direct feedthrough",
+        closed_loop::Coupling::OneStepDelay => "one-step delay",
+    };
+    use std::io::Write;
+    writeln!(
+        text,
+        "{}: {} over {} s at {} ms, {}",
+        spec.name,
+        backend,
+        spec.duration,
+        1e3 * spec.step,
+        coupling
+    )?;
+    if let Some(w) = crate::control::Controller::new(spec.controller.clone())
+        .ok()
+        .map(|c| c.sampling_check(spec.step))
+    {
+        for w in w {
+            writeln!(text, "  warning: {w}")?;
+        }
+    }
+    out.summary.print(&mut text)?;
+    writeln!(
+        text,
+        "  co-simulation wall time:     {:.3} s, {:.0} times faster than real time",
+        out.wall_time,
+        out.real_time_factor(spec)
+    )?;
+    if let Some(e) = &out.error {
+        writeln!(text, "  stopped: {e}")?;
+    }
+    writeln!(text, "  results: {}", csv.display())?;
+    writeln!(
+        text,
+        "  figures: {}",
+        pictures
+            .iter()
+            .filter_map(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    )?;
+    std::fs::write(out_dir.join("summary.txt"), &text)?;
+    std::io::stdout().write_all(&text)?;
+    Ok(out)
+}
+
+/// Packages every FMU of the project into `dir` that is missing or older than the shared
+/// library this executable was built with.
+pub fn ensure_fmus(dir: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    use crate::fmi::{package, registry};
+    let lib = package::built_library()?;
+    let lib_time = std::fs::metadata(&lib)?.modified()?;
+    for entry in registry::MODELS {
+        let id = &(entry.description)().model_identifier;
+        let fmu = dir.join(format!("{id}.fmu"));
+        let fresh = std::fs::metadata(&fmu)
+            .and_then(|m| m.modified())
+            .is_ok_and(|t| t >= lib_time);
+        if !fresh {
+            let p = package::write_fmu(entry, &lib, dir)?;
+            println!("packaged {}", p.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,394 @@
+//! Scenario files (TOML): everything a run needs, every field optional with the paper's
+//! experiment as the default, unknown fields rejected with their name.
+//!
+//! ```toml
+//! name = "wall"
+//! duration = 5.0          # s
+//! step = 0.001            # communication step (s)
+//! coupling = "direct"     # "direct" (Gauss-Seidel, the controller's feedthrough) or "delayed"
+//! backend = "fmu"         # "fmu" (import the FMUs) or "reference" (the exact pure-Rust loop)
+//!
+//! [path]                  # the paper's cosine straight line, held at p_f after t_f
+//! p_o = [0.343, 0.267]
+//! p_f = [0.15, 0.40]
+//! t_f = 5.0
+//!
+//! [gains]                 # the law's gains and torque limit
+//! K_theta = [4.5, 2.0]
+//!
+//! [controller]            # the arm model inside the controller (CONTROL.md defaults)
+//! m_tip = 0.25
+//!
+//! [plant]                 # the simulated arm: the controller's model unless overridden
+//! mass_scale = 1.2        # model mismatch: all masses and link inertias × 1.2
+//! b_m = [4.0, 1.5]        # motor viscous friction, unmodelled by the law
+//!
+//! [plant.arm]             # arm-model fields for the plant only
+//! m_tip = 0.3
+//!
+//! [wall]                  # present = on
+//! p = [0.25, 0.0]
+//! n = [1.0, 0.0]
+//!
+//! [[push]]                # pushes on the end effector, summed
+//! start = 1.0
+//! end = 2.5
+//! force = [3.0, 0.0]
+//! ramp = 0.2              # raised-cosine ramps (s); 0 is a step
+//! ```
+
+use crate::closed_loop::{Coupling, Push, PushSegment};
+use crate::control::{ControllerParams, CosineLine, Gains, Path};
+use crate::model::{positive, ArmParams, ParamError};
+use crate::plant::{PlantParams, Wall};
+use serde::Deserialize;
+
+/// Which implementation runs the plant and the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// The controller and plant FMUs, imported as a co-simulation master does.
+    #[default]
+    Fmu,
+    /// The exact reference loop in pure Rust (RK4 plant), the oracle.
+    Reference,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CouplingSpec {
+    /// Direct feedthrough: the plant's outputs at t go into the controller, its u at t back.
+    #[default]
+    Direct,
+    /// One-step delay, as a Jacobi master (libcosim) couples.
+    Delayed,
+}
+
+impl From<CouplingSpec> for Coupling {
+    fn from(c: CouplingSpec) -> Self {
+        match c {
+            CouplingSpec::Direct => Coupling::DirectFeedthrough,
+            CouplingSpec::Delayed => Coupling::OneStepDelay,
+        }
+    }
+}
+
+/// Arm-model overrides; a missing field keeps the default (INTERFACE.md names).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmSpec {
+    pub l: Option<[f64; 2]>,
+    pub m: Option<[f64; 2]>,
+    pub lc: Option<[f64; 2]>,
+    #[serde(rename = "I")]
+    pub inertia: Option<[f64; 2]>,
+    pub m_elbow: Option<f64>,
+    pub m_tip: Option<f64>,
+    pub g: Option<f64>,
+    #[serde(rename = "K")]
+    pub k: Option<[f64; 2]>,
+    #[serde(rename = "I_M")]
+    pub i_m: Option<[f64; 2]>,
+}
+
+impl ArmSpec {
+    fn apply(&self, mut a: ArmParams) -> ArmParams {
+        if let Some(v) = self.l {
+            a.l = v;
+        }
+        if let Some(v) = self.m {
+            a.m = v;
+        }
+        if let Some(v) = self.lc {
+            a.lc = v;
+        }
+        if let Some(v) = self.inertia {
+            a.inertia = v;
+        }
+        if let Some(v) = self.m_elbow {
+            a.m_elbow = v;
+        }
+        if let Some(v) = self.m_tip {
+            a.m_tip = v;
+        }
+        if let Some(v) = self.g {
+            a.g = v;
+        }
+        if let Some(v) = self.k {
+            a.k = v;
+        }
+        if let Some(v) = self.i_m {
+            a.i_m = v;
+        }
+        a
+    }
+}
+
+/// The plant: the controller's arm model unless overridden, plus what only a plant has.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSpec {
+    /// Arm-model overrides for the plant only (`[plant.arm]`).
+    #[serde(default)]
+    pub arm: ArmSpec,
+    /// Scales every mass and link inertia (m, m_elbow, m_tip, I) of the plant: model mismatch.
+    pub mass_scale: Option<f64>,
+    /// Motor viscous friction (N·m·s/rad).
+    pub b_m: Option<[f64; 2]>,
+    /// Initial link angles (rad).
+    pub theta_0: Option<[f64; 2]>,
+    /// Physics steps per communication step.
+    pub substeps: Option<u32>,
+    /// Rotor 2 carried by link 1 (the physical arm's complete model; Rapier plant).
+    pub rotor2_on_link1: Option<bool>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathSpec {
+    pub p_o: Option<[f64; 2]>,
+    pub p_f: Option<[f64; 2]>,
+    pub t_f: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainsSpec {
+    #[serde(rename = "D_d")]
+    pub d_d: Option<[f64; 2]>,
+    #[serde(rename = "K_d")]
+    pub k_d: Option<[f64; 2]>,
+    #[serde(rename = "K_tau")]
+    pub k_tau: Option<[f64; 2]>,
+    #[serde(rename = "K_theta")]
+    pub k_theta: Option<[f64; 2]>,
+    pub u_max: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallSpec {
+    /// A point of the wall surface (m).
+    pub p: Option<[f64; 2]>,
+    /// Outward normal.
+    pub n: Option<[f64; 2]>,
+    /// Contact stiffness (N/m).
+    pub k: Option<f64>,
+    /// Contact damping (N·s/m).
+    pub c: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PushSpec {
+    pub start: f64,
+    pub end: f64,
+    /// Force on the end effector, workspace x and y (N).
+    pub force: [f64; 2],
+    #[serde(default)]
+    pub ramp: f64,
+}
+
+/// A scenario file. Missing fields take the paper's experiment.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: Option<String>,
+    pub description: Option<String>,
+    pub duration: Option<f64>,
+    pub step: Option<f64>,
+    #[serde(default)]
+    pub coupling: CouplingSpec,
+    #[serde(default)]
+    pub backend: Backend,
+    #[serde(default)]
+    pub path: PathSpec,
+    #[serde(default)]
+    pub gains: GainsSpec,
+    #[serde(default)]
+    pub controller: ArmSpec,
+    #[serde(default)]
+    pub plant: PlantSpec,
+    pub wall: Option<WallSpec>,
+    /// `push = []` for none; missing: the default push of the main job.
+    pub push: Option<Vec<PushSpec>>,
+}
+
+/// A scenario with every default filled in and validated.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    pub name: String,
+    pub controller: ControllerParams,
+    pub plant: PlantParams,
+    pub push: Push,
+    pub coupling: Coupling,
+    pub backend: Backend,
+    pub step: f64,
+    pub duration: f64,
+}
+
+/// The main job's push: 3 N along x in mid-path, then 2 N along −y, each with 0.2 s ramps.
+pub fn default_push() -> Push {
+    Push {
+        segments: vec![
+            PushSegment {
+                start: 1.0,
+                end: 2.5,
+                force: [3.0, 0.0],
+                ramp: 0.2,
+            },
+            PushSegment {
+                start: 3.0,
+                end: 4.0,
+                force: [0.0, -2.0],
+                ramp: 0.2,
+            },
+        ],
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("cannot read scenario {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("scenario {path}: {message}")]
+    Syntax { path: String, message: String },
+    #[error("scenario {path}: {source}")]
+    Invalid { path: String, source: ParamError },
+}
+
+impl Scenario {
+    pub fn from_file(path: &std::path::Path) -> Result<RunSpec, ScenarioError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+        Self::parse(&text, &shown, stem)
+    }
+
+    /// Parses and resolves a scenario; `origin` names it in errors.
+    pub fn parse(
+        text: &str,
+        origin: &str,
+        default_name: Option<String>,
+    ) -> Result<RunSpec, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Syntax {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        let mut spec = s.resolve().map_err(|source| ScenarioError::Invalid {
+            path: origin.to_string(),
+            source,
+        })?;
+        if s.name.is_none() {
+            if let Some(n) = default_name {
+                spec.name = n;
+            }
+        }
+        Ok(spec)
+    }
+
+    /// Fills in the defaults and checks every parameter.
+    pub fn resolve(&self) -> Result<RunSpec, ParamError> {
+        let arm = self.controller.apply(ArmParams::default());
+        let mut line = CosineLine::default();
+        if let Some(v) = self.path.p_o {
+            line.p_o = v;
+        }
+        if let Some(v) = self.path.p_f {
+            line.p_f = v;
+        }
+        if let Some(v) = self.path.t_f {
+            line.t_f = v;
+        }
+        let mut gains = Gains::default();
+        let g = &self.gains;
+        gains.d_d = g.d_d.unwrap_or(gains.d_d);
+        gains.k_d = g.k_d.unwrap_or(gains.k_d);
+        gains.k_tau = g.k_tau.unwrap_or(gains.k_tau);
+        gains.k_theta = g.k_theta.unwrap_or(gains.k_theta);
+        let controller = ControllerParams {
+            arm,
+            gains,
+            path: Path::Cosine(line),
+            u_max: g.u_max.unwrap_or([25.0; 2]),
+            ..ControllerParams::default()
+        };
+        controller.validate()?;
+
+        let mut plant_arm = self.plant.arm.apply(arm);
+        if let Some(s) = self.plant.mass_scale {
+            positive("plant.mass_scale", s)?;
+            plant_arm.m = plant_arm.m.map(|m| m * s);
+            plant_arm.inertia = plant_arm.inertia.map(|i| i * s);
+            plant_arm.m_elbow *= s;
+            plant_arm.m_tip *= s;
+        }
+        let defaults = PlantParams::default();
+        let wall = self.wall.as_ref().map(|w| {
+            let d = Wall::default();
+            Wall {
+                point: w.p.unwrap_or(d.point),
+                normal: w.n.unwrap_or(d.normal),
+                k: w.k.unwrap_or(d.k),
+                c: w.c.unwrap_or(d.c),
+            }
+        });
+        let plant = PlantParams {
+            arm: plant_arm,
+            theta_0: self.plant.theta_0.unwrap_or(defaults.theta_0),
+            b_m: self.plant.b_m.unwrap_or(defaults.b_m),
+            wall,
+            substeps: self.plant.substeps.unwrap_or(defaults.substeps),
+            rotor2_on_link1: self.plant.rotor2_on_link1.unwrap_or(false),
+        };
+        plant.validate()?;
+
+        let push = match &self.push {
+            None => default_push(),
+            Some(list) => Push {
+                segments: list
+                    .iter()
+                    .map(|p| PushSegment {
+                        start: p.start,
+                        end: p.end,
+                        force: p.force,
+                        ramp: p.ramp,
+                    })
+                    .collect(),
+            },
+        };
+        push.validate()?;
+        let step = self.step.unwrap_or(1e-3);
+        let duration = self.duration.unwrap_or(5.0);
+        positive("step", step)?;
+        positive("duration", duration)?;
+        if duration / step > 1e8 {
+            return Err(ParamError::new("step", step, "gives more than 1e8 steps"));
+        }
+        Ok(RunSpec {
+            name: self.name.clone().unwrap_or_else(|| "paper".into()),
+            controller,
+            plant,
+            push,
+            coupling: self.coupling.into(),
+            backend: self.backend,
+            step,
+            duration,
+        })
+    }
+}
+
+impl Default for RunSpec {
+    /// The main job: the paper's experiment with the default push, through the FMUs.
+    fn default() -> Self {
+        Scenario::default()
+            .resolve()
+            .expect("the defaults are valid")
+    }
+}

@@ -1,0 +1,477 @@
+//! Sweeps: many runs of one scenario over a grid or random samples of its fields, spread over the
+//! cores, with a progress bar, a summary CSV (one row per run) and a map figure.
+//!
+//! ```toml
+//! base = "../paper.toml"        # the scenario every run starts from (relative to this file)
+//! couplings = ["direct", "delayed"]
+//! [set]                         # fields set in every run (scenario paths)
+//! duration = 2.0
+//! push = []
+//! [grid]                        # the grid: every combination of these values
+//! "gains.K_theta[2]" = [1.0, 2.0, 3.0, 4.0, 5.0]
+//! "controller.I_M[2]" = [0.002, 0.003, 0.004]
+//! # or, instead of [grid]:
+//! # [random]
+//! # samples = 50
+//! # seed = 7
+//! # ranges = { "gains.K_theta[2]" = [1.0, 6.0], "controller.I_M[2]" = [0.0015, 0.006] }
+//! ```
+//!
+//! A field is named by its path in the scenario file; `[i]` picks the i-th (from 1) element of a
+//! pair: `gains.K_theta[2]` is the second element of `K_theta` in `[gains]`.
+
+use super::scenario::{RunSpec, Scenario, ScenarioError};
+use super::{simulate, RunOutput};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    name: Option<String>,
+    base: Option<PathBuf>,
+    #[serde(default = "both_couplings")]
+    couplings: Vec<String>,
+    #[serde(default)]
+    set: toml::Table,
+    /// Field → values; a table so that the file's order is the map's axis order.
+    grid: Option<toml::Table>,
+    random: Option<RandomSpec>,
+}
+
+fn both_couplings() -> Vec<String> {
+    vec!["direct".into(), "delayed".into()]
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RandomSpec {
+    samples: usize,
+    #[serde(default)]
+    seed: u64,
+    ranges: toml::Table,
+}
+
+/// One run of a sweep: the values of the swept fields and the resolved scenario.
+#[derive(Debug, Clone)]
+pub struct Point {
+    pub values: Vec<f64>,
+    pub coupling: String,
+    pub spec: RunSpec,
+}
+
+/// A parsed sweep: its swept fields and every run.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    pub name: String,
+    pub fields: Vec<String>,
+    pub points: Vec<Point>,
+}
+
+/// Sets `path` (`a.b[2]`) in a TOML table to `value`, creating tables on the way. A pair element
+/// missing from the base takes the default of the pair's other element, so the pair must exist:
+/// pairs are completed from the base scenario's resolved defaults by the caller.
+fn set_path(root: &mut toml::Table, path: &str, value: toml::Value) -> Result<(), String> {
+    let (path, index) = match path.strip_suffix(']').and_then(|p| p.rsplit_once('[')) {
+        Some((p, i)) => (
+            p,
+            Some(
+                i.parse::<usize>()
+                    .ok()
+                    .filter(|i| (1..=2).contains(i))
+                    .ok_or_else(|| format!("`{path}`: the index must be 1 or 2"))?,
+            ),
+        ),
+        None => (path, None),
+    };
+    let mut keys: Vec<&str> = path.split('.').collect();
+    let last = keys
+        .pop()
+        .ok_or_else(|| format!("empty field name `{path}`"))?;
+    let mut table = root;
+    for k in keys {
+        table = table
+            .entry(k)
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .ok_or_else(|| format!("`{path}`: `{k}` is not a table"))?;
+    }
+    match index {
+        None => {
+            table.insert(last.to_string(), value);
+        }
+        Some(i) => {
+            let entry = table.get_mut(last).ok_or_else(|| {
+                format!("`{path}[{i}]`: give the whole pair `{last}` in the base scenario or [set]")
+            })?;
+            let arr = entry
+                .as_array_mut()
+                .filter(|a| a.len() == 2)
+                .ok_or_else(|| format!("`{path}`: `{last}` is not a pair"))?;
+            arr[i - 1] = value;
+        }
+    }
+    Ok(())
+}
+
+/// The default pairs every sweepable `[i]` field may start from, so that `gains.K_theta[2]`
+/// works without writing the pair out in the base scenario.
+fn complete_pairs(root: &mut toml::Table, fields: &[String]) {
+    let d = RunSpec::default();
+    let c = &d.controller;
+    let a = &c.arm;
+    let pairs: [(&str, [f64; 2]); 13] = [
+        ("gains.D_d", c.gains.d_d),
+        ("gains.K_d", c.gains.k_d),
+        ("gains.K_tau", c.gains.k_tau),
+        ("gains.K_theta", c.gains.k_theta),
+        ("gains.u_max", c.u_max),
+        ("controller.l", a.l),
+        ("controller.m", a.m),
+        ("controller.lc", a.lc),
+        ("controller.I", a.inertia),
+        ("controller.K", a.k),
+        ("controller.I_M", a.i_m),
+        ("plant.b_m", d.plant.b_m),
+        ("plant.theta_0", d.plant.theta_0),
+    ];
+    for f in fields {
+        let Some((base, _)) = f.rsplit_once('[') else {
+            continue;
+        };
+        let Some(&(_, default)) = pairs.iter().find(|(p, _)| *p == base) else {
+            continue;
+        };
+        let (tables, last) = base.rsplit_once('.').unwrap_or(("", base));
+        let Some(t) = table_at(root, tables) else {
+            continue;
+        };
+        t.entry(last)
+            .or_insert_with(|| toml::Value::Array(default.iter().map(|v| (*v).into()).collect()));
+    }
+}
+
+/// A TOML array of numbers (integers allowed) as f64.
+fn numbers(field: &str, v: &toml::Value) -> Result<Vec<f64>, String> {
+    let bad = || format!("`{field}` must be a list of numbers");
+    v.as_array()
+        .ok_or_else(bad)?
+        .iter()
+        .map(|x| {
+            x.as_float()
+                .or_else(|| x.as_integer().map(|i| i as f64))
+                .ok_or_else(bad)
+        })
+        .collect()
+}
+
+/// The table at a dotted path, created where missing; None where a key holds a non-table.
+fn table_at<'a>(root: &'a mut toml::Table, path: &str) -> Option<&'a mut toml::Table> {
+    let mut t = root;
+    for k in path.split('.').filter(|k| !k.is_empty()) {
+        t = t
+            .entry(k)
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()?;
+    }
+    Some(t)
+}
+
+/// A small deterministic generator (SplitMix64) so a seed reproduces a random sweep anywhere.
+struct SplitMix(u64);
+impl SplitMix {
+    fn next_f64(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+impl Sweep {
+    pub fn from_file(path: &Path) -> Result<Sweep, ScenarioError> {
+        let shown = path.display().to_string();
+        let syntax = |message: String| ScenarioError::Syntax {
+            path: shown.clone(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        let file: SweepFile = toml::from_str(&text).map_err(|e| syntax(e.to_string()))?;
+        let mut base = match &file.base {
+            Some(b) => {
+                let p = path.parent().unwrap_or(Path::new(".")).join(b);
+                let t = std::fs::read_to_string(&p).map_err(|source| ScenarioError::Io {
+                    path: p.display().to_string(),
+                    source,
+                })?;
+                t.parse::<toml::Table>()
+                    .map_err(|e| syntax(format!("base {}: {e}", p.display())))?
+            }
+            None => toml::Table::new(),
+        };
+        for (k, v) in &file.set {
+            base.insert(k.clone(), v.clone());
+        }
+        let (fields, rows): (Vec<String>, Vec<Vec<f64>>) = match (&file.grid, &file.random) {
+            (Some(grid), None) => {
+                let fields: Vec<String> = grid.keys().cloned().collect();
+                let mut rows = vec![vec![]];
+                for (field, values) in grid {
+                    let values = numbers(field, values).map_err(syntax)?;
+                    if values.is_empty() {
+                        return Err(syntax(format!("[grid] `{field}` has no values")));
+                    }
+                    rows = rows
+                        .into_iter()
+                        .flat_map(|r| {
+                            values.iter().map(move |v| {
+                                let mut r = r.clone();
+                                r.push(*v);
+                                r
+                            })
+                        })
+                        .collect();
+                }
+                (fields, rows)
+            }
+            (None, Some(random)) => {
+                let fields: Vec<String> = random.ranges.keys().cloned().collect();
+                let ranges = random
+                    .ranges
+                    .iter()
+                    .map(|(f, v)| match numbers(f, v)?[..] {
+                        [lo, hi] if lo <= hi => Ok((lo, hi)),
+                        _ => Err(format!("[random] `{f}` must be a range [low, high]")),
+                    })
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(syntax)?;
+                let mut rng = SplitMix(random.seed);
+                let rows = (0..random.samples)
+                    .map(|_| {
+                        ranges
+                            .iter()
+                            .map(|(lo, hi)| lo + (hi - lo) * rng.next_f64())
+                            .collect()
+                    })
+                    .collect();
+                (fields, rows)
+            }
+            _ => return Err(syntax("give exactly one of [grid] and [random]".into())),
+        };
+        complete_pairs(&mut base, &fields);
+        let name = file.name.clone().unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "sweep".into())
+        });
+        let mut points = Vec::new();
+        for row in &rows {
+            for coupling in &file.couplings {
+                let mut t = base.clone();
+                t.insert("coupling".into(), coupling.clone().into());
+                for (f, v) in fields.iter().zip(row) {
+                    set_path(&mut t, f, (*v).into()).map_err(syntax)?;
+                }
+                let text = toml::to_string(&t).map_err(|e| syntax(e.to_string()))?;
+                let spec = Scenario::parse(&text, &shown, Some(name.clone()))?;
+                points.push(Point {
+                    values: row.clone(),
+                    coupling: coupling.clone(),
+                    spec,
+                });
+            }
+        }
+        Ok(Sweep {
+            name,
+            fields,
+            points,
+        })
+    }
+}
+
+/// One summary row of a sweep.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub point: Point,
+    pub free_error: f64,
+    pub compliance: Option<f64>,
+    pub peak_u: [f64; 2],
+    pub saturated_time: f64,
+    pub completed: bool,
+    pub stable: bool,
+}
+
+impl Row {
+    fn of(point: Point, out: &RunOutput) -> Row {
+        let s = &out.summary;
+        let completed = out.error.is_none() && !s.diverged;
+        // Stable: the run completed, no torque limit was held for more than 1 % of the time,
+        // and the tip tracked within 5 mm while free.
+        let stable =
+            completed && s.saturated_time <= 0.01 * point.spec.duration && s.free_error < 5e-3;
+        Row {
+            free_error: s.free_error,
+            compliance: s.compliance.first().map(|c| c.ratio),
+            peak_u: s.peak_u,
+            saturated_time: s.saturated_time,
+            completed,
+            stable,
+            point,
+        }
+    }
+}
+
+/// Runs every point on all cores and writes `summary.csv` and `map.png` into `out_dir`.
+pub fn run(
+    sweep: &Sweep,
+    fmu_dir: &Path,
+    out_dir: &Path,
+) -> Result<Vec<Row>, Box<dyn std::error::Error>> {
+    std::fs::create_dir_all(out_dir)?;
+    let n = sweep.points.len();
+    let bar = ProgressBar::new(n as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} runs, {elapsed} (eta {eta})")?
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!("sweep {}", sweep.name));
+    let next = AtomicUsize::new(0);
+    let rows: Mutex<Vec<Option<Row>>> = Mutex::new(vec![None; n]);
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(n.max(1));
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(point) = sweep.points.get(k) else {
+                    break;
+                };
+                let out = simulate(&point.spec, fmu_dir);
+                let row = Row::of(point.clone(), &out);
+                rows.lock()
+                    .expect("no worker panics while holding the lock")[k] = Some(row);
+                bar.inc(1);
+            });
+        }
+    });
+    bar.finish();
+    let rows: Vec<Row> = rows
+        .into_inner()?
+        .into_iter()
+        .map(|r| r.expect("every point ran"))
+        .collect();
+    write_csv(&out_dir.join("summary.csv"), &sweep.fields, &rows)?;
+    if sweep.fields.len() == 2 {
+        map(&out_dir.join("map.png"), sweep, &rows)?;
+    }
+    let stable = rows.iter().filter(|r| r.stable).count();
+    println!(
+        "{}: {} runs, {} stable; {}",
+        sweep.name,
+        rows.len(),
+        stable,
+        out_dir.join("summary.csv").display()
+    );
+    Ok(rows)
+}
+
+fn write_csv(
+    path: &Path,
+    fields: &[String],
+    rows: &[Row],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let mut w = csv::Writer::from_path(path)?;
+    let mut header: Vec<String> = vec!["run".into(), "coupling".into()];
+    header.extend(fields.iter().cloned());
+    header.extend(
+        [
+            "free_error_m",
+            "compliance_ratio",
+            "peak_u1",
+            "peak_u2",
+            "saturated_s",
+            "completed",
+            "stable",
+        ]
+        .map(String::from),
+    );
+    w.write_record(&header)?;
+    for (k, r) in rows.iter().enumerate() {
+        let mut rec = vec![k.to_string(), r.point.coupling.clone()];
+        rec.extend(r.point.values.iter().map(|v| v.to_string()));
+        rec.push(format!("{:.6e}", r.free_error));
+        rec.push(r.compliance.map_or(String::new(), |c| format!("{c:.4}")));
+        rec.push(format!("{:.4}", r.peak_u[0]));
+        rec.push(format!("{:.4}", r.peak_u[1]));
+        rec.push(format!("{:.3}", r.saturated_time));
+        rec.push(r.completed.to_string());
+        rec.push(r.stable.to_string());
+        w.write_record(&rec)?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// A map over the two swept fields, one panel per coupling: green where stable (darker the
+/// closer the compliance to K_d⁻¹F), red where not.
+fn map(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::error::Error>> {
+    use plotters::prelude::*;
+    let couplings: Vec<String> = {
+        let mut c: Vec<String> = rows.iter().map(|r| r.point.coupling.clone()).collect();
+        c.dedup();
+        c.sort();
+        c.dedup();
+        c
+    };
+    let root = BitMapBackend::new(path, (520 * couplings.len() as u32, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((1, couplings.len()));
+    let range = |i: usize| {
+        let (lo, hi) = rows
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
+                (lo.min(r.point.values[i]), hi.max(r.point.values[i]))
+            });
+        let pad = 0.06 * (hi - lo).max(1e-12);
+        (lo - pad)..(hi + pad)
+    };
+    for (panel, coupling) in panels.iter().zip(&couplings) {
+        let mut c = ChartBuilder::on(panel)
+            .caption(
+                format!("{}: {coupling} coupling", sweep.name),
+                ("sans-serif", 20),
+            )
+            .margin(10)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(range(0), range(1))?;
+        c.configure_mesh()
+            .x_desc(sweep.fields[0].as_str())
+            .y_desc(sweep.fields[1].as_str())
+            .draw()?;
+        c.draw_series(
+            rows.iter()
+                .filter(|r| &r.point.coupling == coupling)
+                .map(|r| {
+                    let color = if r.stable {
+                        let off = r.compliance.map_or(0.0, |c| (1.0 - c).abs().min(0.3) / 0.3);
+                        RGBColor(40, (200.0 - 90.0 * (1.0 - off)) as u8, 60)
+                    } else {
+                        RGBColor(210, 40, 40)
+                    };
+                    Circle::new((r.point.values[0], r.point.values[1]), 9, color.filled())
+                }),
+        )?;
+    }
+    root.present()?;
+    Ok(())
+}

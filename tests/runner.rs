@@ -1,0 +1,262 @@
+//! The runner: scenario files, sweeps, results, and the main job through the FMUs against the
+//! exact reference loop.
+
+use flexjoint::closed_loop::{self, Coupling, LoopConfig};
+use flexjoint::runner::results::{read_csv, write_csv, Record};
+use flexjoint::runner::scenario::{Backend, RunSpec, Scenario, ScenarioError};
+use flexjoint::runner::sweep::{self, Sweep};
+use flexjoint::runner::{self, simulate};
+use std::path::{Path, PathBuf};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn shipped_scenarios() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(repo().join("scenarios"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn every_shipped_scenario_parses_and_runs_a_short_version() {
+    let files = shipped_scenarios();
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| f.file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    for want in ["paper", "wall", "mismatch", "delayed"] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "scenarios/{want}.toml missing"
+        );
+    }
+    for file in files {
+        let mut spec = Scenario::from_file(&file).unwrap_or_else(|e| panic!("{e}"));
+        spec.duration = 1.5;
+        spec.backend = Backend::Reference;
+        let out = simulate(&spec, Path::new("unused"));
+        assert!(out.error.is_none(), "{}: {:?}", file.display(), out.error);
+        assert_eq!(out.records.len(), 1500, "{}", file.display());
+        assert!(
+            out.summary.free_error < 5e-3,
+            "{}: {:e}",
+            file.display(),
+            out.summary.free_error
+        );
+    }
+}
+
+#[test]
+fn the_paper_scenario_file_is_the_main_jobs_default() {
+    let file = Scenario::from_file(&repo().join("scenarios/paper.toml")).unwrap();
+    let default = RunSpec::default();
+    assert_eq!(file.controller.gains, default.controller.gains);
+    assert_eq!(file.controller.arm, default.controller.arm);
+    assert_eq!(file.plant, default.plant);
+    assert_eq!(file.push, default.push);
+    assert_eq!(file.coupling, default.coupling);
+    assert_eq!((file.step, file.duration), (default.step, default.duration));
+}
+
+#[test]
+fn the_scenarios_mean_what_they_say() {
+    let load = |n: &str| Scenario::from_file(&repo().join(format!("scenarios/{n}.toml"))).unwrap();
+    let wall = load("wall");
+    assert!(wall.plant.wall.is_some() && wall.push.segments.is_empty());
+    let mismatch = load("mismatch");
+    assert!((mismatch.plant.arm.m[0] - 1.2 * mismatch.controller.arm.m[0]).abs() < 1e-12);
+    assert!((mismatch.plant.arm.m_tip - 1.2 * mismatch.controller.arm.m_tip).abs() < 1e-12);
+    assert_eq!(mismatch.plant.b_m, [4.0, 1.5]);
+    let delayed = load("delayed");
+    assert_eq!(delayed.coupling, Coupling::OneStepDelay);
+    assert_eq!(delayed.controller.gains.k_theta[1], 2.0);
+}
+
+fn parse_err(text: &str) -> String {
+    match Scenario::parse(text, "bad.toml", None) {
+        Ok(_) => panic!("accepted: {text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn bad_scenario_files_name_the_field() {
+    let e = parse_err("duraton = 5.0\n");
+    assert!(e.contains("bad.toml") && e.contains("duraton"), "{e}");
+    let e = parse_err("[gains]\nK_teta = [1.0, 2.0]\n");
+    assert!(e.contains("K_teta"), "{e}");
+    let e = parse_err("[plant]\nmass = 2.0\n");
+    assert!(e.contains("mass"), "{e}");
+    let e = parse_err("[[push]]\nstart = 1.0\nend = 2.0\nforce = [1.0, 0.0]\nramps = 0.1\n");
+    assert!(e.contains("ramps"), "{e}");
+    let e = parse_err("coupling = \"sideways\"\n");
+    assert!(e.contains("sideways"), "{e}");
+    // Values of the right type but outside their range name the parameter.
+    let e = parse_err("[gains]\nK_theta = [4.5, -2.0]\n");
+    assert!(e.contains("K_theta[2]"), "{e}");
+    let e = parse_err("[plant.arm]\nK = [9.0, 0.0]\n");
+    assert!(e.contains("K[2]"), "{e}");
+    let e = parse_err("step = 0.0\n");
+    assert!(e.contains("step"), "{e}");
+    let e = parse_err("[path]\np_f = [0.9, 0.0]\n");
+    assert!(e.contains("p_f"), "{e}");
+    assert!(matches!(
+        Scenario::from_file(Path::new("/nonexistent/x.toml")),
+        Err(ScenarioError::Io { .. })
+    ));
+}
+
+#[test]
+fn the_reference_backend_is_the_closed_loop() {
+    let mut spec = RunSpec::default();
+    spec.backend = Backend::Reference;
+    spec.duration = 2.0;
+    let out = simulate(&spec, Path::new("unused"));
+    let cfg = LoopConfig {
+        controller: spec.controller.clone(),
+        plant: spec.plant,
+        push: spec.push.clone(),
+        duration: 2.0,
+        ..LoopConfig::default()
+    };
+    let samples = closed_loop::run(&cfg).unwrap();
+    assert_eq!(out.records.len(), samples.len());
+    for (r, s) in out.records.iter().zip(&samples) {
+        assert_eq!(*r, Record::from_sample(s));
+    }
+    // The push of the main job shows in the compliance figures: near K_d⁻¹F at its plateau.
+    let c = &out.summary.compliance[0];
+    assert!(c.ratio > 0.9 && c.ratio < 1.02, "{c:?}");
+}
+
+#[test]
+fn csv_round_trips_with_fmu_names() {
+    let mut spec = RunSpec::default();
+    spec.backend = Backend::Reference;
+    spec.duration = 0.2;
+    let out = simulate(&spec, Path::new("unused"));
+    let dir = tempdir();
+    let path = dir.join("results.csv");
+    write_csv(&path, &out.records).unwrap();
+    let header = std::fs::read_to_string(&path).unwrap();
+    let first = header.lines().next().unwrap();
+    for name in [
+        "time",
+        "theta[1]",
+        "theta_m[2]",
+        "F[1]",
+        "u[2]",
+        "p_d[1]",
+        "tau_d[2]",
+        "e_tau[1]",
+        "V",
+        "saturated",
+    ] {
+        assert!(
+            first.split(',').any(|c| c == name),
+            "{name} missing from {first}"
+        );
+    }
+    let back = read_csv(&path).unwrap();
+    assert_eq!(back.len(), out.records.len());
+    for (a, b) in back.iter().zip(&out.records) {
+        assert!((a.u[1] - b.u[1]).abs() <= 1e-11 * (1.0 + b.u[1].abs()));
+        assert!((a.p[0] - b.p[0]).abs() <= 1e-12);
+    }
+}
+
+fn tempdir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "flexjoint-runner-{}-{:?}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn a_sweep_runs_every_point_and_maps_stability() {
+    let dir = tempdir();
+    let file = dir.join("sweep.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "base = \"{}\"\ncouplings = [\"direct\", \"delayed\"]\n[set]\nduration = 1.0\nbackend = \"reference\"\n\
+             [grid]\n\"gains.K_theta[2]\" = [2.0, 4.5]\n\"controller.I_M[2]\" = [0.003]\n",
+            repo().join("scenarios/paper.toml").display()
+        ),
+    )
+    .unwrap();
+    let sweep = Sweep::from_file(&file).unwrap();
+    assert_eq!(sweep.points.len(), 4);
+    assert_eq!(sweep.points[0].spec.controller.gains.k_theta, [4.5, 2.0]);
+    let rows = sweep::run(&sweep, Path::new("unused"), &dir.join("out")).unwrap();
+    let stable = |k: f64, c: &str| {
+        rows.iter()
+            .find(|r| r.point.values[0] == k && r.point.coupling == c)
+            .unwrap()
+            .stable
+    };
+    // CONTROL.md, "Sampled-data caution": K_θ2 = 4.5 fails only behind the one-step delay.
+    assert!(stable(2.0, "direct") && stable(2.0, "delayed") && stable(4.5, "direct"));
+    assert!(!stable(4.5, "delayed"));
+    let csv = std::fs::read_to_string(dir.join("out/summary.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    assert!(csv.lines().next().unwrap().contains("gains.K_theta[2]"));
+    assert!(dir.join("out/map.png").exists());
+    // The shipped sweep parses.
+    let shipped = Sweep::from_file(&repo().join("scenarios/sweeps/stability_map.toml")).unwrap();
+    assert_eq!(shipped.points.len(), 8 * 5 * 2);
+    let p = &shipped.points[3];
+    assert_eq!(p.spec.plant.arm.i_m[1], p.spec.controller.arm.i_m[1]);
+}
+
+#[test]
+fn bad_sweep_files_are_refused_with_the_field() {
+    let dir = tempdir();
+    let write = |text: &str| {
+        let f = dir.join("bad_sweep.toml");
+        std::fs::write(&f, text).unwrap();
+        Sweep::from_file(&f).map(|_| ()).unwrap_err().to_string()
+    };
+    assert!(write("[grid]\n\"gains.K_thta[2]\" = [1.0]\n").contains("K_thta"));
+    assert!(write("[grid]\n\"gains.K_theta[3]\" = [1.0]\n").contains("index"));
+    assert!(write("couplings = [\"direct\"]\n").contains("[grid]"));
+    assert!(write("grid = 3\n").contains("grid"));
+}
+
+#[test]
+fn runs_write_results_and_figures() {
+    let mut spec = RunSpec::default();
+    spec.backend = Backend::Reference;
+    spec.duration = 0.5;
+    let dir = tempdir().join("report");
+    let out = runner::run_and_report(&spec, Path::new("unused"), &dir).unwrap();
+    assert!(out.error.is_none());
+    for f in [
+        "results.csv",
+        "summary.txt",
+        "fig2_workspace_path.png",
+        "fig3_force.png",
+        "fig4_xy_time.png",
+        "fig5_joint_angles.png",
+        "fig6_spring_deflection.png",
+        "fig7_control_inputs.png",
+        "lyapunov_V.png",
+    ] {
+        let meta = std::fs::metadata(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert!(meta.len() > 500, "{f} is only {} bytes", meta.len());
+    }
+    let summary = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
+    assert!(summary.contains("tracking error while free"));
+    assert!(
+        summary.contains("K_theta[2]"),
+        "the sampling warning is in the summary"
+    );
+}
