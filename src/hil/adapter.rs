@@ -1,0 +1,642 @@
+//! The co-simulation side of the HIL link: the model object behind the FlexibleJointArmHIL FMU.
+//! It holds the plant's inputs and outputs; each step sends `u` to the driver and waits, never
+//! longer than its timeout, for the measurement of the tick that ends the step.
+
+use super::protocol::{
+    self, capabilities, Body, DriverState, Fault, Header, Kind, Limits, Measurement, SeqClass,
+    SeqWindow, MAX_DATAGRAM,
+};
+use std::io;
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::os::fd::AsRawFd;
+use std::time::Duration;
+
+/// The adapter's parameters (the FMU's `driver_host`, `driver_port`, `timeout`, `realtime`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdapterConfig {
+    pub host: String,
+    pub port: u16,
+    /// The longest any call waits for the driver, a whole doStep included (pacing too).
+    pub timeout: Duration,
+    /// doStep returns no earlier than the wall-clock instant of its end time t + h, counted
+    /// from the moment the robot was armed.
+    pub realtime: bool,
+}
+
+impl Default for AdapterConfig {
+    fn default() -> Self {
+        AdapterConfig {
+            host: "127.0.0.1".into(),
+            port: 47_000,
+            timeout: Duration::from_millis(100),
+            realtime: true,
+        }
+    }
+}
+
+/// What went wrong, worded for the log line a co-simulation user reads.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HilError {
+    #[error("bad parameter: {0}")]
+    Param(String),
+    #[error("network: {0}")]
+    Io(String),
+    #[error("no answer from the driver at {addr} to {what} within {timeout_ms} ms")]
+    Timeout {
+        addr: SocketAddr,
+        what: &'static str,
+        timeout_ms: u128,
+    },
+    #[error("the driver refused {what}: {reason}")]
+    Refused { what: &'static str, reason: Fault },
+    #[error("the driver at {0} is gone (connection refused: no process on that port)")]
+    DriverGone(SocketAddr),
+}
+
+/// The outcome of a step, mapped by the FMU to fmi2OK, fmi2Warning, fmi2Discard, fmi2Error.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StepStatus {
+    Ok,
+    /// The step completed with the measurement of t + h, but something the user should know
+    /// happened (the command was not applied in time, the robot ran ahead).
+    Warning(String),
+    /// No measurement within the timeout; outputs keep the last measurement. A retry is
+    /// possible.
+    Discard(String),
+    /// The driver faulted or is gone; the session is over until it is re-armed.
+    Error(String),
+}
+
+/// The adapter's own counters of what it received and did not use.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AdapterCounters {
+    pub received: u64,
+    pub corrupt: u64,
+    pub bad_version: u64,
+    /// From another session (an earlier Hello's, a previous driver run).
+    pub foreign: u64,
+    pub duplicate: u64,
+    pub reordered: u64,
+    /// Measurements of ticks before the one a step waited for (intermediate ticks of a long
+    /// step, or ones that arrived after the step gave up on them).
+    pub superseded: u64,
+    pub timeouts: u64,
+    /// Steps whose command the driver did not apply in time.
+    pub not_applied: u64,
+    /// Steps that got a later tick than the one they waited for.
+    pub overruns: u64,
+}
+
+/// The plant's outputs (INTERFACE.md, FlexibleJointArm).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlantOutputs {
+    pub theta: [f64; 2],
+    pub dtheta: [f64; 2],
+    pub theta_m: [f64; 2],
+    pub dtheta_m: [f64; 2],
+    pub f: [f64; 2],
+    pub p: [f64; 2],
+}
+
+/// What the Welcome told about the driver.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriverInfo {
+    pub period: Duration,
+    pub watchdog: Duration,
+    pub limits: Limits,
+    pub virtual_push: bool,
+}
+
+/// A connected, possibly armed, session with a driver.
+pub struct HilAdapter {
+    cfg: AdapterConfig,
+    sock: UdpSocket,
+    peer: SocketAddr,
+    session: u32,
+    tx_seq: u32,
+    rx: SeqWindow,
+    last_peer_ns: u64,
+    info: DriverInfo,
+    last: Option<Measurement>,
+    armed: bool,
+    /// Monotonic time of arming and the co-simulation time it maps to.
+    epoch_ns: u64,
+    t_start: f64,
+    f_ext: [f64; 2],
+    counters: AdapterCounters,
+}
+
+enum Event {
+    Datagram(protocol::Datagram),
+    Timeout,
+}
+
+impl HilAdapter {
+    /// Opens a session: Hello → Welcome, retried within the timeout against loss.
+    pub fn connect(cfg: AdapterConfig) -> Result<Self, HilError> {
+        if cfg.timeout.is_zero() || cfg.timeout > Duration::from_secs(3600) {
+            return Err(HilError::Param(
+                "timeout must be above 0 and at most 3600 s".into(),
+            ));
+        }
+        let peer = (cfg.host.as_str(), cfg.port)
+            .to_socket_addrs()
+            .map_err(|e| HilError::Param(format!("driver_host {:?}: {e}", cfg.host)))?
+            .next()
+            .ok_or_else(|| {
+                HilError::Param(format!("driver_host {:?} resolves to nothing", cfg.host))
+            })?;
+        let local: SocketAddr = if peer.is_ipv4() {
+            ([0, 0, 0, 0], 0).into()
+        } else {
+            (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+        };
+        let io = |e: io::Error| HilError::Io(e.to_string());
+        let sock = UdpSocket::bind(local).map_err(io)?;
+        // Connected: the kernel drops datagrams from any other source, and reports a vanished
+        // driver (ICMP port unreachable) as ECONNREFUSED.
+        sock.connect(peer).map_err(io)?;
+        sock.set_nonblocking(true).map_err(io)?;
+        let mut a = HilAdapter {
+            cfg,
+            sock,
+            peer,
+            session: 0,
+            tx_seq: 0,
+            rx: SeqWindow::default(),
+            last_peer_ns: 0,
+            info: DriverInfo {
+                period: Duration::ZERO,
+                watchdog: Duration::ZERO,
+                limits: Limits::default(),
+                virtual_push: false,
+            },
+            last: None,
+            armed: false,
+            epoch_ns: 0,
+            t_start: 0.0,
+            f_ext: [0.0; 2],
+            counters: AdapterCounters::default(),
+        };
+        a.handshake()?;
+        Ok(a)
+    }
+
+    fn handshake(&mut self) -> Result<(), HilError> {
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        let retry = (self.timeout_ns() / 5).max(1_000_000);
+        let mut attempt = 0u64;
+        loop {
+            // A fresh nonce per attempt: a Welcome answering an earlier, superseded Hello names a
+            // session the driver has already replaced.
+            attempt += 1;
+            let nonce = protocol::monotonic_ns() ^ (attempt << 56);
+            self.session = 0;
+            self.send_raw(Body::Hello { nonce }, 0);
+            let until = (protocol::monotonic_ns() + retry).min(deadline);
+            while let Event::Datagram(d) = self.next(until)? {
+                match d.body {
+                    Body::Welcome {
+                        nonce: n,
+                        period_ns,
+                        watchdog_ns,
+                        limits,
+                        capabilities: caps,
+                        ..
+                    } if n == nonce => {
+                        self.session = d.header.session;
+                        self.rx = SeqWindow::default();
+                        self.rx.classify(d.header.seq);
+                        self.tx_seq = 0;
+                        self.info = DriverInfo {
+                            period: Duration::from_nanos(period_ns as u64),
+                            watchdog: Duration::from_nanos(watchdog_ns as u64),
+                            limits,
+                            virtual_push: caps & capabilities::VIRTUAL_PUSH != 0,
+                        };
+                        return Ok(());
+                    }
+                    Body::Refused { reason, .. } => {
+                        return Err(HilError::Refused {
+                            what: "the handshake",
+                            reason,
+                        })
+                    }
+                    _ => {}
+                }
+            }
+            if protocol::monotonic_ns() >= deadline {
+                return Err(self.timeout_error("the handshake (Hello)"));
+            }
+        }
+    }
+
+    /// Arms the robot (or re-arms it after a fault) and takes its first armed measurement as
+    /// the outputs at co-simulation time `t_start`.
+    pub fn arm(&mut self, t_start: f64) -> Result<(), HilError> {
+        self.armed = false;
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        let retry = (self.timeout_ns() / 5).max(1_000_000);
+        let mut armed = false;
+        loop {
+            if !armed {
+                self.send(Body::Arm);
+            }
+            let until = (protocol::monotonic_ns() + retry).min(deadline);
+            while let Event::Datagram(d) = self.next(until)? {
+                match d.body {
+                    Body::Status {
+                        state: DriverState::Armed,
+                        ..
+                    } => armed = true,
+                    Body::Refused { request, reason } if request == Kind::Arm as u8 => {
+                        return Err(HilError::Refused {
+                            what: "to arm",
+                            reason,
+                        })
+                    }
+                    Body::Measurement(m) if m.state == DriverState::Armed => {
+                        self.last = Some(m);
+                        self.armed = true;
+                        self.epoch_ns = protocol::monotonic_ns();
+                        self.t_start = t_start;
+                        return Ok(());
+                    }
+                    _ => {}
+                }
+            }
+            if protocol::monotonic_ns() >= deadline {
+                return Err(self.timeout_error("arming"));
+            }
+        }
+    }
+
+    /// Takes the driver's next measurement, armed or not (outputs before arming).
+    pub fn refresh(&mut self) -> Result<(), HilError> {
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        while let Event::Datagram(d) = self.next(deadline)? {
+            if let Body::Measurement(m) = d.body {
+                self.last = Some(m);
+                return Ok(());
+            }
+        }
+        Err(self.timeout_error("a measurement"))
+    }
+
+    /// Disarms (zero torque); the session stays open for a later `arm`.
+    pub fn disarm(&mut self) {
+        self.armed = false;
+        self.send(Body::Disarm);
+    }
+
+    /// Latches the driver's software e-stop.
+    pub fn estop(&mut self) {
+        self.armed = false;
+        self.send(Body::EStop);
+    }
+
+    /// Releases a software e-stop; the robot stays disarmed until `arm`.
+    pub fn release(&mut self) {
+        self.send(Body::Release);
+    }
+
+    /// The driver's state and counters.
+    pub fn driver_status(&mut self) -> Result<(DriverState, Fault, protocol::Counters), HilError> {
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        let retry = (self.timeout_ns() / 5).max(1_000_000);
+        loop {
+            self.send(Body::StatusRequest);
+            let until = (protocol::monotonic_ns() + retry).min(deadline);
+            while let Event::Datagram(d) = self.next(until)? {
+                if let Body::Status {
+                    state,
+                    fault,
+                    counters,
+                } = d.body
+                {
+                    return Ok((state, fault, counters));
+                }
+            }
+            if protocol::monotonic_ns() >= deadline {
+                return Err(self.timeout_error("a status request"));
+            }
+        }
+    }
+
+    /// One latency probe: the round trip of a Ping through the driver's loop.
+    pub fn ping(&mut self) -> Result<Duration, HilError> {
+        let sent = self.send(Body::Ping);
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        while let Event::Datagram(d) = self.next(deadline)? {
+            if d.body == Body::Pong && d.header.echo_ns == sent {
+                return Ok(Duration::from_nanos(protocol::monotonic_ns() - sent));
+            }
+        }
+        Err(self.timeout_error("a ping"))
+    }
+
+    /// Sets the virtual push (the FMU's `F_ext`).
+    pub fn set_push(&mut self, f: [f64; 2]) {
+        self.f_ext = f;
+    }
+
+    /// Sends `u` for the step [t, t + h] and waits for the measurement of the tick at t + h.
+    pub fn do_step(&mut self, t: f64, h: f64, u: [f64; 2]) -> StepStatus {
+        let start = protocol::monotonic_ns();
+        let deadline = start + self.timeout_ns();
+        let Some(last) = self.last.filter(|_| self.armed) else {
+            return StepStatus::Error(
+                "the robot is not armed (a fault ended the session, or it was never armed)".into(),
+            );
+        };
+        let period_ns = self.info.period.as_nanos() as f64;
+        let ticks = (h * 1e9 / period_ns).round();
+        if !(h.is_finite()
+            && ticks >= 1.0
+            && (ticks * period_ns - h * 1e9).abs() < 1e-3 * period_ns)
+        {
+            return StepStatus::Error(format!(
+                "step size {h} s is not a positive multiple of the driver period {} s",
+                period_ns * 1e-9
+            ));
+        }
+        if ticks * period_ns >= self.timeout_ns() as f64 {
+            return StepStatus::Error(format!(
+                "step size {h} s needs a timeout longer than the step (timeout {} s)",
+                self.cfg.timeout.as_secs_f64()
+            ));
+        }
+        if !u.iter().chain(self.f_ext.iter()).all(|v| v.is_finite()) {
+            return StepStatus::Error(format!(
+                "non-finite input u = {u:?}, F_ext = {:?}",
+                self.f_ext
+            ));
+        }
+        let target = last.tick + ticks as u64;
+        let my_seq_before = self.tx_seq;
+        self.send(Body::Command {
+            for_tick: last.tick,
+            u,
+            f_ext: self.f_ext,
+        });
+        let my_seq = my_seq_before + 1;
+        let m = loop {
+            let d = match self.next(deadline) {
+                Ok(Event::Datagram(d)) => d,
+                Ok(Event::Timeout) => {
+                    self.counters.timeouts += 1;
+                    return StepStatus::Discard(format!(
+                        "t = {t:.6} s: no measurement of driver tick {target} from {} within the {} ms timeout (driver stopped, unreachable, or the link drops datagrams); outputs keep tick {}",
+                        self.peer,
+                        self.cfg.timeout.as_millis(),
+                        last.tick
+                    ));
+                }
+                Err(e) => {
+                    self.armed = false;
+                    return StepStatus::Error(format!("t = {t:.6} s: {e}"));
+                }
+            };
+            let Body::Measurement(m) = d.body else {
+                continue;
+            };
+            if m.state != DriverState::Armed {
+                self.armed = false;
+                self.last = Some(m);
+                return StepStatus::Error(format!(
+                    "t = {t:.6} s: the driver is {:?} at tick {}: {}; torque is zero until re-armed",
+                    m.state, m.tick, m.fault
+                ));
+            }
+            if m.tick < target {
+                self.counters.superseded += 1;
+                continue;
+            }
+            break m;
+        };
+        self.last = Some(m);
+        let mut notes = Vec::new();
+        if m.applied_seq != my_seq {
+            self.counters.not_applied += 1;
+            notes.push(format!(
+                "command {my_seq} was not applied in time (lost, late or reordered): the driver held the previous torque"
+            ));
+        }
+        if m.tick > target {
+            self.counters.overruns += 1;
+            notes.push(format!(
+                "the co-simulation fell {} driver periods behind the robot; outputs are of tick {}",
+                m.tick - target,
+                m.tick
+            ));
+        }
+        if self.cfg.realtime {
+            // Absolute pacing against the arming instant, so that no error accumulates.
+            let due = self.epoch_ns as f64 + (t + h - self.t_start) * 1e9;
+            let due = (due.max(0.0) as u64).min(deadline);
+            sleep_until(due);
+        }
+        if notes.is_empty() {
+            StepStatus::Ok
+        } else {
+            StepStatus::Warning(format!("t = {t:.6} s: {}", notes.join("; ")))
+        }
+    }
+
+    /// The plant outputs: the latest measurement, with the push being applied now added to the
+    /// force when the robot is simulated (as the plant FMU's `F` includes `F_ext` at t).
+    pub fn outputs(&self) -> PlantOutputs {
+        let Some(m) = self.last else {
+            return PlantOutputs::default();
+        };
+        let push = if self.info.virtual_push {
+            self.f_ext
+        } else {
+            [0.0; 2]
+        };
+        PlantOutputs {
+            theta: m.theta,
+            dtheta: m.dtheta,
+            theta_m: m.theta_m,
+            dtheta_m: m.dtheta_m,
+            f: [m.force[0] + push[0], m.force[1] + push[1]],
+            p: m.p,
+        }
+    }
+
+    pub fn last_measurement(&self) -> Option<&Measurement> {
+        self.last.as_ref()
+    }
+    pub fn counters(&self) -> AdapterCounters {
+        self.counters
+    }
+    pub fn driver_info(&self) -> DriverInfo {
+        self.info
+    }
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
+    pub fn config(&self) -> &AdapterConfig {
+        &self.cfg
+    }
+
+    fn timeout_ns(&self) -> u64 {
+        self.cfg.timeout.as_nanos() as u64
+    }
+
+    fn timeout_error(&self, what: &'static str) -> HilError {
+        HilError::Timeout {
+            addr: self.peer,
+            what,
+            timeout_ms: self.cfg.timeout.as_millis(),
+        }
+    }
+
+    /// Sends in the current session; returns the datagram's `send_ns`.
+    fn send(&mut self, body: Body) -> u64 {
+        self.tx_seq += 1;
+        self.send_raw(body, self.tx_seq)
+    }
+
+    fn send_raw(&mut self, body: Body, seq: u32) -> u64 {
+        let send_ns = protocol::monotonic_ns();
+        let header = Header {
+            session: self.session,
+            seq,
+            send_ns,
+            echo_ns: self.last_peer_ns,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&header, &body, &mut buf);
+        // A refused send (driver gone) shows again, as ECONNREFUSED, on the next receive.
+        let _ = self.sock.send(&buf[..n]);
+        send_ns
+    }
+
+    /// The next usable datagram of the session, or a timeout at `deadline_ns`. Everything
+    /// unusable is counted and dropped here.
+    fn next(&mut self, deadline_ns: u64) -> Result<Event, HilError> {
+        let mut buf = [0u8; MAX_DATAGRAM + 1];
+        loop {
+            let n = match self.sock.recv(&mut buf) {
+                Ok(n) => n,
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                    if !wait_readable(self.sock.as_raw_fd(), deadline_ns)
+                        .map_err(|e| HilError::Io(e.to_string()))?
+                    {
+                        return Ok(Event::Timeout);
+                    }
+                    continue;
+                }
+                Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {
+                    return Err(HilError::DriverGone(self.peer))
+                }
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(HilError::Io(e.to_string())),
+            };
+            self.counters.received += 1;
+            let d = match protocol::decode(&buf[..n]) {
+                Ok(d) => d,
+                Err(protocol::DecodeError::BadVersion(_)) => {
+                    self.counters.bad_version += 1;
+                    continue;
+                }
+                Err(_) => {
+                    self.counters.corrupt += 1;
+                    continue;
+                }
+            };
+            // During the handshake (session 0) only Welcome and Refused mean anything.
+            if self.session == 0 {
+                if matches!(d.body, Body::Welcome { .. } | Body::Refused { .. }) {
+                    return Ok(Event::Datagram(d));
+                }
+                self.counters.foreign += 1;
+                continue;
+            }
+            if d.header.session != self.session {
+                // A Refused of a Hello carries session 0.
+                if matches!(d.body, Body::Refused { .. }) && d.header.session == 0 {
+                    return Ok(Event::Datagram(d));
+                }
+                self.counters.foreign += 1;
+                continue;
+            }
+            match self.rx.classify(d.header.seq) {
+                SeqClass::New => {}
+                SeqClass::Duplicate => {
+                    self.counters.duplicate += 1;
+                    continue;
+                }
+                SeqClass::Reordered => {
+                    self.counters.reordered += 1;
+                    continue;
+                }
+            }
+            self.last_peer_ns = d.header.send_ns;
+            return Ok(Event::Datagram(d));
+        }
+    }
+}
+
+impl Drop for HilAdapter {
+    /// Leaves the robot disarmed rather than waiting for the watchdog.
+    fn drop(&mut self) {
+        if self.armed {
+            self.send(Body::Disarm);
+        }
+    }
+}
+
+/// Waits until `fd` is readable or the monotonic clock reaches `deadline_ns`; true if readable.
+/// ppoll's nanosecond timeout (an hrtimer) keeps the wait within microseconds of the deadline,
+/// where SO_RCVTIMEO would round to scheduler ticks.
+pub fn wait_readable(fd: std::os::fd::RawFd, deadline_ns: u64) -> io::Result<bool> {
+    loop {
+        let now = protocol::monotonic_ns();
+        if now >= deadline_ns {
+            return Ok(false);
+        }
+        let left = deadline_ns - now;
+        let ts = libc::timespec {
+            tv_sec: (left / 1_000_000_000) as libc::time_t,
+            tv_nsec: (left % 1_000_000_000) as libc::c_long,
+        };
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd and a valid timespec, both outliving the call; no signal mask.
+        let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+        if r < 0 {
+            let e = io::Error::last_os_error();
+            if e.kind() == io::ErrorKind::Interrupted {
+                continue;
+            }
+            return Err(e);
+        }
+        if r > 0 {
+            return Ok(true);
+        }
+    }
+}
+
+/// Sleeps until the monotonic clock reaches `due_ns` (an absolute deadline).
+pub fn sleep_until(due_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (due_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (due_ns % 1_000_000_000) as libc::c_long,
+    };
+    // Restarted after a signal: the deadline is absolute, so a restart does not lengthen it.
+    // SAFETY: a valid timespec; no remaining-time output is needed with TIMER_ABSTIME.
+    while unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
+    } == libc::EINTR
+    {}
+}

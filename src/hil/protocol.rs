@@ -1,0 +1,841 @@
+//! The HIL wire protocol (docs/hil-protocol.md), written once for both ends: the driver on the
+//! robot side and the FlexibleJointArmHIL adapter in the co-simulation.
+//!
+//! Every datagram is a fixed 32-byte header, a payload whose length is fixed by its kind, and a
+//! CRC-32 trailer. Decoding never panics and never allocates: any byte string is either a
+//! [`Datagram`] or a [`DecodeError`] that says which check failed, so that the receiver can count
+//! it under the right name.
+
+use std::fmt;
+
+/// The four bytes every datagram starts with.
+pub const MAGIC: [u8; 4] = *b"FJHL";
+/// The protocol version this code speaks; a receiver drops every other version.
+pub const VERSION: u8 = 1;
+/// Header length (bytes).
+pub const HEADER_LEN: usize = 32;
+/// Trailer (CRC-32) length (bytes).
+pub const TRAILER_LEN: usize = 4;
+/// No datagram is longer; receive buffers of this size never truncate a valid one.
+pub const MAX_DATAGRAM: usize = 256;
+
+/// What a datagram carries. The numeric values are on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Kind {
+    Hello = 1,
+    Welcome = 2,
+    Arm = 3,
+    Disarm = 4,
+    EStop = 5,
+    Release = 6,
+    Command = 7,
+    Measurement = 8,
+    StatusRequest = 9,
+    Status = 10,
+    Ping = 11,
+    Pong = 12,
+    Refused = 13,
+}
+
+impl Kind {
+    pub fn from_u8(b: u8) -> Option<Kind> {
+        use Kind::*;
+        Some(match b {
+            1 => Hello,
+            2 => Welcome,
+            3 => Arm,
+            4 => Disarm,
+            5 => EStop,
+            6 => Release,
+            7 => Command,
+            8 => Measurement,
+            9 => StatusRequest,
+            10 => Status,
+            11 => Ping,
+            12 => Pong,
+            13 => Refused,
+            _ => return None,
+        })
+    }
+
+    /// The payload length of this kind (bytes); a datagram of another length is corrupt.
+    pub fn payload_len(self) -> usize {
+        match self {
+            Kind::Hello => 8,
+            Kind::Welcome => 8 + 4 + 4 + LIMITS_LEN + 2 + 2,
+            Kind::Arm
+            | Kind::Disarm
+            | Kind::EStop
+            | Kind::Release
+            | Kind::StatusRequest
+            | Kind::Ping
+            | Kind::Pong => 0,
+            Kind::Command => 8 + 4 * 8,
+            Kind::Measurement => MEASUREMENT_LEN,
+            Kind::Status => 2 + COUNTERS_LEN,
+            Kind::Refused => 2,
+        }
+    }
+}
+
+/// The driver's state machine (docs/hil-protocol.md, "States").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum DriverState {
+    /// No client: torque zero.
+    #[default]
+    Idle = 0,
+    /// A client finished the handshake: torque zero, waiting for Arm.
+    Ready = 1,
+    /// Commands are applied.
+    Armed = 2,
+    /// A fault latched: torque zero until the cause is gone and the client re-arms.
+    Faulted = 3,
+}
+
+impl DriverState {
+    pub fn from_u8(b: u8) -> Option<Self> {
+        Some(match b {
+            0 => DriverState::Idle,
+            1 => DriverState::Ready,
+            2 => DriverState::Armed,
+            3 => DriverState::Faulted,
+            _ => return None,
+        })
+    }
+}
+
+/// Why the driver zeroed the torque, or refused a request. On the wire as one byte.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum Fault {
+    #[default]
+    None = 0,
+    /// No valid command within the watchdog period.
+    Watchdog = 1,
+    /// A joint spring deflection |θ_M − q| beyond its limit.
+    Deflection = 2,
+    /// The e-stop is engaged (hardware input or an EStop datagram).
+    EStop = 3,
+    /// The robot's I/O failed or returned non-finite readings.
+    Sensor = 4,
+    /// Another client holds the armed robot (reply to a Hello).
+    Busy = 5,
+    /// The request needs a state the driver is not in (e.g. Arm before the handshake).
+    BadState = 6,
+}
+
+impl Fault {
+    pub fn from_u8(b: u8) -> Option<Self> {
+        Some(match b {
+            0 => Fault::None,
+            1 => Fault::Watchdog,
+            2 => Fault::Deflection,
+            3 => Fault::EStop,
+            4 => Fault::Sensor,
+            5 => Fault::Busy,
+            6 => Fault::BadState,
+            _ => return None,
+        })
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            Fault::None => "no fault",
+            Fault::Watchdog => "watchdog: no valid command within the watchdog period",
+            Fault::Deflection => "a joint spring deflection exceeded its limit",
+            Fault::EStop => "e-stop engaged",
+            Fault::Sensor => "robot I/O failure or non-finite sensor reading",
+            Fault::Busy => "another client holds the armed robot",
+            Fault::BadState => "request not valid in the driver's current state",
+        }
+    }
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.describe())
+    }
+}
+
+/// The driver's safety limits, announced in the Welcome so that the client knows them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Torque limit per joint (N·m); a command beyond it is clipped and counted.
+    pub u_max: [f64; 2],
+    /// Torque-rate limit per joint (N·m/s); a step beyond it is slewed and counted.
+    pub du_max: [f64; 2],
+    /// Spring-deflection limit |θ_M − q| per joint (rad); beyond it the driver faults.
+    pub deflection_max: [f64; 2],
+}
+
+const LIMITS_LEN: usize = 6 * 8;
+
+impl Default for Limits {
+    /// The physical arm's drive limits (CONTROL.md); the rate and deflection limits leave room
+    /// for the paper's experiment (peak |u̇| about 40 N·m/s, deflection below 0.25 rad).
+    fn default() -> Self {
+        Limits {
+            u_max: [8.4, 0.82],
+            du_max: [400.0, 100.0],
+            deflection_max: [0.6, 0.6],
+        }
+    }
+}
+
+/// Capability bits of a robot, announced in the Welcome.
+pub mod capabilities {
+    /// The robot applies the command's `f_ext` as a push on the end effector (a simulated robot);
+    /// its measured force then excludes that push, and the client adds the push it is applying
+    /// now, so that `F` at t includes the push at t as the plant FMU's does.
+    pub const VIRTUAL_PUSH: u16 = 1;
+}
+
+/// Status bits of a measurement.
+pub mod flags {
+    /// The torque of this period was clipped to u_max.
+    pub const TORQUE_LIMITED: u16 = 1;
+    /// The torque of this period was slewed by the rate limit.
+    pub const RATE_LIMITED: u16 = 2;
+    /// No fresh command arrived for the previous period: the driver held the torque before it.
+    pub const HELD: u16 = 4;
+}
+
+/// The robot's readings at one tick, and what the driver did in the period before it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measurement {
+    /// Driver tick of the sample (ticks of `period_ns` since the driver started).
+    pub tick: u64,
+    /// The driver's monotonic clock when the sensors were read (ns).
+    pub sample_ns: u64,
+    /// Sequence number of the last command applied (0: none yet in this session).
+    pub applied_seq: u32,
+    pub state: DriverState,
+    pub fault: Fault,
+    /// [`flags`] bits.
+    pub flags: u16,
+    pub theta: [f64; 2],
+    pub dtheta: [f64; 2],
+    pub theta_m: [f64; 2],
+    pub dtheta_m: [f64; 2],
+    /// Sensor force on the robot, workspace frame (N), without the virtual push (see
+    /// [`capabilities::VIRTUAL_PUSH`]).
+    pub force: [f64; 2],
+    /// End-effector position from the encoders (m).
+    pub p: [f64; 2],
+    /// Torque applied over the period that ended at this tick (N·m).
+    pub u_applied: [f64; 2],
+}
+
+const MEASUREMENT_LEN: usize = 8 + 8 + 4 + 1 + 1 + 2 + 14 * 8;
+
+/// The driver's counters (docs/hil-protocol.md, "Counters").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// Datagrams received, whatever their fate.
+    pub received: u64,
+    /// Failed framing: too short, bad magic, bad checksum, unknown kind, wrong length.
+    pub corrupt: u64,
+    /// Valid framing with another protocol version.
+    pub bad_version: u64,
+    /// From an address or a session that is not the current client's.
+    pub foreign: u64,
+    /// A sequence number already seen.
+    pub duplicate: u64,
+    /// Older than the newest sequence number seen, and not seen before.
+    pub reordered: u64,
+    /// A command answering an earlier tick than the current one.
+    pub late: u64,
+    /// A command with non-finite values or from the future, or one sent while not armed.
+    pub rejected: u64,
+    /// Commands applied.
+    pub applied: u64,
+    /// Periods whose torque was clipped to u_max.
+    pub torque_limited: u64,
+    /// Periods whose torque was slewed by the rate limit.
+    pub rate_limited: u64,
+    /// Faults latched (any cause).
+    pub faults: u64,
+    /// Deadlines the loop overslept (timer expirations beyond one per wake-up).
+    pub missed_deadlines: u64,
+    /// Ticks run.
+    pub ticks: u64,
+}
+
+const COUNTERS_LEN: usize = 14 * 8;
+
+impl Counters {
+    fn to_array(self) -> [u64; 14] {
+        [
+            self.received,
+            self.corrupt,
+            self.bad_version,
+            self.foreign,
+            self.duplicate,
+            self.reordered,
+            self.late,
+            self.rejected,
+            self.applied,
+            self.torque_limited,
+            self.rate_limited,
+            self.faults,
+            self.missed_deadlines,
+            self.ticks,
+        ]
+    }
+    fn from_array(a: [u64; 14]) -> Self {
+        Counters {
+            received: a[0],
+            corrupt: a[1],
+            bad_version: a[2],
+            foreign: a[3],
+            duplicate: a[4],
+            reordered: a[5],
+            late: a[6],
+            rejected: a[7],
+            applied: a[8],
+            torque_limited: a[9],
+            rate_limited: a[10],
+            faults: a[11],
+            missed_deadlines: a[12],
+            ticks: a[13],
+        }
+    }
+}
+
+/// The payload of a datagram.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Body {
+    /// Client → driver: open a session; `nonce` is echoed so the client knows which Hello a
+    /// Welcome answers.
+    Hello {
+        nonce: u64,
+    },
+    /// Driver → client: the session is open (its id is in the header).
+    Welcome {
+        nonce: u64,
+        period_ns: u32,
+        watchdog_ns: u32,
+        limits: Limits,
+        state: DriverState,
+        fault: Fault,
+        /// [`capabilities`] bits of the robot.
+        capabilities: u16,
+    },
+    Arm,
+    Disarm,
+    EStop,
+    /// Releases a software e-stop latched by an EStop datagram; the robot stays disarmed.
+    Release,
+    /// Client → driver: the torque for the period that follows measurement `for_tick`, and a
+    /// virtual push that only a simulated robot applies.
+    Command {
+        for_tick: u64,
+        u: [f64; 2],
+        f_ext: [f64; 2],
+    },
+    Measurement(Measurement),
+    StatusRequest,
+    Status {
+        state: DriverState,
+        fault: Fault,
+        counters: Counters,
+    },
+    /// Latency probe; answered at once by a Pong whose header `echo_ns` is the Ping's `send_ns`.
+    Ping,
+    Pong,
+    /// Driver → client: the request of kind `request` was not carried out, because of `reason`.
+    Refused {
+        request: u8,
+        reason: Fault,
+    },
+}
+
+impl Body {
+    pub fn kind(&self) -> Kind {
+        match self {
+            Body::Hello { .. } => Kind::Hello,
+            Body::Welcome { .. } => Kind::Welcome,
+            Body::Arm => Kind::Arm,
+            Body::Disarm => Kind::Disarm,
+            Body::EStop => Kind::EStop,
+            Body::Release => Kind::Release,
+            Body::Command { .. } => Kind::Command,
+            Body::Measurement(_) => Kind::Measurement,
+            Body::StatusRequest => Kind::StatusRequest,
+            Body::Status { .. } => Kind::Status,
+            Body::Ping => Kind::Ping,
+            Body::Pong => Kind::Pong,
+            Body::Refused { .. } => Kind::Refused,
+        }
+    }
+}
+
+/// The header fields besides magic, version, kind and length.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Header {
+    /// Session id chosen by the driver in its Welcome; 0 in a Hello.
+    pub session: u32,
+    /// Per sender and session, strictly increasing from 1.
+    pub seq: u32,
+    /// Sender's monotonic clock at sending (ns).
+    pub send_ns: u64,
+    /// `send_ns` of the newest datagram the sender had received from its peer (0: none).
+    pub echo_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Datagram {
+    pub header: Header,
+    pub body: Body,
+}
+
+/// Why bytes are not a datagram.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DecodeError {
+    TooShort(usize),
+    TooLong(usize),
+    BadMagic,
+    BadChecksum,
+    /// Intact framing, another version: counted apart, because it means a mismatched peer rather
+    /// than a damaged datagram.
+    BadVersion(u8),
+    UnknownKind(u8),
+    BadLength {
+        kind: u8,
+        len: usize,
+    },
+    /// A state or fault byte out of range.
+    BadField(&'static str),
+}
+
+impl DecodeError {
+    /// True when the bytes were damaged (as opposed to a well-formed datagram of another version).
+    pub fn is_corrupt(&self) -> bool {
+        !matches!(self, DecodeError::BadVersion(_))
+    }
+}
+
+impl fmt::Display for DecodeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            DecodeError::TooShort(n) => write!(f, "datagram too short ({n} bytes)"),
+            DecodeError::TooLong(n) => write!(f, "datagram too long ({n} bytes)"),
+            DecodeError::BadMagic => f.write_str("bad magic"),
+            DecodeError::BadChecksum => f.write_str("bad checksum"),
+            DecodeError::BadVersion(v) => write!(f, "protocol version {v}, expected {VERSION}"),
+            DecodeError::UnknownKind(k) => write!(f, "unknown kind {k}"),
+            DecodeError::BadLength { kind, len } => {
+                write!(f, "kind {kind} with a {len}-byte payload")
+            }
+            DecodeError::BadField(name) => write!(f, "field {name} out of range"),
+        }
+    }
+}
+
+impl std::error::Error for DecodeError {}
+
+/// CRC-32 (IEEE 802.3, reflected, polynomial 0xEDB88320, as zlib) of `bytes`.
+pub fn checksum(bytes: &[u8]) -> u32 {
+    crc32fast::hash(bytes)
+}
+
+struct Writer<'a> {
+    buf: &'a mut [u8; MAX_DATAGRAM],
+    at: usize,
+}
+
+impl Writer<'_> {
+    fn bytes(&mut self, b: &[u8]) {
+        self.buf[self.at..self.at + b.len()].copy_from_slice(b);
+        self.at += b.len();
+    }
+    fn u8(&mut self, v: u8) {
+        self.bytes(&[v]);
+    }
+    fn u16(&mut self, v: u16) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn u32(&mut self, v: u32) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn f64s(&mut self, v: &[f64]) {
+        for x in v {
+            self.bytes(&x.to_le_bytes());
+        }
+    }
+}
+
+/// Encodes into `buf` and returns the datagram's length.
+pub fn encode(header: &Header, body: &Body, buf: &mut [u8; MAX_DATAGRAM]) -> usize {
+    let kind = body.kind();
+    let mut w = Writer { buf, at: 0 };
+    w.bytes(&MAGIC);
+    w.u8(VERSION);
+    w.u8(kind as u8);
+    w.u16(kind.payload_len() as u16);
+    w.u32(header.session);
+    w.u32(header.seq);
+    w.u64(header.send_ns);
+    w.u64(header.echo_ns);
+    match body {
+        Body::Hello { nonce } => w.u64(*nonce),
+        Body::Welcome {
+            nonce,
+            period_ns,
+            watchdog_ns,
+            limits,
+            state,
+            fault,
+            capabilities,
+        } => {
+            w.u64(*nonce);
+            w.u32(*period_ns);
+            w.u32(*watchdog_ns);
+            w.f64s(&limits.u_max);
+            w.f64s(&limits.du_max);
+            w.f64s(&limits.deflection_max);
+            w.u8(*state as u8);
+            w.u8(*fault as u8);
+            w.u16(*capabilities);
+        }
+        Body::Arm
+        | Body::Disarm
+        | Body::EStop
+        | Body::Release
+        | Body::StatusRequest
+        | Body::Ping
+        | Body::Pong => {}
+        Body::Command { for_tick, u, f_ext } => {
+            w.u64(*for_tick);
+            w.f64s(u);
+            w.f64s(f_ext);
+        }
+        Body::Measurement(m) => {
+            w.u64(m.tick);
+            w.u64(m.sample_ns);
+            w.u32(m.applied_seq);
+            w.u8(m.state as u8);
+            w.u8(m.fault as u8);
+            w.u16(m.flags);
+            for v in [
+                m.theta,
+                m.dtheta,
+                m.theta_m,
+                m.dtheta_m,
+                m.force,
+                m.p,
+                m.u_applied,
+            ] {
+                w.f64s(&v);
+            }
+        }
+        Body::Status {
+            state,
+            fault,
+            counters,
+        } => {
+            w.u8(*state as u8);
+            w.u8(*fault as u8);
+            for c in counters.to_array() {
+                w.u64(c);
+            }
+        }
+        Body::Refused { request, reason } => {
+            w.u8(*request);
+            w.u8(*reason as u8);
+        }
+    }
+    debug_assert_eq!(w.at, HEADER_LEN + kind.payload_len());
+    let crc = checksum(&w.buf[..w.at]);
+    w.u32(crc);
+    w.at
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl Reader<'_> {
+    // Lengths are checked against the kind before any read, so these slices are in bounds.
+    fn take<const N: usize>(&mut self) -> [u8; N] {
+        let mut out = [0u8; N];
+        out.copy_from_slice(&self.b[self.at..self.at + N]);
+        self.at += N;
+        out
+    }
+    fn u8(&mut self) -> u8 {
+        self.take::<1>()[0]
+    }
+    fn u16(&mut self) -> u16 {
+        u16::from_le_bytes(self.take())
+    }
+    fn u32(&mut self) -> u32 {
+        u32::from_le_bytes(self.take())
+    }
+    fn u64(&mut self) -> u64 {
+        u64::from_le_bytes(self.take())
+    }
+    fn f64(&mut self) -> f64 {
+        f64::from_le_bytes(self.take())
+    }
+    fn f2(&mut self) -> [f64; 2] {
+        [self.f64(), self.f64()]
+    }
+    fn state(&mut self) -> Result<DriverState, DecodeError> {
+        DriverState::from_u8(self.u8()).ok_or(DecodeError::BadField("state"))
+    }
+    fn fault(&mut self) -> Result<Fault, DecodeError> {
+        Fault::from_u8(self.u8()).ok_or(DecodeError::BadField("fault"))
+    }
+}
+
+/// Decodes one datagram. Checks, in order: length bounds, magic, checksum, version, kind,
+/// payload length, enumerated fields. Floating-point values are returned as sent (possibly
+/// non-finite): whether a value may be applied is the receiver's decision.
+pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
+    let n = bytes.len();
+    if n < HEADER_LEN + TRAILER_LEN {
+        return Err(DecodeError::TooShort(n));
+    }
+    if n > MAX_DATAGRAM {
+        return Err(DecodeError::TooLong(n));
+    }
+    if bytes[..4] != MAGIC {
+        return Err(DecodeError::BadMagic);
+    }
+    let (data, trailer) = bytes.split_at(n - TRAILER_LEN);
+    let crc = u32::from_le_bytes([trailer[0], trailer[1], trailer[2], trailer[3]]);
+    if checksum(data) != crc {
+        return Err(DecodeError::BadChecksum);
+    }
+    if data[4] != VERSION {
+        return Err(DecodeError::BadVersion(data[4]));
+    }
+    let kind = Kind::from_u8(data[5]).ok_or(DecodeError::UnknownKind(data[5]))?;
+    let declared = u16::from_le_bytes([data[6], data[7]]) as usize;
+    let payload = data.len() - HEADER_LEN;
+    if declared != kind.payload_len() || payload != declared {
+        return Err(DecodeError::BadLength {
+            kind: kind as u8,
+            len: payload,
+        });
+    }
+    let mut r = Reader { b: data, at: 8 };
+    let header = Header {
+        session: r.u32(),
+        seq: r.u32(),
+        send_ns: r.u64(),
+        echo_ns: r.u64(),
+    };
+    let body = match kind {
+        Kind::Hello => Body::Hello { nonce: r.u64() },
+        Kind::Welcome => Body::Welcome {
+            nonce: r.u64(),
+            period_ns: r.u32(),
+            watchdog_ns: r.u32(),
+            limits: Limits {
+                u_max: r.f2(),
+                du_max: r.f2(),
+                deflection_max: r.f2(),
+            },
+            state: r.state()?,
+            fault: r.fault()?,
+            capabilities: r.u16(),
+        },
+        Kind::Arm => Body::Arm,
+        Kind::Disarm => Body::Disarm,
+        Kind::EStop => Body::EStop,
+        Kind::Release => Body::Release,
+        Kind::StatusRequest => Body::StatusRequest,
+        Kind::Ping => Body::Ping,
+        Kind::Pong => Body::Pong,
+        Kind::Command => Body::Command {
+            for_tick: r.u64(),
+            u: r.f2(),
+            f_ext: r.f2(),
+        },
+        Kind::Measurement => {
+            let tick = r.u64();
+            let sample_ns = r.u64();
+            let applied_seq = r.u32();
+            let state = r.state()?;
+            let fault = r.fault()?;
+            let flags = r.u16();
+            Body::Measurement(Measurement {
+                tick,
+                sample_ns,
+                applied_seq,
+                state,
+                fault,
+                flags,
+                theta: r.f2(),
+                dtheta: r.f2(),
+                theta_m: r.f2(),
+                dtheta_m: r.f2(),
+                force: r.f2(),
+                p: r.f2(),
+                u_applied: r.f2(),
+            })
+        }
+        Kind::Status => {
+            let state = r.state()?;
+            let fault = r.fault()?;
+            let counters = Counters::from_array(std::array::from_fn(|_| r.u64()));
+            Body::Status {
+                state,
+                fault,
+                counters,
+            }
+        }
+        Kind::Refused => Body::Refused {
+            request: r.u8(),
+            reason: r.fault()?,
+        },
+    };
+    Ok(Datagram { header, body })
+}
+
+/// Where a received sequence number stands relative to those already seen from the same sender.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeqClass {
+    /// Newer than every one seen: process it.
+    New,
+    /// Seen before: drop it.
+    Duplicate,
+    /// Older than the newest seen and not seen before (overtaken in transit): drop it, because
+    /// a newer datagram already superseded it.
+    Reordered,
+}
+
+/// Classifies sequence numbers with a 64-deep window, so that an old duplicate is told apart
+/// from a datagram that was merely overtaken.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SeqWindow {
+    newest: u32,
+    /// Bit i set: `newest − i` was seen.
+    seen: u64,
+}
+
+impl SeqWindow {
+    pub fn classify(&mut self, seq: u32) -> SeqClass {
+        if seq > self.newest {
+            let shift = seq - self.newest;
+            self.seen = if shift >= 64 { 0 } else { self.seen << shift };
+            self.seen |= 1;
+            self.newest = seq;
+            return SeqClass::New;
+        }
+        let back = self.newest - seq;
+        // Sequence numbers start at 1, so 0 (and anything beyond the window) counts as seen.
+        if seq == 0 || back >= 64 || self.seen & (1 << back) != 0 {
+            return SeqClass::Duplicate;
+        }
+        self.seen |= 1 << back;
+        SeqClass::Reordered
+    }
+
+    pub fn newest(&self) -> u32 {
+        self.newest
+    }
+}
+
+/// The monotonic clock both ends stamp datagrams with (ns), `CLOCK_MONOTONIC` as the driver's
+/// timer uses it.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn roundtrip(body: Body) {
+        let h = Header {
+            session: 7,
+            seq: 42,
+            send_ns: 123,
+            echo_ns: 456,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = encode(&h, &body, &mut buf);
+        let d = decode(&buf[..n]).unwrap();
+        assert_eq!(d.header, h);
+        assert_eq!(d.body, body);
+        for i in 0..n {
+            for bit in 0..8 {
+                let mut b = buf;
+                b[i] ^= 1 << bit;
+                assert!(
+                    decode(&b[..n]).is_err(),
+                    "flip at byte {i} bit {bit} passed"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_kind_roundtrips_and_detects_single_bit_flips() {
+        roundtrip(Body::Hello { nonce: 9 });
+        roundtrip(Body::Welcome {
+            nonce: 9,
+            period_ns: 1_000_000,
+            watchdog_ns: 50_000_000,
+            limits: Limits::default(),
+            state: DriverState::Ready,
+            fault: Fault::None,
+            capabilities: capabilities::VIRTUAL_PUSH,
+        });
+        roundtrip(Body::Arm);
+        roundtrip(Body::Command {
+            for_tick: 77,
+            u: [0.5, -0.25],
+            f_ext: [3.0, 0.0],
+        });
+        roundtrip(Body::Measurement(Measurement {
+            tick: 5,
+            theta: [0.1, 1.5],
+            state: DriverState::Armed,
+            fault: Fault::Watchdog,
+            flags: flags::HELD,
+            ..Default::default()
+        }));
+        roundtrip(Body::Status {
+            state: DriverState::Faulted,
+            fault: Fault::Deflection,
+            counters: Counters {
+                late: 3,
+                ticks: 1000,
+                ..Default::default()
+            },
+        });
+        roundtrip(Body::Refused {
+            request: Kind::Arm as u8,
+            reason: Fault::EStop,
+        });
+    }
+
+    #[test]
+    fn seq_window_tells_duplicates_from_reordered() {
+        let mut w = SeqWindow::default();
+        assert_eq!(w.classify(1), SeqClass::New);
+        assert_eq!(w.classify(3), SeqClass::New);
+        assert_eq!(w.classify(3), SeqClass::Duplicate);
+        assert_eq!(w.classify(2), SeqClass::Reordered);
+        assert_eq!(w.classify(2), SeqClass::Duplicate);
+        assert_eq!(w.classify(0), SeqClass::Duplicate);
+        assert_eq!(w.classify(200), SeqClass::New);
+        assert_eq!(w.classify(100), SeqClass::Duplicate);
+    }
+}
