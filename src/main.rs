@@ -24,7 +24,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Write fmu/<modelIdentifier>.fmu for every model (FMI 2.0 Co-Simulation, linux64).
+    /// Package every FMU into fmu/<modelIdentifier>.fmu, and the SSP system that wires the
+    /// controller to the plant (fmu/FlexibleJointImpedance.ssp).
     Fmu,
     /// Run a scenario file (TOML; see scenarios/ and the README).
     Run {
@@ -48,9 +49,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         None => main_job(&cli.fmu_dir),
-        Some(Command::Fmu) => flexjoint::fmi::package::write_all(&cli.fmu_dir)
-            .map(|paths| paths.iter().for_each(|p| println!("wrote {}", p.display())))
-            .map_err(Into::into),
+        Some(Command::Fmu) => package(&cli.fmu_dir),
         Some(Command::Run { scenario, out }) => run_file(&cli.fmu_dir, &scenario, out),
         Some(Command::Sweep { sweep, out }) => sweep_file(&cli.fmu_dir, &sweep, out),
         Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(args),
@@ -76,6 +75,17 @@ fn main_job(fmu_dir: &std::path::Path) -> Result<()> {
         "  total wall time:             {:.3} s",
         start.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+fn package(dir: &std::path::Path) -> Result<()> {
+    for path in flexjoint::fmi::package::write_all(dir)? {
+        println!("wrote {}", path.display());
+    }
+    // TODO(lead): strict once the plant FMU is registered.
+    if dir.join("FlexibleJointArm.fmu").exists() {
+        println!("wrote {}", runner::ssp::write(dir)?.display());
+    }
     Ok(())
 }
 

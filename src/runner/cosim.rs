@@ -250,8 +250,9 @@ impl Slave {
     }
 }
 
-/// The plant's outputs, in the order the controller takes them as inputs.
-const PLANT_TO_CONTROLLER: [&str; 10] = [
+/// The plant's outputs that feed the controller, in the controller's input order; the input of
+/// the same name takes each (INTERFACE.md keeps the names equal on both sides).
+pub const PLANT_OUT_TO_CONTROLLER: [&str; 10] = [
     "theta[1]",
     "theta[2]",
     "dtheta[1]",
@@ -263,6 +264,8 @@ const PLANT_TO_CONTROLLER: [&str; 10] = [
     "F[1]",
     "F[2]",
 ];
+/// The controller's measured inputs, named as the plant's outputs (`dF` is left at 0: unknown).
+pub const CONTROLLER_IN: [&str; 10] = PLANT_OUT_TO_CONTROLLER;
 const CONTROLLER_OUT: [&str; 11] = [
     "u[1]", "u[2]", "p_d[1]", "p_d[2]", "tau_d[1]", "tau_d[2]", "e_tau[1]", "e_tau[2]", "V",
     "p[1]", "p[2]",
@@ -284,11 +287,11 @@ fn run_into(spec: &RunSpec, fmu_dir: &FsPath, records: &mut Vec<Record>) -> Resu
     ctl.exit_init()?;
     plant.exit_init()?;
 
-    let mut plant_out: Vec<&str> = PLANT_TO_CONTROLLER.to_vec();
+    let mut plant_out: Vec<&str> = PLANT_OUT_TO_CONTROLLER.to_vec();
     plant_out.extend(["p[1]", "p[2]"]);
     let plant_out = plant.vrs(&plant_out)?;
     let plant_in = plant.vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])?;
-    let ctl_in = ctl.vrs(&PLANT_TO_CONTROLLER)?;
+    let ctl_in = ctl.vrs(&CONTROLLER_IN)?;
     let ctl_out = ctl.vrs(&CONTROLLER_OUT)?;
     let saturated = ctl.vrs(&["saturated"])?[0];
 

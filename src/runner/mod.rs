@@ -6,6 +6,7 @@ pub mod cosim;
 pub mod figures;
 pub mod results;
 pub mod scenario;
+pub mod ssp;
 pub mod sweep;
 
 use crate::closed_loop::{self, LoopConfig};
@@ -155,6 +156,13 @@ pub fn ensure_fmus(dir: &Path) -> Result<(), Box<dyn std::error::Error>> {
             let p = package::write_fmu(entry, &lib, dir)?;
             println!("packaged {}", p.display());
         }
+    }
+    let ssp = dir.join(ssp::FILE_NAME);
+    let ssp_fresh = std::fs::metadata(&ssp)
+        .and_then(|m| m.modified())
+        .is_ok_and(|t| t >= lib_time);
+    if !ssp_fresh {
+        println!("wrote {}", ssp::write(dir)?.display());
     }
     Ok(())
 }
