@@ -66,9 +66,12 @@
 //! - Communication steps may vary; a step must start at the current communication point.
 
 pub mod controller;
+pub mod fmi2;
 pub mod model;
+pub mod package;
 pub mod registry;
 pub mod table;
+pub mod xml;
 
 pub use model::{
     Context, InstanceArgs, Logger, Model, ModelError, NoLog, Reader, Status, StepOutcome, Values,

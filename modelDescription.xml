@@ -1,0 +1,294 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription
+  fmiVersion="2.0"
+  modelName="ImpedanceController"
+  guid="{fabe0a40-d342-dc8e-6ae5-d1581724b410}"
+  description="Backstepping impedance controller for a 2-link flexible-joint arm (Jiang &amp; Irie 2020, corrected)"
+  version="0.1.0"
+  generationTool="flexjoint 0.1.0"
+  license="MIT OR Apache-2.0"
+  variableNamingConvention="structured"
+  numberOfEventIndicators="0">
+  <CoSimulation
+    modelIdentifier="ImpedanceController"
+    canHandleVariableCommunicationStepSize="true"
+    canInterpolateInputs="true"
+    canGetAndSetFMUstate="true"
+    canSerializeFMUstate="true"
+    providesDirectionalDerivative="true"/>
+  <UnitDefinitions>
+    <Unit name="rad"><BaseUnit rad="1"/></Unit>
+    <Unit name="rad/s"><BaseUnit s="-1" rad="1"/></Unit>
+    <Unit name="N"><BaseUnit kg="1" m="1" s="-2"/></Unit>
+    <Unit name="N/s"><BaseUnit kg="1" m="1" s="-3"/></Unit>
+    <Unit name="N.m"><BaseUnit kg="1" m="2" s="-2"/></Unit>
+    <Unit name="m"><BaseUnit m="1"/></Unit>
+    <Unit name="kg"><BaseUnit kg="1"/></Unit>
+    <Unit name="kg.m2"><BaseUnit kg="1" m="2"/></Unit>
+    <Unit name="m/s2"><BaseUnit m="1" s="-2"/></Unit>
+    <Unit name="N.m/rad"><BaseUnit kg="1" m="2" s="-2" rad="-1"/></Unit>
+    <Unit name="N.s/m"><BaseUnit kg="1" s="-1"/></Unit>
+    <Unit name="N/m"><BaseUnit kg="1" s="-2"/></Unit>
+    <Unit name="1/s"><BaseUnit s="-1"/></Unit>
+    <Unit name="N.m.s/rad"><BaseUnit kg="1" m="2" s="-1" rad="-1"/></Unit>
+    <Unit name="s"><BaseUnit s="1"/></Unit>
+  </UnitDefinitions>
+  <LogCategories>
+    <Category name="logStatusWarning" description="calls that return fmi2Warning, and model warnings"/>
+    <Category name="logStatusDiscard" description="calls that return fmi2Discard"/>
+    <Category name="logStatusError" description="calls that return fmi2Error: what was wrong and what to do"/>
+    <Category name="logStatusFatal" description="calls that return fmi2Fatal (a caught panic); free the instance"/>
+    <Category name="logCalls" description="every FMI call with its arguments (verbose)"/>
+    <Category name="logSampling" description="sampled-data caution: K_theta*h/I_M too large for the step size"/>
+    <Category name="logSaturation" description="a torque limit u_max became active or was released"/>
+  </LogCategories>
+  <DefaultExperiment startTime="0.0" stopTime="5.0" stepSize="0.001"/>
+  <ModelVariables>
+    <!-- 1 -->
+    <ScalarVariable name="theta[1]" valueReference="1" description="link angle q of joint 1 (shoulder)" causality="input" variability="continuous">
+      <Real unit="rad" start="0.0"/>
+    </ScalarVariable>
+    <!-- 2 -->
+    <ScalarVariable name="theta[2]" valueReference="2" description="link angle q of joint 2 (elbow, relative to link 1)" causality="input" variability="continuous">
+      <Real unit="rad" start="1.5707963267948966"/>
+    </ScalarVariable>
+    <!-- 3 -->
+    <ScalarVariable name="dtheta[1]" valueReference="3" description="link velocity of joint 1 (shoulder)" causality="input" variability="continuous">
+      <Real unit="rad/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 4 -->
+    <ScalarVariable name="dtheta[2]" valueReference="4" description="link velocity of joint 2 (elbow, relative to link 1)" causality="input" variability="continuous">
+      <Real unit="rad/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 5 -->
+    <ScalarVariable name="theta_m[1]" valueReference="5" description="motor angle after the gear of joint 1 (shoulder)" causality="input" variability="continuous">
+      <Real unit="rad" start="0.0"/>
+    </ScalarVariable>
+    <!-- 6 -->
+    <ScalarVariable name="theta_m[2]" valueReference="6" description="motor angle after the gear of joint 2 (elbow, relative to link 1)" causality="input" variability="continuous">
+      <Real unit="rad" start="1.5707963267948966"/>
+    </ScalarVariable>
+    <!-- 7 -->
+    <ScalarVariable name="dtheta_m[1]" valueReference="7" description="motor velocity after the gear of joint 1 (shoulder)" causality="input" variability="continuous">
+      <Real unit="rad/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 8 -->
+    <ScalarVariable name="dtheta_m[2]" valueReference="8" description="motor velocity after the gear of joint 2 (elbow, relative to link 1)" causality="input" variability="continuous">
+      <Real unit="rad/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 9 -->
+    <ScalarVariable name="F[1]" valueReference="9" description="force on the end effector, workspace x" causality="input" variability="continuous">
+      <Real unit="N" start="0.0"/>
+    </ScalarVariable>
+    <!-- 10 -->
+    <ScalarVariable name="F[2]" valueReference="10" description="force on the end effector, workspace y" causality="input" variability="continuous">
+      <Real unit="N" start="0.0"/>
+    </ScalarVariable>
+    <!-- 11 -->
+    <ScalarVariable name="dF[1]" valueReference="11" description="rate of the end-effector force, workspace x; 0 when unknown (fmi2SetRealInputDerivatives of F[1] sets it too)" causality="input" variability="continuous">
+      <Real unit="N/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 12 -->
+    <ScalarVariable name="dF[2]" valueReference="12" description="rate of the end-effector force, workspace y; 0 when unknown (fmi2SetRealInputDerivatives of F[2] sets it too)" causality="input" variability="continuous">
+      <Real unit="N/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 13 -->
+    <ScalarVariable name="u[1]" valueReference="13" description="motor torque command of joint 1 (shoulder), within +-u_max[1]" causality="output" variability="continuous">
+      <Real unit="N.m"/>
+    </ScalarVariable>
+    <!-- 14 -->
+    <ScalarVariable name="u[2]" valueReference="14" description="motor torque command of joint 2 (elbow, relative to link 1), within +-u_max[2]" causality="output" variability="continuous">
+      <Real unit="N.m"/>
+    </ScalarVariable>
+    <!-- 15 -->
+    <ScalarVariable name="p[1]" valueReference="15" description="end-effector position P = f(q), workspace x" causality="output" variability="continuous">
+      <Real unit="m"/>
+    </ScalarVariable>
+    <!-- 16 -->
+    <ScalarVariable name="p[2]" valueReference="16" description="end-effector position P = f(q), workspace y" causality="output" variability="continuous">
+      <Real unit="m"/>
+    </ScalarVariable>
+    <!-- 17 -->
+    <ScalarVariable name="p_d[1]" valueReference="17" description="planned end-effector position P_d(t), workspace x" causality="output" variability="continuous">
+      <Real unit="m"/>
+    </ScalarVariable>
+    <!-- 18 -->
+    <ScalarVariable name="p_d[2]" valueReference="18" description="planned end-effector position P_d(t), workspace y" causality="output" variability="continuous">
+      <Real unit="m"/>
+    </ScalarVariable>
+    <!-- 19 -->
+    <ScalarVariable name="tau_d[1]" valueReference="19" description="desired spring torque (first law) of joint 1 (shoulder)" causality="output" variability="continuous">
+      <Real unit="N.m"/>
+    </ScalarVariable>
+    <!-- 20 -->
+    <ScalarVariable name="tau_d[2]" valueReference="20" description="desired spring torque (first law) of joint 2 (elbow, relative to link 1)" causality="output" variability="continuous">
+      <Real unit="N.m"/>
+    </ScalarVariable>
+    <!-- 21 -->
+    <ScalarVariable name="e_tau[1]" valueReference="21" description="spring-torque error K(theta_m - theta) - tau_d of joint 1 (shoulder)" causality="output" variability="continuous">
+      <Real unit="N.m"/>
+    </ScalarVariable>
+    <!-- 22 -->
+    <ScalarVariable name="e_tau[2]" valueReference="22" description="spring-torque error K(theta_m - theta) - tau_d of joint 2 (elbow, relative to link 1)" causality="output" variability="continuous">
+      <Real unit="N.m"/>
+    </ScalarVariable>
+    <!-- 23 -->
+    <ScalarVariable name="V" valueReference="23" description="value of the Lyapunov function (18); mixed units, compare it with itself only" causality="output" variability="continuous">
+      <Real/>
+    </ScalarVariable>
+    <!-- 24 -->
+    <ScalarVariable name="saturated" valueReference="24" description="true while a torque limit u_max is active on either joint" causality="output" variability="discrete">
+      <Boolean/>
+    </ScalarVariable>
+    <!-- 25 -->
+    <ScalarVariable name="l[1]" valueReference="25" description="length of link 1" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.343"/>
+    </ScalarVariable>
+    <!-- 26 -->
+    <ScalarVariable name="l[2]" valueReference="26" description="length of link 2" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.267"/>
+    </ScalarVariable>
+    <!-- 27 -->
+    <ScalarVariable name="m[1]" valueReference="27" description="mass of link 1" causality="parameter" variability="fixed">
+      <Real unit="kg" start="0.8"/>
+    </ScalarVariable>
+    <!-- 28 -->
+    <ScalarVariable name="m[2]" valueReference="28" description="mass of link 2" causality="parameter" variability="fixed">
+      <Real unit="kg" start="0.3"/>
+    </ScalarVariable>
+    <!-- 29 -->
+    <ScalarVariable name="lc[1]" valueReference="29" description="distance from joint 1 to the centre of mass of link 1" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.17"/>
+    </ScalarVariable>
+    <!-- 30 -->
+    <ScalarVariable name="lc[2]" valueReference="30" description="distance from joint 2 to the centre of mass of link 2" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.13"/>
+    </ScalarVariable>
+    <!-- 31 -->
+    <ScalarVariable name="I[1]" valueReference="31" description="inertia of link 1 about its centre of mass" causality="parameter" variability="fixed">
+      <Real unit="kg.m2" start="0.007843266666666668"/>
+    </ScalarVariable>
+    <!-- 32 -->
+    <ScalarVariable name="I[2]" valueReference="32" description="inertia of link 2 about its centre of mass" causality="parameter" variability="fixed">
+      <Real unit="kg.m2" start="0.0017822250000000001"/>
+    </ScalarVariable>
+    <!-- 33 -->
+    <ScalarVariable name="m_elbow" valueReference="33" description="mass lumped at the elbow (joint-2 drive)" causality="parameter" variability="fixed">
+      <Real unit="kg" start="1.5"/>
+    </ScalarVariable>
+    <!-- 34 -->
+    <ScalarVariable name="m_tip" valueReference="34" description="mass at the tip (force sensor and tool)" causality="parameter" variability="fixed">
+      <Real unit="kg" start="0.25"/>
+    </ScalarVariable>
+    <!-- 35 -->
+    <ScalarVariable name="g" valueReference="35" description="gravity along -y; 0 for an arm in the horizontal plane" causality="parameter" variability="fixed">
+      <Real unit="m/s2" start="0.0"/>
+    </ScalarVariable>
+    <!-- 36 -->
+    <ScalarVariable name="K[1]" valueReference="36" description="joint spring stiffness of joint 1 (shoulder)" causality="parameter" variability="fixed">
+      <Real unit="N.m/rad" start="9.0"/>
+    </ScalarVariable>
+    <!-- 37 -->
+    <ScalarVariable name="K[2]" valueReference="37" description="joint spring stiffness of joint 2 (elbow, relative to link 1)" causality="parameter" variability="fixed">
+      <Real unit="N.m/rad" start="4.0"/>
+    </ScalarVariable>
+    <!-- 38 -->
+    <ScalarVariable name="I_M[1]" valueReference="38" description="motor inertia reflected through the gear, joint 1 (shoulder)" causality="parameter" variability="fixed">
+      <Real unit="kg.m2" start="0.0635"/>
+    </ScalarVariable>
+    <!-- 39 -->
+    <ScalarVariable name="I_M[2]" valueReference="39" description="motor inertia reflected through the gear, joint 2 (elbow, relative to link 1)" causality="parameter" variability="fixed">
+      <Real unit="kg.m2" start="0.003"/>
+    </ScalarVariable>
+    <!-- 40 -->
+    <ScalarVariable name="D_d[1]" valueReference="40" description="desired workspace damping along x" causality="parameter" variability="tunable">
+      <Real unit="N.s/m" start="7.0"/>
+    </ScalarVariable>
+    <!-- 41 -->
+    <ScalarVariable name="D_d[2]" valueReference="41" description="desired workspace damping along y" causality="parameter" variability="tunable">
+      <Real unit="N.s/m" start="7.0"/>
+    </ScalarVariable>
+    <!-- 42 -->
+    <ScalarVariable name="K_d[1]" valueReference="42" description="desired workspace stiffness along x" causality="parameter" variability="tunable">
+      <Real unit="N/m" start="35.0"/>
+    </ScalarVariable>
+    <!-- 43 -->
+    <ScalarVariable name="K_d[2]" valueReference="43" description="desired workspace stiffness along y" causality="parameter" variability="tunable">
+      <Real unit="N/m" start="35.0"/>
+    </ScalarVariable>
+    <!-- 44 -->
+    <ScalarVariable name="K_tau[1]" valueReference="44" description="spring-torque error gain of joint 1 (shoulder) (second law)" causality="parameter" variability="tunable">
+      <Real unit="1/s" start="3.8"/>
+    </ScalarVariable>
+    <!-- 45 -->
+    <ScalarVariable name="K_tau[2]" valueReference="45" description="spring-torque error gain of joint 2 (elbow, relative to link 1) (second law)" causality="parameter" variability="tunable">
+      <Real unit="1/s" start="3.8"/>
+    </ScalarVariable>
+    <!-- 46 -->
+    <ScalarVariable name="K_theta[1]" valueReference="46" description="motor-velocity error gain of joint 1 (shoulder) (third law); keep K_theta*h/I_M below 1" causality="parameter" variability="tunable">
+      <Real unit="N.m.s/rad" start="4.5"/>
+    </ScalarVariable>
+    <!-- 47 -->
+    <ScalarVariable name="K_theta[2]" valueReference="47" description="motor-velocity error gain of joint 2 (elbow, relative to link 1) (third law); keep K_theta*h/I_M below 1" causality="parameter" variability="tunable">
+      <Real unit="N.m.s/rad" start="4.5"/>
+    </ScalarVariable>
+    <!-- 48 -->
+    <ScalarVariable name="p_o[1]" valueReference="48" description="start of the planned straight line, workspace x" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.343"/>
+    </ScalarVariable>
+    <!-- 49 -->
+    <ScalarVariable name="p_o[2]" valueReference="49" description="start of the planned straight line, workspace y" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.267"/>
+    </ScalarVariable>
+    <!-- 50 -->
+    <ScalarVariable name="p_f[1]" valueReference="50" description="end of the planned straight line, workspace x" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.15"/>
+    </ScalarVariable>
+    <!-- 51 -->
+    <ScalarVariable name="p_f[2]" valueReference="51" description="end of the planned straight line, workspace y" causality="parameter" variability="fixed">
+      <Real unit="m" start="0.4"/>
+    </ScalarVariable>
+    <!-- 52 -->
+    <ScalarVariable name="t_f" valueReference="52" description="duration of the cosine blend; the path holds p_f after t_f" causality="parameter" variability="fixed">
+      <Real unit="s" start="5.0"/>
+    </ScalarVariable>
+    <!-- 53 -->
+    <ScalarVariable name="u_max[1]" valueReference="53" description="torque limit of joint 1 (shoulder); u is clipped to +-u_max" causality="parameter" variability="tunable">
+      <Real unit="N.m" start="25.0"/>
+    </ScalarVariable>
+    <!-- 54 -->
+    <ScalarVariable name="u_max[2]" valueReference="54" description="torque limit of joint 2 (elbow, relative to link 1); u is clipped to +-u_max" causality="parameter" variability="tunable">
+      <Real unit="N.m" start="25.0"/>
+    </ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+      <Unknown index="13" dependencies="1 2 3 4 5 6 7 8 9 10 11 12"/>
+      <Unknown index="14" dependencies="1 2 3 4 5 6 7 8 9 10 11 12"/>
+      <Unknown index="15" dependencies="1 2"/>
+      <Unknown index="16" dependencies="1 2"/>
+      <Unknown index="17" dependencies=""/>
+      <Unknown index="18" dependencies=""/>
+      <Unknown index="19" dependencies="1 2 3 4"/>
+      <Unknown index="20" dependencies="1 2 3 4"/>
+      <Unknown index="21" dependencies="1 2 3 4 5 6"/>
+      <Unknown index="22" dependencies="1 2 3 4 5 6"/>
+      <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 10"/>
+      <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12"/>
+    </Outputs>
+    <InitialUnknowns>
+      <Unknown index="13"/>
+      <Unknown index="14"/>
+      <Unknown index="15"/>
+      <Unknown index="16"/>
+      <Unknown index="17"/>
+      <Unknown index="18"/>
+      <Unknown index="19"/>
+      <Unknown index="20"/>
+      <Unknown index="21"/>
+      <Unknown index="22"/>
+      <Unknown index="23"/>
+      <Unknown index="24"/>
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>

@@ -1,0 +1,124 @@
+//! Packaging: `fmu/<modelIdentifier>.fmu` for every model in the registry, each holding its
+//! `modelDescription.xml`, a copy of the one shared library renamed to the model identifier, and
+//! `documentation/index.html`.
+
+use super::registry::{self, ModelEntry};
+use super::xml;
+use std::fs;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum PackageError {
+    #[error("{0}")]
+    Library(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    Zip {
+        path: PathBuf,
+        source: zip::result::ZipError,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PackageError + '_ {
+    move |source| PackageError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// The platform folder and library suffix of FMI 2.0 binaries for this build.
+pub fn platform() -> (&'static str, &'static str) {
+    if cfg!(all(target_os = "linux", target_pointer_width = "64")) {
+        ("linux64", "so")
+    } else if cfg!(all(target_os = "windows", target_pointer_width = "64")) {
+        ("win64", "dll")
+    } else if cfg!(target_os = "macos") {
+        ("darwin64", "dylib")
+    } else {
+        ("linux32", "so")
+    }
+}
+
+/// The shared library cargo builds next to the running executable (`target/release/`), checked to
+/// be at least as new as the Rust library it was compiled with.
+///
+/// cargo compiles the lib target's crate types (rlib for the binary, cdylib for the FMUs) in one
+/// rustc run, so `cargo run --release -- fmu` brings both up to date; a missing or older cdylib
+/// means it came from another command, and the message says how to rebuild it.
+pub fn built_library() -> Result<PathBuf, PackageError> {
+    let exe = std::env::current_exe().map_err(|e| PackageError::Library(e.to_string()))?;
+    let dir = exe
+        .parent()
+        .ok_or_else(|| PackageError::Library("the executable has no folder".into()))?;
+    let (_, ext) = platform();
+    let lib = dir.join(format!("libflexjoint.{ext}"));
+    let rlib = dir.join("libflexjoint.rlib");
+    let fix = "run `cargo build --release --lib`, then `cargo run --release -- fmu` again";
+    let lib_time = fs::metadata(&lib)
+        .and_then(|m| m.modified())
+        .map_err(|e| PackageError::Library(format!("{}: {e}; {fix}", lib.display())))?;
+    if let Ok(rlib_time) = fs::metadata(&rlib).and_then(|m| m.modified()) {
+        if lib_time < rlib_time {
+            return Err(PackageError::Library(format!(
+                "{} is older than {}: it may not hold this build's models; {fix}",
+                lib.display(),
+                rlib.display()
+            )));
+        }
+    }
+    Ok(lib)
+}
+
+/// Writes one model's FMU into `out_dir` from the shared library `lib`.
+pub fn write_fmu(entry: &ModelEntry, lib: &Path, out_dir: &Path) -> Result<PathBuf, PackageError> {
+    let desc = (entry.description)();
+    fs::create_dir_all(out_dir).map_err(io(out_dir))?;
+    let path = out_dir.join(format!("{}.fmu", desc.model_identifier));
+    let binary = fs::read(lib).map_err(io(lib))?;
+    let file = fs::File::create(&path).map_err(io(&path))?;
+    let zip_err = |source| PackageError::Zip {
+        path: path.clone(),
+        source,
+    };
+    let mut zip = zip::ZipWriter::new(file);
+    // A fixed timestamp keeps the archive reproducible.
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Deflated)
+        .last_modified_time(zip::DateTime::default());
+    let (platform, ext) = platform();
+    let md = xml::fmi2_model_description(desc);
+    let doc = xml::documentation_html(desc);
+    let files: [(String, &[u8]); 3] = [
+        ("modelDescription.xml".into(), md.as_bytes()),
+        (
+            format!("binaries/{platform}/{}.{ext}", desc.model_identifier),
+            &binary,
+        ),
+        ("documentation/index.html".into(), doc.as_bytes()),
+    ];
+    for (name, data) in files {
+        let opts = if name.starts_with("binaries/") {
+            opts.unix_permissions(0o755)
+        } else {
+            opts.unix_permissions(0o644)
+        };
+        zip.start_file(name, opts).map_err(zip_err)?;
+        zip.write_all(data).map_err(io(&path))?;
+    }
+    zip.finish().map_err(zip_err)?;
+    Ok(path)
+}
+
+/// Every model of the registry into `out_dir` (`fmu/` for `cargo run --release -- fmu`).
+pub fn write_all(out_dir: &Path) -> Result<Vec<PathBuf>, PackageError> {
+    let lib = built_library()?;
+    registry::MODELS
+        .iter()
+        .map(|m| write_fmu(m, &lib, out_dir))
+        .collect()
+}

@@ -1,0 +1,301 @@
+//! `modelDescription.xml` for FMI 2.0 Co-Simulation, written from the variable table.
+//!
+//! Deterministic (no generation date): the checked-in copy at the repository root is compared
+//! byte for byte with this output by the tests.
+
+use super::table::{Causality, Initial, ModelDescription, Type, Value, Variability, Variable};
+use std::fmt::Write as _;
+
+/// Escapes text for an XML attribute value.
+pub fn escape(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for ch in s.chars() {
+        match ch {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&apos;"),
+            '\n' => out.push_str("&#10;"),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// A Real as XML Schema `double`: Rust's shortest round-trip form, which reads back exactly.
+pub fn real(x: f64) -> String {
+    format!("{x:?}")
+}
+
+pub fn causality_name(c: Causality) -> &'static str {
+    match c {
+        Causality::Parameter => "parameter",
+        Causality::CalculatedParameter => "calculatedParameter",
+        Causality::Input => "input",
+        Causality::Output => "output",
+        Causality::Local => "local",
+    }
+}
+
+pub fn variability_name(v: Variability) -> &'static str {
+    match v {
+        Variability::Constant => "constant",
+        Variability::Fixed => "fixed",
+        Variability::Tunable => "tunable",
+        Variability::Discrete => "discrete",
+        Variability::Continuous => "continuous",
+    }
+}
+
+pub fn initial_name(i: Initial) -> &'static str {
+    match i {
+        Initial::Exact => "exact",
+        Initial::Approx => "approx",
+        Initial::Calculated => "calculated",
+    }
+}
+
+/// The start value as the XML attribute text.
+pub fn start_text(v: &Variable) -> String {
+    match &v.start {
+        Value::Real(x) => real(*x),
+        Value::Integer(x) => x.to_string(),
+        Value::Boolean(x) => x.to_string(),
+        Value::String(s) => escape(s),
+    }
+}
+
+fn index_of(desc: &ModelDescription, vr: u32) -> usize {
+    desc.variables
+        .iter()
+        .position(|v| v.vr == vr)
+        .expect("dependencies were checked by ModelDescription::finish")
+        + 1
+}
+
+fn flag(s: &mut String, name: &str, on: bool) {
+    if on {
+        let _ = write!(s, "\n    {name}=\"true\"");
+    }
+}
+
+/// The FMI 2.0 model description.
+pub fn fmi2_model_description(desc: &ModelDescription) -> String {
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n\
+         <fmiModelDescription\n  fmiVersion=\"2.0\"\n  modelName=\"{}\"\n  guid=\"{}\"\n  \
+         description=\"{}\"\n  version=\"{}\"\n  generationTool=\"flexjoint {}\"\n  \
+         license=\"{}\"\n  variableNamingConvention=\"structured\"\n  \
+         numberOfEventIndicators=\"0\">\n",
+        escape(desc.model_name),
+        desc.guid,
+        escape(desc.description),
+        env!("CARGO_PKG_VERSION"),
+        env!("CARGO_PKG_VERSION"),
+        env!("CARGO_PKG_LICENSE"),
+    );
+    let c = &desc.capabilities;
+    let _ = write!(
+        s,
+        "  <CoSimulation\n    modelIdentifier=\"{}\"",
+        escape(desc.model_identifier)
+    );
+    flag(
+        &mut s,
+        "canHandleVariableCommunicationStepSize",
+        c.can_handle_variable_communication_step_size,
+    );
+    flag(&mut s, "canInterpolateInputs", c.can_interpolate_inputs);
+    if c.max_output_derivative_order > 0 {
+        let _ = write!(
+            s,
+            "\n    maxOutputDerivativeOrder=\"{}\"",
+            c.max_output_derivative_order
+        );
+    }
+    flag(
+        &mut s,
+        "canBeInstantiatedOnlyOncePerProcess",
+        c.can_be_instantiated_only_once_per_process,
+    );
+    flag(&mut s, "canGetAndSetFMUstate", c.can_get_and_set_fmu_state);
+    flag(&mut s, "canSerializeFMUstate", c.can_serialize_fmu_state);
+    flag(
+        &mut s,
+        "providesDirectionalDerivative",
+        c.provides_directional_derivative,
+    );
+    s.push_str("/>\n");
+
+    s.push_str("  <UnitDefinitions>\n");
+    for u in &desc.units {
+        let mut base = String::new();
+        for (name, e) in [("kg", u.kg), ("m", u.m), ("s", u.s), ("rad", u.rad)] {
+            if e != 0 {
+                let _ = write!(base, " {name}=\"{e}\"");
+            }
+        }
+        if u.factor != 1.0 {
+            let _ = write!(base, " factor=\"{}\"", real(u.factor));
+        }
+        let _ = writeln!(
+            s,
+            "    <Unit name=\"{}\"><BaseUnit{base}/></Unit>",
+            escape(u.name)
+        );
+    }
+    s.push_str("  </UnitDefinitions>\n");
+
+    s.push_str("  <LogCategories>\n");
+    for cat in &desc.log_categories {
+        let _ = writeln!(
+            s,
+            "    <Category name=\"{}\" description=\"{}\"/>",
+            escape(cat.name),
+            escape(cat.description)
+        );
+    }
+    s.push_str("  </LogCategories>\n");
+
+    let e = &desc.default_experiment;
+    let _ = writeln!(
+        s,
+        "  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" stepSize=\"{}\"/>",
+        real(e.start_time),
+        real(e.stop_time),
+        real(e.step_size)
+    );
+
+    s.push_str("  <ModelVariables>\n");
+    for (i, v) in desc.variables.iter().enumerate() {
+        let _ = write!(
+            s,
+            "    <!-- {} -->\n    <ScalarVariable name=\"{}\" valueReference=\"{}\" \
+             description=\"{}\" causality=\"{}\" variability=\"{}\"",
+            i + 1,
+            escape(&v.name),
+            v.vr,
+            escape(&v.description),
+            causality_name(v.causality),
+            variability_name(v.variability)
+        );
+        if let Some(init) = v.initial {
+            let _ = write!(s, " initial=\"{}\"", initial_name(init));
+        }
+        let _ = write!(s, ">\n      <{}", v.ty().fmi2_name());
+        if let Some(u) = v.unit {
+            let _ = write!(s, " unit=\"{}\"", escape(u));
+        }
+        if let Some(m) = v.min {
+            let _ = write!(s, " min=\"{}\"", real(m));
+        }
+        if let Some(m) = v.max {
+            let _ = write!(s, " max=\"{}\"", real(m));
+        }
+        if v.declares_start() {
+            let _ = write!(s, " start=\"{}\"", start_text(v));
+        }
+        s.push_str("/>\n    </ScalarVariable>\n");
+    }
+    s.push_str("  </ModelVariables>\n");
+
+    s.push_str("  <ModelStructure>\n");
+    let outputs: Vec<&Variable> = desc.outputs().collect();
+    if !outputs.is_empty() {
+        s.push_str("    <Outputs>\n");
+        for v in &outputs {
+            let _ = write!(s, "      <Unknown index=\"{}\"", index_of(desc, v.vr));
+            if let Some(deps) = &v.depends_on {
+                let list: Vec<String> = deps
+                    .iter()
+                    .map(|&d| index_of(desc, d).to_string())
+                    .collect();
+                let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
+            }
+            s.push_str("/>\n");
+        }
+        s.push_str("    </Outputs>\n");
+    }
+    // FMI 2.0: outputs with initial approx or calculated, and calculated parameters. Their
+    // dependencies on parameters are not listed, so the attribute is left out (= all knowns).
+    let initial: Vec<&Variable> = desc
+        .variables
+        .iter()
+        .filter(|v| {
+            (v.causality == Causality::Output && v.effective_initial() != Some(Initial::Exact))
+                || v.causality == Causality::CalculatedParameter
+        })
+        .collect();
+    if !initial.is_empty() {
+        s.push_str("    <InitialUnknowns>\n");
+        for v in initial {
+            let _ = writeln!(s, "      <Unknown index=\"{}\"/>", index_of(desc, v.vr));
+        }
+        s.push_str("    </InitialUnknowns>\n");
+    }
+    s.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
+    s
+}
+
+/// `documentation/index.html`: what the model is, its variables and its equations.
+pub fn documentation_html(desc: &ModelDescription) -> String {
+    let mut s = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n\
+         <title>{0}</title>\n<style>body{{font-family:sans-serif;max-width:60em;margin:auto}}\
+         table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;\
+         text-align:left}}pre{{background:#f4f4f4;padding:1em;overflow-x:auto}}</style>\n\
+         </head>\n<body>\n<h1>{0}</h1>\n<p>{1}</p>\n\
+         <p>FMI 2.0 Co-Simulation, generated by flexjoint {2}. GUID <code>{3}</code>. Default \
+         experiment: {4} s to {5} s, step {6} s.</p>\n",
+        escape(desc.model_name),
+        escape(desc.description),
+        env!("CARGO_PKG_VERSION"),
+        desc.guid,
+        real(desc.default_experiment.start_time),
+        real(desc.default_experiment.stop_time),
+        real(desc.default_experiment.step_size),
+    );
+    s.push_str(desc.equations_html);
+    s.push_str(
+        "<h2>Variables</h2>\n<table>\n<tr><th>name</th><th>causality</th><th>variability</th>\
+         <th>type</th><th>unit</th><th>start</th><th>description</th></tr>\n",
+    );
+    for v in &desc.variables {
+        let start = if v.declares_start() {
+            start_text(v)
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            s,
+            "<tr><td><code>{}</code></td><td>{}</td><td>{}</td><td>{}</td><td>{}</td>\
+             <td>{}</td><td>{}</td></tr>",
+            escape(&v.name),
+            causality_name(v.causality),
+            variability_name(v.variability),
+            match v.ty() {
+                Type::Real => "Real",
+                Type::Integer => "Integer",
+                Type::Boolean => "Boolean",
+                Type::String => "String",
+            },
+            v.unit.map(escape).unwrap_or_default(),
+            start,
+            escape(&v.description)
+        );
+    }
+    s.push_str("</table>\n<h2>Log categories</h2>\n<ul>\n");
+    for c in &desc.log_categories {
+        let _ = writeln!(
+            s,
+            "<li><code>{}</code>: {}</li>",
+            escape(c.name),
+            escape(c.description)
+        );
+    }
+    s.push_str("</ul>\n</body>\n</html>\n");
+    s
+}
