@@ -260,3 +260,53 @@ fn runs_write_results_and_figures() {
         "the sampling warning is in the summary"
     );
 }
+
+/// The main job as a newcomer runs it (`cargo run --release`, here the built binary in a fresh
+/// folder): it packages the FMUs, co-simulates them, and its CSV agrees with the same scenario
+/// on the exact reference loop.
+#[test]
+fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
+    let dir = tempdir().join("main-job");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("controller and plant FMUs"), "{stdout}");
+    for f in ["ImpedanceController.fmu", "FlexibleJointArm.fmu", "FlexibleJointImpedance.ssp"] {
+        assert!(dir.join("fmu").join(f).exists(), "{f} not packaged");
+    }
+    let fmu = read_csv(&dir.join("out/paper/results.csv")).unwrap();
+    let mut spec = RunSpec::default();
+    spec.backend = Backend::Reference;
+    let reference = simulate(&spec, Path::new("unused"));
+    assert_eq!(fmu.len(), 5000);
+    assert_eq!(fmu.len(), reference.records.len());
+    let mut dp: f64 = 0.0;
+    let mut du: f64 = 0.0;
+    for (a, b) in fmu.iter().zip(&reference.records) {
+        assert!((a.t - b.t).abs() < 1e-9);
+        dp = dp.max((a.p[0] - b.p[0]).hypot(a.p[1] - b.p[1]));
+        du = du.max((a.u[0] - b.u[0]).abs().max((a.u[1] - b.u[1]).abs()));
+        let same_plan = (a.p_d[0] - b.p_d[0]).abs().max((a.p_d[1] - b.p_d[1]).abs());
+        assert!(same_plan < 1e-9, "the planned path differs at t = {}", a.t);
+    }
+    // The Rapier plant's stated accuracy is 5e-4 rad on the links open loop; closed loop, the
+    // tip of the two runs stays within 0.3 mm, the torques within 0.05 N.m.
+    assert!(dp < 3e-4, "max |p_fmu - p_ref| = {dp:e} m");
+    assert!(du < 5e-2, "max |u_fmu - u_ref| = {du:e} N.m");
+    let summary = flexjoint::runner::results::Summary::of(&spec, &fmu);
+    assert!(summary.free_error < 1e-3, "free tracking {:e}", summary.free_error);
+    for (c, r) in summary.compliance.iter().zip(&reference.summary.compliance) {
+        assert!((c.ratio - r.ratio).abs() < 0.01, "{c:?} vs {r:?}");
+    }
+    for f in ["fig2_workspace_path.png", "fig7_control_inputs.png", "summary.txt"] {
+        assert!(dir.join("out/paper").join(f).exists(), "{f}");
+    }
+}
