@@ -83,7 +83,7 @@ pub struct AdapterCounters {
     pub timeouts: u64,
     /// Steps whose command the driver did not apply in time.
     pub not_applied: u64,
-    /// Steps that got a later tick than the one they waited for.
+    /// Steps that ended on a later tick than t + h (the co-simulation behind the robot).
     pub overruns: u64,
 }
 
@@ -121,6 +121,8 @@ pub struct HilAdapter {
     armed: bool,
     /// Monotonic time of arming and the co-simulation time it maps to.
     epoch_ns: u64,
+    /// The driver tick of the first armed measurement, at co-simulation time `t_start`.
+    k0: u64,
     t_start: f64,
     f_ext: [f64; 2],
     counters: AdapterCounters,
@@ -174,6 +176,7 @@ impl HilAdapter {
             last: None,
             armed: false,
             epoch_ns: 0,
+            k0: 0,
             t_start: 0.0,
             f_ext: [0.0; 2],
             counters: AdapterCounters::default(),
@@ -259,6 +262,7 @@ impl HilAdapter {
                         self.last = Some(m);
                         self.armed = true;
                         self.epoch_ns = protocol::monotonic_ns();
+                        self.k0 = m.tick;
                         self.t_start = t_start;
                         return Ok(());
                     }
@@ -340,7 +344,9 @@ impl HilAdapter {
         self.f_ext = f;
     }
 
-    /// Sends `u` for the step [t, t + h] and waits for the measurement of the tick at t + h.
+    /// Sends `u` for the step [t, t + h] and waits for the measurement of the driver tick at
+    /// t + h, robot time counted from arming; returns at once when the robot is already past it
+    /// (the co-simulation catching up after a stall or a lost measurement).
     pub fn do_step(&mut self, t: f64, h: f64, u: [f64; 2]) -> StepStatus {
         let start = protocol::monotonic_ns();
         let deadline = start + self.timeout_ns();
@@ -372,15 +378,25 @@ impl HilAdapter {
                 self.f_ext
             ));
         }
-        let target = last.tick + ticks as u64;
-        let my_seq_before = self.tx_seq;
+        // Co-simulation time is robot time since arming: a step waits for the tick of t + h,
+        // so a lost measurement or a stalled master never shifts the one against the other.
+        let since = t + h - self.t_start;
+        if !(since.is_finite() && since > 0.0) {
+            return StepStatus::Error(format!(
+                "t = {t} s is before the arming time {} s",
+                self.t_start
+            ));
+        }
+        let target = self.k0 + (since * 1e9 / period_ns).round() as u64;
         self.send(Body::Command {
             for_tick: last.tick,
             u,
             f_ext: self.f_ext,
         });
-        let my_seq = my_seq_before + 1;
-        let m = loop {
+        let my_seq = self.tx_seq;
+        let waited = last.tick < target;
+        let mut m = last;
+        while m.tick < target {
             let d = match self.next(deadline) {
                 Ok(Event::Datagram(d)) => d,
                 Ok(Event::Timeout) => {
@@ -392,31 +408,40 @@ impl HilAdapter {
                         last.tick
                     ));
                 }
-                Err(e) => {
-                    self.armed = false;
-                    return StepStatus::Error(format!("t = {t:.6} s: {e}"));
+                Err(e) => return self.lost(t, e),
+            };
+            if let Body::Measurement(newer) = d.body {
+                if newer.tick < target && newer.state == DriverState::Armed {
+                    self.counters.superseded += 1;
                 }
-            };
-            let Body::Measurement(m) = d.body else {
-                continue;
-            };
-            if m.state != DriverState::Armed {
-                self.armed = false;
-                self.last = Some(m);
-                return StepStatus::Error(format!(
-                    "t = {t:.6} s: the driver is {:?} at tick {}: {}; torque is zero until re-armed",
-                    m.state, m.tick, m.fault
-                ));
+                m = newer;
+                if m.state != DriverState::Armed {
+                    return self.faulted(t, m);
+                }
             }
-            if m.tick < target {
-                self.counters.superseded += 1;
-                continue;
+        }
+        // After a stall of the master, newer measurements may be queued behind this one: the
+        // outputs must be the robot's newest state, and its newest state may be a fault.
+        loop {
+            match self.next(0) {
+                Ok(Event::Datagram(protocol::Datagram {
+                    body: Body::Measurement(newer),
+                    ..
+                })) => {
+                    self.counters.superseded += 1;
+                    m = newer;
+                }
+                Ok(Event::Datagram(_)) => {}
+                Ok(Event::Timeout) => break,
+                Err(e) => return self.lost(t, e),
             }
-            break m;
-        };
+        }
+        if m.state != DriverState::Armed {
+            return self.faulted(t, m);
+        }
         self.last = Some(m);
         let mut notes = Vec::new();
-        if m.applied_seq != my_seq {
+        if waited && m.applied_seq != my_seq {
             self.counters.not_applied += 1;
             notes.push(format!(
                 "command {my_seq} was not applied in time (lost, late or reordered): the driver held the previous torque"
@@ -425,7 +450,7 @@ impl HilAdapter {
         if m.tick > target {
             self.counters.overruns += 1;
             notes.push(format!(
-                "the co-simulation fell {} driver periods behind the robot; outputs are of tick {}",
+                "the co-simulation is {} driver periods behind the robot (outputs are of tick {}, t + h is tick {target}); the next steps catch up",
                 m.tick - target,
                 m.tick
             ));
@@ -441,6 +466,20 @@ impl HilAdapter {
         } else {
             StepStatus::Warning(format!("t = {t:.6} s: {}", notes.join("; ")))
         }
+    }
+
+    fn lost(&mut self, t: f64, e: HilError) -> StepStatus {
+        self.armed = false;
+        StepStatus::Error(format!("t = {t:.6} s: {e}"))
+    }
+
+    fn faulted(&mut self, t: f64, m: Measurement) -> StepStatus {
+        self.armed = false;
+        self.last = Some(m);
+        StepStatus::Error(format!(
+            "t = {t:.6} s: the driver is {:?} at tick {}: {}; torque is zero until re-armed",
+            m.state, m.tick, m.fault
+        ))
     }
 
     /// The plant outputs: the latest measurement, with the push being applied now added to the
@@ -570,6 +609,10 @@ impl HilAdapter {
                 }
                 SeqClass::Reordered => {
                     self.counters.reordered += 1;
+                    continue;
+                }
+                SeqClass::Stale => {
+                    self.counters.superseded += 1;
                     continue;
                 }
             }

@@ -227,6 +227,9 @@ pub struct Snapshot {
     pub fault: Fault,
     pub counters: Counters,
     pub tick: u64,
+    /// The tick at which the last fault latched, and the tick of the last applied command.
+    pub fault_tick: u64,
+    pub last_applied_tick: u64,
     /// Torque written to the robot now.
     pub torque: [f64; 2],
     pub last: Measurement,
@@ -434,6 +437,8 @@ struct DriverLoop<R: RobotDriver> {
     sessions_opened: u32,
     realtime: bool,
     pending_applied: Vec<Applied>,
+    fault_tick: u64,
+    last_applied_tick: u64,
 }
 
 impl<R: RobotDriver> DriverLoop<R> {
@@ -487,6 +492,8 @@ impl<R: RobotDriver> DriverLoop<R> {
             sessions_opened: 0,
             realtime: false,
             pending_applied: Vec::new(),
+            fault_tick: 0,
+            last_applied_tick: 0,
         })
     }
 
@@ -560,6 +567,8 @@ impl<R: RobotDriver> DriverLoop<R> {
         s.fault = self.fault;
         s.counters = self.counters;
         s.tick = self.tick;
+        s.fault_tick = self.fault_tick;
+        s.last_applied_tick = self.last_applied_tick;
         s.torque = self.u_now;
         s.last = self.last;
         s.realtime = self.realtime;
@@ -584,6 +593,7 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
         self.state = DriverState::Faulted;
         self.fault = fault;
+        self.fault_tick = self.tick;
         self.zero_torque();
         self.robot.disable();
     }
@@ -753,6 +763,10 @@ impl<R: RobotDriver> DriverLoop<R> {
                 self.counters.reordered += 1;
                 return;
             }
+            SeqClass::Stale => {
+                self.counters.late += 1;
+                return;
+            }
         }
         s.last_peer_ns = d.header.send_ns;
         match d.body {
@@ -898,6 +912,7 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.applied_seq = seq;
         self.last_valid_ns = protocol::monotonic_ns();
         self.counters.applied += 1;
+        self.last_applied_tick = self.tick;
         if self.pending_applied.len() < self.cfg.record_applied {
             self.pending_applied.push(Applied {
                 seq,

@@ -245,7 +245,8 @@ pub struct Counters {
     pub duplicate: u64,
     /// Older than the newest sequence number seen, and not seen before.
     pub reordered: u64,
-    /// A command answering an earlier tick than the current one.
+    /// A command answering an earlier tick than the current one, or any datagram 64 or more
+    /// sequence numbers behind the newest.
     pub late: u64,
     /// A command with non-finite values or from the future, or one sent while not armed.
     pub rejected: u64,
@@ -711,6 +712,9 @@ pub enum SeqClass {
     /// Older than the newest seen and not seen before (overtaken in transit): drop it, because
     /// a newer datagram already superseded it.
     Reordered,
+    /// 64 or more behind the newest: held up in transit for so long that whether it was seen
+    /// is no longer kept; drop it as late.
+    Stale,
 }
 
 /// Classifies sequence numbers with a 64-deep window, so that an old duplicate is told apart
@@ -732,8 +736,11 @@ impl SeqWindow {
             return SeqClass::New;
         }
         let back = self.newest - seq;
-        // Sequence numbers start at 1, so 0 (and anything beyond the window) counts as seen.
-        if seq == 0 || back >= 64 || self.seen & (1 << back) != 0 {
+        if back >= 64 {
+            return SeqClass::Stale;
+        }
+        // Sequence numbers start at 1: 0 counts as seen.
+        if seq == 0 || self.seen & (1 << back) != 0 {
             return SeqClass::Duplicate;
         }
         self.seen |= 1 << back;
@@ -836,6 +843,7 @@ mod tests {
         assert_eq!(w.classify(2), SeqClass::Duplicate);
         assert_eq!(w.classify(0), SeqClass::Duplicate);
         assert_eq!(w.classify(200), SeqClass::New);
-        assert_eq!(w.classify(100), SeqClass::Duplicate);
+        assert_eq!(w.classify(100), SeqClass::Stale);
+        assert_eq!(w.classify(137), SeqClass::Reordered);
     }
 }

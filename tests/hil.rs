@@ -1,0 +1,1063 @@
+//! The HIL link on loopback: the closed loop through the adapter and the simulated driver against
+//! the closed loop on the plant, faults injected by a UDP proxy, the driver's safety (watchdog,
+//! limits, e-stop, re-arming), a dead driver, a killed adapter process, and arbitrary bytes.
+//!
+//! Every network wait is bounded; ports are chosen by the OS (bind to port 0). Timing is never
+//! asserted tightly: what the driver guarantees is checked on its own tick count, and wall-clock
+//! bounds carry generous slack for a loaded machine.
+
+use flexjoint::closed_loop::{self, LoopConfig, Push, PushSegment};
+use flexjoint::control::{Controller, ControllerParams, Inputs};
+use flexjoint::hil::adapter::{AdapterCounters, PlantOutputs};
+use flexjoint::hil::driver::{self, try_realtime, DriverConfig, DriverHandle, SimRobot, Snapshot};
+use flexjoint::hil::protocol::{
+    self, Body, Datagram, DriverState, Fault, Header, Limits, Measurement, MAX_DATAGRAM,
+};
+use flexjoint::hil::{AdapterConfig, HilAdapter, HilError, StepStatus};
+use flexjoint::plant::{PlantParams, ReferencePlant};
+use proptest::prelude::*;
+use std::collections::HashMap;
+use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsRawFd;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+const H: f64 = 1e-3;
+
+/// Limits that the paper's experiment never reaches, so that the link is compared with the plant
+/// alone (the default limits are the physical arm's, which the push of 3 N comes close to).
+fn wide_limits() -> Limits {
+    Limits {
+        u_max: [25.0, 25.0],
+        du_max: [1e4, 1e4],
+        deflection_max: [1.0, 1.0],
+    }
+}
+
+fn sim_driver(cfg: DriverConfig) -> DriverHandle {
+    let robot = SimRobot::new(ReferencePlant::new(PlantParams::default()).unwrap());
+    driver::spawn(cfg, robot).expect("driver starts")
+}
+
+fn adapter_to(addr: SocketAddr, timeout_ms: u64) -> HilAdapter {
+    HilAdapter::connect(AdapterConfig {
+        host: addr.ip().to_string(),
+        port: addr.port(),
+        timeout: Duration::from_millis(timeout_ms),
+        realtime: false,
+    })
+    .expect("handshake")
+}
+
+fn inputs(y: &PlantOutputs) -> Inputs {
+    Inputs {
+        theta: y.theta,
+        dtheta: y.dtheta,
+        theta_m: y.theta_m,
+        dtheta_m: y.dtheta_m,
+        f: y.f,
+        df: [0.0; 2],
+    }
+}
+
+/// The paper's pushes (the main job's scenario): 3 N in x over 1–2.5 s, −2 N in y over 3–4 s.
+fn paper_push() -> Push {
+    Push {
+        segments: vec![
+            PushSegment {
+                start: 1.0,
+                end: 2.5,
+                force: [3.0, 0.0],
+                ramp: 0.2,
+            },
+            PushSegment {
+                start: 3.0,
+                end: 4.0,
+                force: [0.0, -2.0],
+                ramp: 0.2,
+            },
+        ],
+    }
+}
+
+/// Polls the driver until `pred` holds, at most `limit`.
+fn wait_for(d: &DriverHandle, limit: Duration, pred: impl Fn(&Snapshot) -> bool) -> Snapshot {
+    let start = Instant::now();
+    loop {
+        let s = d.snapshot();
+        if pred(&s) || start.elapsed() > limit {
+            return s;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[derive(Default, Debug)]
+struct LoopStats {
+    ok: usize,
+    warnings: usize,
+    discards: usize,
+    errors: usize,
+}
+
+/// The controller against the adapter for `steps` steps; returns the tip at every step start
+/// (the adapter's outputs) and the step outcomes.
+fn run_through_link(
+    adapter: &mut HilAdapter,
+    push: &Push,
+    steps: usize,
+    mut after_step: impl FnMut(&HilAdapter),
+) -> (Vec<[f64; 2]>, LoopStats) {
+    let controller = Controller::new(ControllerParams::default()).unwrap();
+    let mut tips = Vec::with_capacity(steps);
+    let mut stats = LoopStats::default();
+    for k in 0..steps {
+        let t = k as f64 * H;
+        adapter.set_push(push.at(t).0);
+        let y = adapter.outputs();
+        tips.push(y.p);
+        let u = controller
+            .evaluate(t, &inputs(&y))
+            .expect("finite measurements")
+            .u;
+        match adapter.do_step(t, H, u) {
+            StepStatus::Ok => stats.ok += 1,
+            StepStatus::Warning(_) => stats.warnings += 1,
+            StepStatus::Discard(_) => stats.discards += 1,
+            StepStatus::Error(e) => {
+                stats.errors += 1;
+                // A fault (a watchdog trip under heavy load): re-arming is the documented way on.
+                eprintln!("step {k}: {e}; re-arming");
+                adapter.arm(t + H).expect("re-arm after a fault");
+            }
+        }
+        after_step(adapter);
+    }
+    (tips, stats)
+}
+
+/// Tolerance of the link against the plant: exact (bit for bit) when every command reached the
+/// driver in its period, since the simulated robot integrates the same plant with the same torque;
+/// otherwise each held period perturbs the loop by at most one step of torque, and this bound (a
+/// tenth of the free tracking error the paper reports) holds for the few such periods of a loaded
+/// machine.
+const LINK_TOLERANCE_M: f64 = 1e-4;
+
+#[test]
+fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
+    let realtime = try_realtime(40);
+    let d = sim_driver(DriverConfig {
+        limits: wide_limits(),
+        watchdog: Duration::from_millis(500),
+        ..DriverConfig::default()
+    });
+    let mut a = adapter_to(d.addr(), 1000);
+    assert!(a.driver_info().virtual_push);
+    a.arm(0.0).expect("arm");
+    let push = paper_push();
+    let (tips, stats) = run_through_link(&mut a, &push, 5000, |_| {});
+
+    let reference = closed_loop::run(&LoopConfig {
+        push: push.clone(),
+        ..LoopConfig::default()
+    })
+    .unwrap();
+    assert_eq!(reference.len(), tips.len());
+    let mut worst = 0.0f64;
+    for (s, p) in reference.iter().zip(&tips) {
+        let e = (s.outputs.p[0] - p[0]).hypot(s.outputs.p[1] - p[1]);
+        worst = worst.max(e);
+    }
+    let snap = d.snapshot();
+    eprintln!(
+        "link vs plant: max tip difference {:.3e} m over 5 s; steps ok {}, warnings {}, discards {}, errors {}; driver applied {}, late {}, missed deadlines {}; SCHED_FIFO test {realtime}, driver {}",
+        worst, stats.ok, stats.warnings, stats.discards, stats.errors, snap.counters.applied,
+        snap.counters.late, snap.counters.missed_deadlines, snap.realtime
+    );
+    assert_eq!(stats.errors, 0, "no fault in a clean run");
+    assert_eq!(
+        snap.counters.torque_limited, 0,
+        "the limits stay out of the way"
+    );
+    if stats.warnings == 0 && stats.discards == 0 {
+        assert_eq!(
+            worst, 0.0,
+            "every command on time: the same plant, the same torques"
+        );
+    }
+    assert!(
+        worst < LINK_TOLERANCE_M,
+        "tip differs by {worst} m from the loop on the plant"
+    );
+    // The push went through F_ext: the tip yields toward +x by about 3/35 m while pushed.
+    let pushed = tips[2400][0] - reference[2400].outputs.p_d[0];
+    assert!(
+        (0.06..0.1).contains(&pushed),
+        "pushed tip offset {pushed} m"
+    );
+}
+
+/// A raw protocol client, for what the adapter never sends.
+struct RawClient {
+    sock: UdpSocket,
+    session: u32,
+    seq: u32,
+}
+
+impl RawClient {
+    fn connect(addr: SocketAddr) -> RawClient {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.connect(addr).unwrap();
+        sock.set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        let mut c = RawClient {
+            sock,
+            session: 0,
+            seq: 0,
+        };
+        for attempt in 0..40u64 {
+            c.send_raw(Body::Hello { nonce: attempt }, 0);
+            if let Some(d) = c.recv_until(
+                Duration::from_millis(100),
+                |d| matches!(d.body, Body::Welcome { nonce, .. } if nonce == attempt),
+            ) {
+                c.session = d.header.session;
+                return c;
+            }
+        }
+        panic!("no Welcome");
+    }
+
+    fn encode(&mut self, body: Body) -> Vec<u8> {
+        self.seq += 1;
+        let h = Header {
+            session: self.session,
+            seq: self.seq,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns: 0,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&h, &body, &mut buf);
+        buf[..n].to_vec()
+    }
+
+    fn send(&mut self, body: Body) -> u32 {
+        let b = self.encode(body);
+        self.sock.send(&b).unwrap();
+        self.seq
+    }
+
+    fn send_raw(&mut self, body: Body, seq: u32) {
+        let h = Header {
+            session: self.session,
+            seq,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns: 0,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&h, &body, &mut buf);
+        self.sock.send(&buf[..n]).unwrap();
+    }
+
+    fn recv_until(&self, limit: Duration, pred: impl Fn(&Datagram) -> bool) -> Option<Datagram> {
+        let start = Instant::now();
+        let mut buf = [0u8; 512];
+        while start.elapsed() < limit {
+            if let Ok(n) = self.sock.recv(&mut buf) {
+                if let Ok(d) = protocol::decode(&buf[..n]) {
+                    if pred(&d) {
+                        return Some(d);
+                    }
+                }
+            }
+        }
+        None
+    }
+
+    /// The newest measurement: the queued ones drained, or the next one.
+    fn measurement(&self) -> Measurement {
+        self.sock.set_nonblocking(true).unwrap();
+        let mut buf = [0u8; 512];
+        let mut newest = None;
+        for _ in 0..100_000 {
+            let Ok(n) = self.sock.recv(&mut buf) else {
+                break;
+            };
+            if let Ok(Datagram {
+                body: Body::Measurement(m),
+                ..
+            }) = protocol::decode(&buf[..n])
+            {
+                newest = Some(m);
+            }
+        }
+        self.sock.set_nonblocking(false).unwrap();
+        newest.unwrap_or_else(|| self.next_measurement())
+    }
+
+    fn next_measurement(&self) -> Measurement {
+        match self
+            .recv_until(Duration::from_secs(2), |d| {
+                matches!(d.body, Body::Measurement(_))
+            })
+            .expect("a measurement")
+            .body
+        {
+            Body::Measurement(m) => m,
+            _ => unreachable!(),
+        }
+    }
+
+    fn arm(&mut self) {
+        self.send(Body::Arm);
+        self.recv_until(Duration::from_secs(2), |d| {
+            matches!(
+                d.body,
+                Body::Status {
+                    state: DriverState::Armed,
+                    ..
+                }
+            )
+        })
+        .expect("armed");
+    }
+
+    /// Sends `u` for the newest measurement, until the driver applies it (a loaded machine may
+    /// make an attempt miss its period); returns the sequence number applied.
+    fn apply(&mut self, d: &DriverHandle, u: [f64; 2]) -> u32 {
+        for _ in 0..50 {
+            let m = self.measurement();
+            let seq = self.send(Body::Command {
+                for_tick: m.tick,
+                u,
+                f_ext: [0.0; 2],
+            });
+            let s = wait_for(d, Duration::from_millis(20), |s| {
+                s.applied.iter().any(|a| a.seq == seq)
+            });
+            if s.applied.iter().any(|a| a.seq == seq) {
+                return seq;
+            }
+        }
+        panic!("command never applied");
+    }
+}
+
+#[test]
+fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() {
+    let limits = Limits {
+        u_max: [1.0, 0.5],
+        du_max: [100.0, 50.0],
+        deflection_max: [1.0, 1.0],
+    };
+    let d = sim_driver(DriverConfig {
+        limits,
+        watchdog: Duration::from_millis(500),
+        record_applied: 10_000,
+        ..DriverConfig::default()
+    });
+    let mut c = RawClient::connect(d.addr());
+
+    // Not armed: rejected.
+    let m = c.measurement();
+    c.send(Body::Command {
+        for_tick: m.tick,
+        u: [0.1, 0.1],
+        f_ext: [0.0; 2],
+    });
+    let s = wait_for(&d, Duration::from_secs(2), |s| s.counters.rejected >= 1);
+    assert_eq!(s.counters.rejected, 1);
+    assert_eq!(s.counters.applied, 0);
+
+    c.arm();
+    let base = c.apply(&d, [0.2, 0.01]);
+
+    // Late: answers a tick that is no longer current.
+    let m = c.measurement();
+    c.next_measurement();
+    c.send(Body::Command {
+        for_tick: m.tick,
+        u: [0.3, 0.3],
+        f_ext: [0.0; 2],
+    });
+    // From the future, and non-finite: rejected.
+    let m = c.measurement();
+    c.send(Body::Command {
+        for_tick: m.tick + 1000,
+        u: [0.3, 0.3],
+        f_ext: [0.0; 2],
+    });
+    let m = c.measurement();
+    c.send(Body::Command {
+        for_tick: m.tick,
+        u: [f64::NAN, 0.0],
+        f_ext: [0.0; 2],
+    });
+    c.send(Body::Command {
+        for_tick: m.tick,
+        u: [0.0, 0.0],
+        f_ext: [f64::INFINITY, 0.0],
+    });
+    // Another session's id: foreign.
+    let mut alien = c.encode(Body::Command {
+        for_tick: m.tick,
+        u: [0.3, 0.3],
+        f_ext: [0.0; 2],
+    });
+    alien[8] ^= 0x55;
+    let n = alien.len();
+    let crc = protocol::checksum(&alien[..n - 4]);
+    alien[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    c.sock.send(&alien).unwrap();
+    // A duplicate: the same datagram twice, the second dropped.
+    let m = c.measurement();
+    let dup = c.encode(Body::Command {
+        for_tick: m.tick,
+        u: [0.25, 0.02],
+        f_ext: [0.0; 2],
+    });
+    let dup_seq = c.seq;
+    c.sock.send(&dup).unwrap();
+    c.sock.send(&dup).unwrap();
+
+    wait_for(&d, Duration::from_secs(2), |s| {
+        s.counters.late >= 1
+            && s.counters.rejected >= 4
+            && s.counters.foreign >= 1
+            && s.counters.duplicate >= 1
+    });
+    std::thread::sleep(Duration::from_millis(20));
+    let s = d.snapshot();
+    let cn = s.counters;
+    assert_eq!((cn.rejected, cn.foreign, cn.duplicate), (4, 1, 1), "{cn:?}");
+    // The first copy of the duplicate is applied, or late if a tick passed before it arrived.
+    let dup_applied = s.applied.iter().filter(|a| a.seq == dup_seq).count() as u64;
+    assert_eq!(cn.late + dup_applied, 2, "{cn:?}");
+    assert_eq!(cn.applied, 1 + dup_applied);
+    for a in &s.applied {
+        assert!(
+            a.seq == base || a.seq == dup_seq,
+            "only valid commands applied: {a:?}"
+        );
+        assert_eq!(a.tick, a.for_tick, "applied in the period it answers");
+    }
+
+    // Beyond the limits: clipped to u_max and slewed at du_max from the previous torque.
+    let before = d.snapshot().counters;
+    let mut prev = d.snapshot().torque;
+    for _ in 0..30 {
+        let seq = c.apply(&d, [10.0, -10.0]);
+        let s = d.snapshot();
+        let a = s.applied.iter().find(|a| a.seq == seq).copied().unwrap();
+        for i in 0..2 {
+            assert!(a.u[i].abs() <= limits.u_max[i] + 1e-12, "{a:?}");
+            assert!(
+                (a.u[i] - prev[i]).abs() <= limits.du_max[i] * H * (1.0 + 1e-9),
+                "rate limit: {prev:?} → {:?}",
+                a.u
+            );
+        }
+        prev = a.u;
+    }
+    let s = wait_for(&d, Duration::from_secs(1), |s| {
+        s.counters.rate_limited > before.rate_limited
+    });
+    assert!(s.counters.rate_limited > before.rate_limited);
+    assert!(s.counters.torque_limited > before.torque_limited);
+    assert_eq!(prev, [1.0, -0.5], "held at the torque limit after slewing");
+}
+
+#[test]
+fn watchdog_zeroes_the_torque_and_latches_until_rearmed() {
+    let watchdog = Duration::from_millis(30);
+    let d = sim_driver(DriverConfig {
+        watchdog,
+        record_applied: 100_000,
+        ..DriverConfig::default()
+    });
+    let mut a = adapter_to(d.addr(), 500);
+    a.arm(0.0).unwrap();
+    let (_, stats) = run_through_link(&mut a, &Push::none(), 300, |_| {});
+    assert_eq!(stats.errors, 0);
+    let s = d.snapshot();
+    assert_eq!(s.state, DriverState::Armed);
+    assert_ne!(
+        s.torque, [0.0; 2],
+        "the controller holds the arm with some torque"
+    );
+
+    // The commands stop: nothing more is sent (a stalled master).
+    let s = wait_for(&d, Duration::from_secs(3), |s| {
+        s.state == DriverState::Faulted
+    });
+    assert_eq!((s.state, s.fault), (DriverState::Faulted, Fault::Watchdog));
+    assert_eq!(s.torque, [0.0; 2]);
+    let period = 1e-3;
+    let after = (s.fault_tick - s.last_applied_tick) as f64 * period;
+    assert!(
+        after <= watchdog.as_secs_f64() + 2.0 * period,
+        "torque zero {after} s after the last command, watchdog {watchdog:?}"
+    );
+    // Latched: a step now fails rather than driving the arm.
+    match a.do_step(0.3, H, [0.1, 0.1]) {
+        StepStatus::Error(msg) => assert!(msg.contains("watchdog"), "{msg}"),
+        other => panic!("a step on a faulted driver: {other:?}"),
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    let s = d.snapshot();
+    assert_eq!((s.state, s.torque), (DriverState::Faulted, [0.0; 2]));
+
+    // Re-arming is explicit, and works.
+    let applied = s.counters.applied;
+    a.arm(0.0).expect("re-arm");
+    let (_, stats) = run_through_link(&mut a, &Push::none(), 200, |_| {});
+    assert_eq!(stats.errors, 0);
+    let s = d.snapshot();
+    assert_eq!(s.state, DriverState::Armed);
+    assert!(s.counters.applied >= applied + 150, "{:?}", s.counters);
+}
+
+#[test]
+fn estop_latches_refuses_arming_until_released() {
+    let d = sim_driver(DriverConfig {
+        watchdog: Duration::from_millis(500),
+        ..DriverConfig::default()
+    });
+    let mut a = adapter_to(d.addr(), 500);
+    a.arm(0.0).unwrap();
+    run_through_link(&mut a, &Push::none(), 100, |_| {});
+    a.estop();
+    let s = wait_for(&d, Duration::from_secs(2), |s| s.fault == Fault::EStop);
+    assert_eq!(
+        (s.state, s.fault, s.torque),
+        (DriverState::Faulted, Fault::EStop, [0.0; 2])
+    );
+    match a.arm(0.1) {
+        Err(HilError::Refused { reason, .. }) => assert_eq!(reason, Fault::EStop),
+        other => panic!("arming under e-stop: {other:?}"),
+    }
+    a.release();
+    a.arm(0.0).expect("armed after release");
+    let (_, stats) = run_through_link(&mut a, &Push::none(), 100, |_| {});
+    assert_eq!(stats.errors, 0);
+    assert_eq!(d.snapshot().state, DriverState::Armed);
+
+    // While armed, a second client is refused.
+    match HilAdapter::connect(AdapterConfig {
+        port: d.addr().port(),
+        timeout: Duration::from_millis(500),
+        realtime: false,
+        ..AdapterConfig::default()
+    }) {
+        Err(HilError::Refused { reason, .. }) => assert_eq!(reason, Fault::Busy),
+        Ok(_) => panic!("a second client took the armed robot"),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn deflection_beyond_its_limit_faults_the_driver() {
+    let d = sim_driver(DriverConfig {
+        limits: Limits {
+            deflection_max: [0.02, 0.02],
+            ..Limits::default()
+        },
+        watchdog: Duration::from_millis(500),
+        ..DriverConfig::default()
+    });
+    let mut a = adapter_to(d.addr(), 500);
+    a.arm(0.0).unwrap();
+    let mut outcome = None;
+    for k in 0..2000 {
+        match a.do_step(k as f64 * H, H, [0.0, 0.8]) {
+            StepStatus::Error(msg) => {
+                outcome = Some(msg);
+                break;
+            }
+            StepStatus::Discard(msg) => panic!("{msg}"),
+            _ => {}
+        }
+    }
+    let msg = outcome.expect("the spring deflects beyond 0.02 rad under 0.8 N.m");
+    assert!(msg.contains("deflection"), "{msg}");
+    let s = d.snapshot();
+    assert_eq!(
+        (s.state, s.fault, s.torque),
+        (DriverState::Faulted, Fault::Deflection, [0.0; 2])
+    );
+}
+
+/// Faults a proxy injects, per datagram, in both directions.
+#[derive(Debug, Default, Clone, Copy)]
+struct Injected {
+    dropped: u64,
+    duplicated: u64,
+    reordered: u64,
+    corrupted: u64,
+    delayed_short: u64,
+    delayed_long: u64,
+    forwarded: u64,
+}
+
+#[derive(Default)]
+struct ProxyLog {
+    /// The client's commands as sent, by sequence number (before any fault).
+    commands: HashMap<u32, (u64, [f64; 2], [f64; 2])>,
+    /// The driver's measurements as sent, by tick.
+    measurements: HashMap<u64, Measurement>,
+    to_driver: Injected,
+    to_client: Injected,
+}
+
+/// A UDP proxy between one client and the driver that loses 10 %, duplicates, reorders,
+/// corrupts and delays datagrams (shortly, and beyond the adapter's timeout).
+struct Proxy {
+    addr: SocketAddr,
+    log: Arc<Mutex<ProxyLog>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Proxy {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct XorShift(u64);
+impl XorShift {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+fn start_proxy(driver: SocketAddr, seed: u64, long_delay: Duration) -> Proxy {
+    let front = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let back = UdpSocket::bind("127.0.0.1:0").unwrap();
+    back.connect(driver).unwrap();
+    front.set_nonblocking(true).unwrap();
+    back.set_nonblocking(true).unwrap();
+    let addr = front.local_addr().unwrap();
+    let log = Arc::new(Mutex::new(ProxyLog::default()));
+    let stop = Arc::new(AtomicBool::new(false));
+    let (log2, stop2) = (log.clone(), stop.clone());
+    let thread = std::thread::spawn(move || {
+        let mut rng = XorShift(seed);
+        let mut client: Option<SocketAddr> = None;
+        // (due, to_driver, bytes)
+        let mut queue: Vec<(Instant, bool, Vec<u8>)> = Vec::new();
+        let mut held: [Option<Vec<u8>>; 2] = [None, None];
+        let mut buf = [0u8; 2048];
+        let started = Instant::now();
+        while !stop2.load(Ordering::Relaxed) && started.elapsed() < Duration::from_secs(120) {
+            let mut fds = [
+                libc::pollfd {
+                    fd: front.as_raw_fd(),
+                    events: libc::POLLIN,
+                    revents: 0,
+                },
+                libc::pollfd {
+                    fd: back.as_raw_fd(),
+                    events: libc::POLLIN,
+                    revents: 0,
+                },
+            ];
+            // SAFETY: two valid pollfd for the duration of the call.
+            unsafe { libc::poll(fds.as_mut_ptr(), 2, 1) };
+            let mut incoming = Vec::new();
+            while let Ok((n, from)) = front.recv_from(&mut buf) {
+                client = Some(from);
+                incoming.push((true, buf[..n].to_vec()));
+            }
+            while let Ok(n) = back.recv(&mut buf) {
+                incoming.push((false, buf[..n].to_vec()));
+            }
+            let send = |to_driver: bool, b: &[u8], client: Option<SocketAddr>| {
+                if to_driver {
+                    let _ = back.send(b);
+                } else if let Some(c) = client {
+                    let _ = front.send_to(b, c);
+                }
+            };
+            for (to_driver, bytes) in incoming {
+                let mut lg = log2.lock().unwrap();
+                if let Ok(d) = protocol::decode(&bytes) {
+                    match d.body {
+                        Body::Command { for_tick, u, f_ext } => {
+                            lg.commands.insert(d.header.seq, (for_tick, u, f_ext));
+                        }
+                        Body::Measurement(m) => {
+                            lg.measurements.insert(m.tick, m);
+                        }
+                        _ => {}
+                    }
+                }
+                let dir = if to_driver {
+                    &mut lg.to_driver
+                } else {
+                    &mut lg.to_client
+                };
+                let r = rng.unit();
+                let side = to_driver as usize;
+                if r < 0.10 {
+                    dir.dropped += 1;
+                    continue;
+                }
+                if r < 0.13 {
+                    dir.duplicated += 1;
+                    send(to_driver, &bytes, client);
+                    send(to_driver, &bytes, client);
+                } else if r < 0.16 && held[side].is_none() {
+                    dir.reordered += 1;
+                    held[side] = Some(bytes);
+                    continue;
+                } else if r < 0.19 {
+                    dir.corrupted += 1;
+                    let mut b = bytes.clone();
+                    if rng.next() % 4 == 0 {
+                        b.truncate((rng.next() as usize) % b.len());
+                    } else {
+                        let i = (rng.next() as usize) % b.len();
+                        b[i] ^= 1 << (rng.next() % 8);
+                    }
+                    send(to_driver, &b, client);
+                } else if r < 0.21 {
+                    dir.delayed_short += 1;
+                    queue.push((Instant::now() + Duration::from_millis(3), to_driver, bytes));
+                    continue;
+                } else if r < 0.23 {
+                    dir.delayed_long += 1;
+                    queue.push((Instant::now() + long_delay, to_driver, bytes));
+                    continue;
+                } else {
+                    dir.forwarded += 1;
+                    send(to_driver, &bytes, client);
+                }
+                // A held datagram goes after the one just sent: overtaken.
+                if let Some(h) = held[side].take() {
+                    send(to_driver, &h, client);
+                }
+            }
+            let now = Instant::now();
+            queue.retain(|(due, to_driver, b)| {
+                if *due <= now {
+                    send(*to_driver, b, client);
+                    false
+                } else {
+                    true
+                }
+            });
+        }
+    });
+    Proxy {
+        addr,
+        log,
+        stop,
+        thread: Some(thread),
+    }
+}
+
+#[test]
+fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
+    try_realtime(40);
+    let d = sim_driver(DriverConfig {
+        limits: wide_limits(),
+        watchdog: Duration::from_millis(200),
+        record_applied: 100_000,
+        ..DriverConfig::default()
+    });
+    let timeout_ms = 100;
+    let proxy = start_proxy(d.addr(), 0x9E37_79B9_7F4A_7C15, Duration::from_millis(250));
+    let mut a = adapter_to(proxy.addr, timeout_ms);
+    a.arm(0.0).expect("arm through the faulty link");
+    let mut seen: Vec<Measurement> = Vec::new();
+    let (tips, stats) = run_through_link(&mut a, &paper_push(), 2000, |a| {
+        if let Some(m) = a.last_measurement() {
+            seen.push(*m);
+        }
+    });
+    // Let the long-delayed datagrams arrive and be counted before looking, the adapter reading
+    // all the while (a socket left unread would overflow and drop datagrams uncounted).
+    let settle = Instant::now();
+    while settle.elapsed() < Duration::from_millis(400) {
+        let _ = a.refresh();
+    }
+    let log = proxy.log.clone();
+    drop(proxy);
+    // Count what is still queued at the adapter: each refresh reads up to a measurement, the
+    // last one times out on the silent socket.
+    for _ in 0..10_000 {
+        if a.refresh().is_err() {
+            break;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    let snap = d.snapshot();
+    check_against_proxy(&log.lock().unwrap(), &snap, &a.counters(), &seen);
+    assert!(d.is_running());
+    eprintln!("faulty link: {stats:?}");
+    // The loop stays sound: the tip keeps near its path (it yields to the push by ≈ 86 mm).
+    let controller = Controller::new(ControllerParams::default()).unwrap();
+    for (k, p) in tips.iter().enumerate().take(900) {
+        let pd = controller.params().path.eval(k as f64 * H)[0].0;
+        let e = (p[0] - pd[0]).hypot(p[1] - pd[1]);
+        assert!(
+            e < 0.01,
+            "tip {e} m off its path at step {k} before the push"
+        );
+    }
+}
+
+/// Checks the proxy's record against what both ends counted and used.
+fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, seen: &[Measurement]) {
+    let c = snap.counters;
+    eprintln!(
+        "injected toward the driver {:?}\ninjected toward the adapter {:?}\ndriver counters {c:?}\nadapter counters {ac:?}",
+        lg.to_driver, lg.to_client
+    );
+    // Every corrupted datagram was caught, on both sides, and nothing else was called corrupt.
+    assert_eq!(c.corrupt, lg.to_driver.corrupted, "driver's corrupt count");
+    assert_eq!(
+        ac.corrupt, lg.to_client.corrupted,
+        "adapter's corrupt count"
+    );
+    assert!(c.duplicate >= 1 && c.reordered >= 1 && c.late >= 1, "{c:?}");
+    assert!(ac.duplicate >= 1 && ac.reordered >= 1, "{ac:?}");
+    // Every applied command is one the client sent, bit for bit, applied in the period of the
+    // measurement it answered, in increasing sequence order.
+    assert!(snap.applied.len() > 1000, "{} applied", snap.applied.len());
+    let mut last_seq = 0;
+    for a in &snap.applied {
+        let (for_tick, u, f_ext) = lg.commands.get(&a.seq).copied().expect("a sent command");
+        assert_eq!(
+            (
+                a.for_tick,
+                a.u_cmd.map(f64::to_bits),
+                a.f_ext.map(f64::to_bits)
+            ),
+            (for_tick, u.map(f64::to_bits), f_ext.map(f64::to_bits)),
+            "applied command {} differs from the one sent",
+            a.seq
+        );
+        assert_eq!(a.tick, a.for_tick, "command {} applied late", a.seq);
+        assert!(a.seq > last_seq, "command {} applied out of order", a.seq);
+        last_seq = a.seq;
+    }
+    // Every measurement the adapter used is one the driver sent, unaltered, and never older
+    // than the one before it.
+    let mut last_tick = 0;
+    for m in seen {
+        let sent = lg.measurements.get(&m.tick).expect("a sent measurement");
+        assert_eq!(m, sent, "used measurement differs from the one sent");
+        assert!(
+            m.tick >= last_tick,
+            "measurement {} used after {}",
+            m.tick,
+            last_tick
+        );
+        last_tick = m.tick;
+    }
+}
+
+#[test]
+fn a_dead_driver_fails_the_step_within_the_timeout() {
+    let exe = env!("CARGO_BIN_EXE_flexjoint");
+    let mut child = std::process::Command::new(exe)
+        .args(["driver", "--sim", "--port", "0", "--status-every", "0"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("driver process");
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    let addr: SocketAddr = line
+        .split("udp://")
+        .nth(1)
+        .and_then(|s| s.split(',').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("driver banner: {line:?}"));
+    let timeout = Duration::from_millis(200);
+    let mut a = adapter_to(addr, timeout.as_millis() as u64);
+    a.arm(0.0).unwrap();
+    let (_, stats) = run_through_link(&mut a, &Push::none(), 200, |_| {});
+    assert_eq!(stats.errors + stats.discards, 0);
+
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let controller = Controller::new(ControllerParams::default()).unwrap();
+    for k in 200..205 {
+        let t = k as f64 * H;
+        let u = controller.evaluate(t, &inputs(&a.outputs())).unwrap().u;
+        let start = Instant::now();
+        let r = a.do_step(t, H, u);
+        let took = start.elapsed();
+        // The adapter's own bound is the timeout; the slack only covers a loaded scheduler.
+        assert!(
+            took < timeout + Duration::from_millis(300),
+            "step took {took:?}"
+        );
+        match r {
+            StepStatus::Error(msg) | StepStatus::Discard(msg) => {
+                assert!(
+                    msg.contains("gone") || msg.contains("not armed") || msg.contains("timeout"),
+                    "{msg}"
+                );
+            }
+            other => panic!("a step without a driver: {other:?}"),
+        }
+    }
+}
+
+/// Runs an adapter loop against the driver named by FLEXJOINT_HIL_CHILD (as a separate process
+/// for `a_killed_adapter_process_leaves_zero_torque`); without it, the same loop against an
+/// in-process driver.
+#[test]
+fn child_adapter() {
+    let (addr, steps, _d) = match std::env::var("FLEXJOINT_HIL_CHILD") {
+        Ok(a) => (a.parse().unwrap(), 20_000, None),
+        Err(_) => {
+            let d = sim_driver(DriverConfig {
+                watchdog: Duration::from_millis(500),
+                ..DriverConfig::default()
+            });
+            (d.addr(), 100, Some(d))
+        }
+    };
+    let mut a = adapter_to(addr, 500);
+    a.arm(0.0).unwrap();
+    let (_, stats) = run_through_link(&mut a, &Push::none(), steps, |_| {});
+    assert_eq!(stats.errors, 0);
+}
+
+#[test]
+fn a_killed_adapter_process_leaves_zero_torque_within_the_watchdog() {
+    let watchdog = Duration::from_millis(40);
+    let d = sim_driver(DriverConfig {
+        watchdog,
+        ..DriverConfig::default()
+    });
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "child_adapter",
+            "--exact",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env("FLEXJOINT_HIL_CHILD", d.addr().to_string())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("adapter process");
+    let s = wait_for(&d, Duration::from_secs(20), |s| {
+        s.state == DriverState::Armed && s.counters.applied >= 300
+    });
+    let alive = child.try_wait().unwrap().is_none();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(alive, "the adapter process ended early");
+    assert!(s.counters.applied >= 300, "{:?}", s.counters);
+    let s = wait_for(&d, Duration::from_secs(3), |s| {
+        s.state == DriverState::Faulted
+    });
+    assert_eq!(
+        (s.state, s.fault, s.torque),
+        (DriverState::Faulted, Fault::Watchdog, [0.0; 2])
+    );
+    let after = (s.fault_tick - s.last_applied_tick) as f64 * 1e-3;
+    assert!(
+        after <= watchdog.as_secs_f64() + 2e-3,
+        "torque zero {after} s after the last command"
+    );
+}
+
+fn driver_for_fuzz() -> &'static DriverHandle {
+    static D: std::sync::OnceLock<DriverHandle> = std::sync::OnceLock::new();
+    D.get_or_init(|| {
+        sim_driver(DriverConfig {
+            realtime: false,
+            ..DriverConfig::default()
+        })
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
+
+    #[test]
+    fn arbitrary_bytes_never_crash_the_decoder(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        let _ = protocol::decode(&bytes);
+    }
+
+    /// Well-framed datagrams (a valid checksum) with arbitrary kind and payload reach the
+    /// driver's handling; whatever they say, the driver keeps running and applies nothing
+    /// without a session.
+    #[test]
+    fn arbitrary_datagrams_never_crash_the_driver(
+        kind in 0u8..16,
+        version in prop_oneof![Just(protocol::VERSION), any::<u8>()],
+        header in proptest::collection::vec(any::<u8>(), 24),
+        payload in proptest::collection::vec(any::<u8>(), 0..200),
+        raw in proptest::collection::vec(any::<u8>(), 0..300),
+    ) {
+        let d = driver_for_fuzz();
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut b = Vec::new();
+        b.extend_from_slice(&protocol::MAGIC);
+        b.push(version);
+        b.push(kind);
+        b.extend_from_slice(&(payload.len() as u16).to_le_bytes());
+        b.extend_from_slice(&header);
+        b.extend_from_slice(&payload);
+        let crc = protocol::checksum(&b);
+        b.extend_from_slice(&crc.to_le_bytes());
+        sock.send_to(&b, d.addr()).unwrap();
+        sock.send_to(&raw, d.addr()).unwrap();
+        prop_assert!(d.is_running());
+    }
+}
+
+#[test]
+fn after_a_fuzz_storm_the_driver_still_serves_a_session() {
+    let d = sim_driver(DriverConfig {
+        watchdog: Duration::from_millis(500),
+        ..DriverConfig::default()
+    });
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut rng = XorShift(12345);
+    for _ in 0..5000 {
+        let n = (rng.next() % 300) as usize;
+        let mut b: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
+        if n >= 8 && rng.next() % 2 == 0 {
+            b[..4].copy_from_slice(&protocol::MAGIC);
+            b[4] = protocol::VERSION;
+        }
+        if n >= 36 && rng.next() % 2 == 0 {
+            let crc = protocol::checksum(&b[..n - 4]);
+            b[n - 4..].copy_from_slice(&crc.to_le_bytes());
+        }
+        sock.send_to(&b, d.addr()).unwrap();
+    }
+    let s = wait_for(&d, Duration::from_secs(3), |s| s.counters.received >= 4000);
+    assert!(d.is_running());
+    assert_eq!(s.counters.applied, 0);
+    assert_eq!(
+        s.state,
+        DriverState::Idle,
+        "nothing opened a session: {:?}",
+        s.counters
+    );
+    let mut a = adapter_to(d.addr(), 500);
+    a.arm(0.0).unwrap();
+    let (_, stats) = run_through_link(&mut a, &Push::none(), 100, |_| {});
+    assert_eq!(stats.errors, 0);
+}
