@@ -1,8 +1,11 @@
 //! Plants of the flexible-joint arm: the exact reference (Spong's model integrated by RK4), which
 //! is the oracle of every other plant, FMU and HIL test; and the Rapier arm.
 
+pub mod rapier;
 pub mod reference;
+pub mod replay;
 
+pub use rapier::RapierPlant;
 pub use reference::ReferencePlant;
 
 use crate::model::{finite, non_negative, positive, ArmParams, ParamError};
@@ -94,7 +97,7 @@ impl Default for PlantParams {
             theta_0: [0.0, std::f64::consts::FRAC_PI_2],
             b_m: [0.0; 2],
             wall: None,
-            substeps: 10,
+            substeps: 5,
             rotor2_on_link1: false,
         }
     }

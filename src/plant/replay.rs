@@ -1,0 +1,92 @@
+//! Replaying a closed loop's torques into a plant: the accuracy measure of the Rapier plant
+//! against the exact reference (issue 4), shared by its tests, its bench and `examples/replay.rs`.
+
+use super::{PlantParams, RapierPlant};
+use crate::closed_loop::{self, LoopConfig, LoopError, Push, PushSegment, Sample};
+use crate::model::ParamError;
+
+/// The paper's experiment (section V) on the reference loop at 1 ms for 5 s, with a push in x and
+/// then one in y on the end effector, so that the replay exercises F_ext too.
+pub fn paper_experiment() -> LoopConfig {
+    LoopConfig {
+        push: Push {
+            segments: vec![
+                PushSegment {
+                    start: 1.0,
+                    end: 2.5,
+                    force: [3.0, 0.0],
+                    ramp: 0.2,
+                },
+                PushSegment {
+                    start: 3.0,
+                    end: 4.0,
+                    force: [0.0, -2.0],
+                    ramp: 0.2,
+                },
+            ],
+        },
+        ..LoopConfig::default()
+    }
+}
+
+/// The reference loop's samples of [`paper_experiment`]: what every replay replays.
+pub fn paper_samples() -> Result<Vec<Sample>, LoopError> {
+    closed_loop::run(&paper_experiment())
+}
+
+/// How far a replay strayed from the reference, and what it cost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplayReport {
+    pub substeps: u32,
+    /// max over time and joints of |θ − θ_ref| (rad).
+    pub max_theta: f64,
+    /// max over time and joints of |(θ_M − θ) − (θ_M − θ)_ref| (rad), the spring deflection.
+    pub max_deflection: f64,
+    /// max over time and joints of |θ̇ − θ̇_ref| (rad/s).
+    pub max_dtheta: f64,
+    /// Communication steps replayed.
+    pub steps: usize,
+    /// Wall-clock time of the plant's steps alone (s).
+    pub seconds: f64,
+}
+
+impl ReplayReport {
+    /// Cost of one communication step (s).
+    pub fn per_step(&self) -> f64 {
+        self.seconds / self.steps as f64
+    }
+}
+
+/// Replays the samples' applied torques and pushes into a Rapier plant of these parameters (the
+/// loop's own plant parameters but `substeps`) and compares its state with the reference state
+/// the controller saw at every communication point.
+pub fn replay(params: PlantParams, samples: &[Sample], h: f64) -> Result<ReplayReport, ParamError> {
+    let mut plant = RapierPlant::new(params)?;
+    let mut report = ReplayReport {
+        substeps: params.substeps,
+        max_theta: 0.0,
+        max_deflection: 0.0,
+        max_dtheta: 0.0,
+        steps: samples.len(),
+        seconds: 0.0,
+    };
+    let mut compare = |plant: &RapierPlant, s: &Sample| {
+        let x = plant.state();
+        let r = &s.inputs;
+        for i in 0..2 {
+            let defl = (x.theta_m[i] - x.q[i]) - (r.theta_m[i] - r.theta[i]);
+            report.max_theta = report.max_theta.max((x.q[i] - r.theta[i]).abs());
+            report.max_deflection = report.max_deflection.max(defl.abs());
+            report.max_dtheta = report.max_dtheta.max((x.qd[i] - r.dtheta[i]).abs());
+        }
+    };
+    let mut elapsed = std::time::Duration::ZERO;
+    for s in samples {
+        compare(&plant, s);
+        let t0 = std::time::Instant::now();
+        plant.step(s.applied, s.f_ext, h);
+        elapsed += t0.elapsed();
+    }
+    report.seconds = elapsed.as_secs_f64();
+    Ok(report)
+}
