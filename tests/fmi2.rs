@@ -1350,8 +1350,16 @@ fn input_derivative_of_f_is_df() {
         .u;
     assert_eq!(f.u(), want);
     assert_eq!(f.get_ok(&[ctl::DF, ctl::DF + 1]), [3.0, -4.0]);
-    // Other inputs, outputs, order 2: refused.
-    for (vr, order) in [(ctl::THETA, 1), (ctl::U, 1), (ctl::F, 2), (ctl::F, 0)] {
+    // Derivatives of other inputs and higher orders are accepted and leave u as it is (the law
+    // is evaluated at communication points only); outputs and order 0 are refused.
+    let u = f.u();
+    for (vr, order) in [(ctl::THETA, 1), (ctl::DTHETA_M + 1, 1), (ctl::F, 2)] {
+        // SAFETY: one element each.
+        let s = unsafe { (api().set_input_derivatives)(f.c, &vr, 1, &order, &1.0) };
+        assert_eq!(s, OK, "vr {vr} order {order}");
+    }
+    assert_eq!(f.u(), u);
+    for (vr, order) in [(ctl::U, 1), (ctl::K, 1), (ctl::F, 0), (ctl::F, -1)] {
         // SAFETY: one element each.
         let s = unsafe { (api().set_input_derivatives)(f.c, &vr, 1, &order, &1.0) };
         assert_eq!(s, ERROR, "vr {vr} order {order}");

@@ -508,25 +508,14 @@ impl Model for ControllerFmu {
         order: i32,
         value: f64,
     ) -> Result<(), ModelError> {
-        // Only Ḟ enters the law (q⃛ needs it); the law's other inputs are measured directly and
-        // their rates are inputs of their own.
-        match (vr, order) {
-            (F, 1) | (F2, 1) => {
-                ctx.values.set_real(DF + (vr - F), value);
-                Ok(())
-            }
-            (F | F2, _) => Err(ModelError::error(
-                "logStatusError",
-                format!("derivative order {order} of F is not used; only order 1 (dF) is"),
-            )),
-            _ => Err(ModelError::error(
-                "logStatusError",
-                format!(
-                    "input derivatives are taken for F[1], F[2] (value references {F}, {F2}) \
-                     only, not for value reference {vr}; set dtheta, dtheta_m directly"
-                ),
-            )),
+        // Only Ḟ enters the law (q⃛ needs it). The controller is evaluated at communication points
+        // only, so derivatives of the other inputs (whose rates are inputs of their own) and
+        // higher orders have nothing to interpolate: they are accepted and not used, as a master
+        // that sends derivatives of every input expects.
+        if (vr == F || vr == F2) && order == 1 {
+            ctx.values.set_real(DF + (vr - F), value);
         }
+        Ok(())
     }
 
     fn directional_derivative(
