@@ -1,0 +1,465 @@
+//! The FlexibleJointArm FMU: the Rapier plant ([`RapierPlant`]) bound to the FMI layer, with the
+//! variables of INTERFACE.md (section FlexibleJointArm).
+//!
+//! Outputs at t depend on the state only, except the sensor force F, which includes the push
+//! F_ext applied at t (declared); u acts over the step that follows, never within the same
+//! communication point. The FMU state is the whole Rapier world plus the plant's own state.
+
+use super::{PlantParams, RapierPlant, Wall};
+use crate::fmi::model::{Context, InstanceArgs, Logger, Model, ModelError, Reader, StepOutcome};
+use crate::fmi::registry::{self, ModelEntry};
+use crate::fmi::table::{
+    Capabilities, Causality, DefaultExperiment, ModelDescription, TableBuilder, Unit, Value,
+    Variability, Variable, Vr,
+};
+use crate::model::ArmParams;
+use std::sync::OnceLock;
+
+pub const ENTRY: ModelEntry = ModelEntry {
+    description,
+    instantiate,
+};
+
+// Value references, in table order (checked when the table is built). Pairs `x[1]`, `x[2]` take
+// two consecutive references.
+pub const U: Vr = 1;
+pub const F_EXT: Vr = 3;
+pub const THETA: Vr = 5;
+pub const DTHETA: Vr = 7;
+pub const THETA_M: Vr = 9;
+pub const DTHETA_M: Vr = 11;
+pub const F: Vr = 13;
+pub const P: Vr = 15;
+pub const L: Vr = 17;
+pub const M: Vr = 19;
+pub const LC: Vr = 21;
+pub const I: Vr = 23;
+pub const M_ELBOW: Vr = 25;
+pub const M_TIP: Vr = 26;
+pub const G: Vr = 27;
+pub const K: Vr = 28;
+pub const I_M: Vr = 30;
+pub const THETA_0: Vr = 32;
+pub const B_M: Vr = 34;
+pub const WALL: Vr = 36;
+pub const WALL_P: Vr = 37;
+pub const WALL_N: Vr = 39;
+pub const WALL_K: Vr = 41;
+pub const WALL_C: Vr = 42;
+pub const SUBSTEPS: Vr = 43;
+pub const ROTOR2_ON_LINK1: Vr = 44;
+
+pub fn description() -> &'static ModelDescription {
+    static CELL: OnceLock<ModelDescription> = OnceLock::new();
+    registry::cached(&CELL, build_description)
+}
+
+fn expect(vr: Vr, want: Vr, name: &str) {
+    assert_eq!(
+        vr, want,
+        "`{name}` got value reference {vr}, its constant says {want}"
+    );
+}
+
+/// The two variables `name[1]`, `name[2]` made by `make`, at value reference `want`.
+fn pair(
+    b: &mut TableBuilder,
+    want: Vr,
+    name: &str,
+    mut make: impl FnMut(&mut TableBuilder, &str, usize) -> Vr,
+) {
+    for i in 0..2 {
+        let n = format!("{name}[{}]", i + 1);
+        let vr = make(b, &n, i);
+        expect(vr, want + i as Vr, &n);
+    }
+}
+
+/// An Integer or Boolean parameter (the table's helpers make Reals).
+fn fixed_parameter(name: &str, start: Value, desc: &str) -> Variable {
+    Variable {
+        vr: 0,
+        name: name.into(),
+        description: desc.into(),
+        causality: Causality::Parameter,
+        variability: Variability::Fixed,
+        initial: None,
+        start,
+        unit: None,
+        min: None,
+        max: None,
+        depends_on: None,
+    }
+}
+
+fn build_description() -> ModelDescription {
+    let arm = ArmParams::default();
+    let plant = PlantParams::default();
+    let wall = Wall::default();
+    let mut b = TableBuilder::new();
+    let axis = ["x", "y"];
+    let joint = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
+
+    pair(&mut b, U, "u", |b, n, i| {
+        let d = format!("motor torque of {}, held over the step", joint[i]);
+        b.real_input(n, "N.m", 0.0, &d)
+    });
+    pair(&mut b, F_EXT, "F_ext", |b, n, i| {
+        let d = format!(
+            "a push at the end effector (a hand on the sensor), workspace {}, held over the step",
+            axis[i]
+        );
+        b.real_input(n, "N", 0.0, &d)
+    });
+    let state: [(Vr, &str, &str, &str); 4] = [
+        (THETA, "theta", "rad", "link angle q of"),
+        (DTHETA, "dtheta", "rad/s", "link velocity of"),
+        (THETA_M, "theta_m", "rad", "motor angle after the gear of"),
+        (
+            DTHETA_M,
+            "dtheta_m",
+            "rad/s",
+            "motor velocity after the gear of",
+        ),
+    ];
+    for (vr, name, unit, what) in state {
+        pair(&mut b, vr, name, |b, n, i| {
+            b.real_output(n, Some(unit), Some(vec![]), &format!("{what} {}", joint[i]))
+        });
+    }
+    pair(&mut b, F, "F", |b, n, i| {
+        let d = format!(
+            "end-effector force sensor, workspace {}: wall contact plus F_ext, acting on the robot",
+            axis[i]
+        );
+        b.real_output(n, Some("N"), Some(vec![F_EXT + i as Vr]), &d)
+    });
+    pair(&mut b, P, "p", |b, n, i| {
+        let d = format!("end-effector position, workspace {}", axis[i]);
+        b.real_output(n, Some("m"), Some(vec![]), &d)
+    });
+
+    let fixed = Variability::Fixed;
+    pair(&mut b, L, "l", |b, n, i| {
+        b.real_parameter(
+            n,
+            "m",
+            arm.l[i],
+            fixed,
+            &format!("length of link {}", i + 1),
+        )
+    });
+    pair(&mut b, M, "m", |b, n, i| {
+        b.real_parameter(n, "kg", arm.m[i], fixed, &format!("mass of link {}", i + 1))
+    });
+    pair(&mut b, LC, "lc", |b, n, i| {
+        let d = format!(
+            "distance from joint {0} to the centre of mass of link {0}",
+            i + 1
+        );
+        b.real_parameter(n, "m", arm.lc[i], fixed, &d)
+    });
+    pair(&mut b, I, "I", |b, n, i| {
+        let d = format!("inertia of link {} about its centre of mass", i + 1);
+        b.real_parameter(n, "kg.m2", arm.inertia[i], fixed, &d)
+    });
+    let one = |b: &mut TableBuilder, want: Vr, n: &str, unit, x: f64, d: &str| {
+        expect(b.real_parameter(n, unit, x, fixed, d), want, n);
+    };
+    one(
+        &mut b,
+        M_ELBOW,
+        "m_elbow",
+        "kg",
+        arm.m_elbow,
+        "mass lumped at the elbow (joint-2 drive)",
+    );
+    one(
+        &mut b,
+        M_TIP,
+        "m_tip",
+        "kg",
+        arm.m_tip,
+        "mass at the tip (force sensor and tool)",
+    );
+    one(
+        &mut b,
+        G,
+        "g",
+        "m/s2",
+        arm.g,
+        "gravity along -y; 0 for an arm in the horizontal plane",
+    );
+    pair(&mut b, K, "K", |b, n, i| {
+        let d = format!("joint spring stiffness of {}", joint[i]);
+        b.real_parameter(n, "N.m/rad", arm.k[i], fixed, &d)
+    });
+    pair(&mut b, I_M, "I_M", |b, n, i| {
+        let d = format!("motor inertia reflected through the gear, {}", joint[i]);
+        b.real_parameter(n, "kg.m2", arm.i_m[i], fixed, &d)
+    });
+    pair(&mut b, THETA_0, "theta_0", |b, n, i| {
+        let d = format!(
+            "initial link angle of {}; the motor starts there at rest, spring relaxed",
+            joint[i]
+        );
+        b.real_parameter(n, "rad", plant.theta_0[i], fixed, &d)
+    });
+    pair(&mut b, B_M, "b_m", |b, n, i| {
+        let d = format!(
+            "motor viscous friction of {} (not modelled by the controller)",
+            joint[i]
+        );
+        b.real_parameter(n, "N.m.s/rad", plant.b_m[i], fixed, &d)
+    });
+    expect(
+        b.variable(fixed_parameter(
+            "wall",
+            Value::Boolean(false),
+            "a wall (a half-plane through wall_p with outward normal wall_n) the tip touches",
+        )),
+        WALL,
+        "wall",
+    );
+    pair(&mut b, WALL_P, "wall_p", |b, n, i| {
+        let d = format!("a point of the wall surface, workspace {}", axis[i]);
+        b.real_parameter(n, "m", wall.point[i], fixed, &d)
+    });
+    pair(&mut b, WALL_N, "wall_n", |b, n, i| {
+        let d = format!(
+            "outward normal of the wall (toward free space), workspace {}; normalised",
+            axis[i]
+        );
+        b.real_parameter(n, "1", wall.normal[i], fixed, &d)
+    });
+    one(
+        &mut b,
+        WALL_K,
+        "wall_k",
+        "N/m",
+        wall.k,
+        "contact stiffness of the wall (penalty on the penetration depth)",
+    );
+    one(
+        &mut b,
+        WALL_C,
+        "wall_c",
+        "N.s/m",
+        wall.c,
+        "contact damping of the wall; the contact never pulls",
+    );
+    expect(
+        b.variable(fixed_parameter(
+            "substeps",
+            Value::Integer(plant.substeps as i32),
+            "Rapier physics steps per communication step (accuracy against cost)",
+        )),
+        SUBSTEPS,
+        "substeps",
+    );
+    b.bounds(Some(1.0), Some(100_000.0));
+    expect(
+        b.variable(fixed_parameter(
+            "rotor2_on_link1",
+            Value::Boolean(plant.rotor2_on_link1),
+            "rotor 2 carried by link 1, as on the physical arm (the complete model, whose \
+             coupling the controller ignores); false: the reduced model of the controller",
+        )),
+        ROTOR2_ON_LINK1,
+        "rotor2_on_link1",
+    );
+
+    let units = [
+        ("rad", (0, 0, 0, 1)),
+        ("rad/s", (0, 0, -1, 1)),
+        ("N", (1, 1, -2, 0)),
+        ("N.m", (1, 2, -2, 0)),
+        ("m", (0, 1, 0, 0)),
+        ("kg", (1, 0, 0, 0)),
+        ("kg.m2", (1, 2, 0, 0)),
+        ("m/s2", (0, 1, -2, 0)),
+        ("N.m/rad", (1, 2, -2, -1)),
+        ("N.m.s/rad", (1, 2, -1, -1)),
+        ("N/m", (1, 0, -2, 0)),
+        ("N.s/m", (1, 0, -1, 0)),
+        ("1", (0, 0, 0, 0)),
+    ]
+    .map(|(name, (kg, m, s, rad))| Unit::si(name, kg, m, s, rad));
+
+    ModelDescription {
+        model_name: "FlexibleJointArm",
+        model_identifier: "FlexibleJointArm",
+        description: "2-link flexible-joint arm in Rapier: link and rotor bodies, motor-link \
+                      torsional springs, an end-effector collider against an optional wall, \
+                      and a force sensor",
+        guid: String::new(),
+        units: units.to_vec(),
+        log_categories: crate::fmi::standard_log_categories(),
+        default_experiment: DefaultExperiment {
+            start_time: 0.0,
+            stop_time: 5.0,
+            step_size: 0.001,
+        },
+        capabilities: Capabilities {
+            can_handle_variable_communication_step_size: true,
+            can_interpolate_inputs: false,
+            max_output_derivative_order: 0,
+            can_get_and_set_fmu_state: true,
+            can_serialize_fmu_state: true,
+            provides_directional_derivative: false,
+            can_be_instantiated_only_once_per_process: false,
+        },
+        variables: b.into_variables(),
+        equations_html: EQUATIONS_HTML,
+    }
+}
+
+/// The model, for `documentation/index.html` (CONTROL.md, "Plant model").
+const EQUATIONS_HTML: &str = r#"<h2>Model</h2>
+<p>Spong's flexible-joint arm, built in Rapier (rapier2d-f64) as one reduced-coordinate multibody:
+link 1 and link 2 on revolute joints, one rotor body per motor (on the ground; rotor 2 on link 1
+when rotor2_on_link1), each motor-link coupling a torsional spring applied to both sides before
+every physics step:</p>
+<pre>
+M(q) qddot + C(q, qdot) qdot + g(q) = K (theta_m - q) + J(q)^T F
+I_M theta_m'' + K (theta_m - q) + b_m theta_m' = u
+F = F_contact + F_ext,   F_contact = max(0, wall_k d - wall_c v.n) n
+</pre>
+<p>d is the penetration depth of the end-effector ball into the wall as Rapier's narrow phase
+reports it, n the wall's outward normal, v the tip velocity. The physics steps (substeps per
+communication step) form a leapfrog for the springs; u and F_ext are held over the step. Outputs
+depend on the state only, except F, which includes F_ext at the same communication point.</p>
+"#;
+
+fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
+    Ok(Box::new(PlantFmu::default()))
+}
+
+/// One instance of the plant.
+#[derive(Debug, Default)]
+pub struct PlantFmu {
+    /// Built from the parameters by `parameters_changed`, at rest in `theta_0`.
+    plant: Option<RapierPlant>,
+}
+
+fn params_from(ctx: &Context<'_>) -> Result<PlantParams, ModelError> {
+    let v = &*ctx.values;
+    let substeps = v.integer(SUBSTEPS);
+    let substeps = u32::try_from(substeps).map_err(|_| {
+        ModelError::error(
+            "logStatusError",
+            format!("parameter `substeps` = {substeps} is invalid: must be at least 1"),
+        )
+    })?;
+    Ok(PlantParams {
+        arm: ArmParams {
+            l: v.real2(L),
+            m: v.real2(M),
+            lc: v.real2(LC),
+            inertia: v.real2(I),
+            m_elbow: v.real(M_ELBOW),
+            m_tip: v.real(M_TIP),
+            g: v.real(G),
+            k: v.real2(K),
+            i_m: v.real2(I_M),
+        },
+        theta_0: v.real2(THETA_0),
+        b_m: v.real2(B_M),
+        wall: v.boolean(WALL).then(|| Wall {
+            point: v.real2(WALL_P),
+            normal: v.real2(WALL_N),
+            k: v.real(WALL_K),
+            c: v.real(WALL_C),
+        }),
+        substeps,
+        rotor2_on_link1: v.boolean(ROTOR2_ON_LINK1),
+    })
+}
+
+fn status(message: impl Into<String>) -> ModelError {
+    ModelError::error("logStatusError", message)
+}
+
+impl PlantFmu {
+    fn plant(&mut self) -> Result<&mut RapierPlant, ModelError> {
+        self.plant
+            .as_mut()
+            .ok_or_else(|| status("the plant's parameters were never checked"))
+    }
+}
+
+impl Model for PlantFmu {
+    fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
+        // Every parameter is fixed: this runs in initialization mode only, where the plant is at
+        // rest in theta_0, so it is simply built anew.
+        let plant = RapierPlant::new(params_from(ctx)?).map_err(|e| {
+            status(format!(
+                "{e}; set a valid value (INTERFACE.md, section FlexibleJointArm)"
+            ))
+        })?;
+        self.plant = Some(plant);
+        Ok(())
+    }
+
+    fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
+        let f_ext = ctx.values.real2(F_EXT);
+        let plant = self.plant()?;
+        let x = plant.state();
+        let f = plant.sensor_force(f_ext);
+        let p = plant.tip();
+        let v = &mut *ctx.values;
+        v.set_real2(THETA, x.q);
+        v.set_real2(DTHETA, x.qd);
+        v.set_real2(THETA_M, x.theta_m);
+        v.set_real2(DTHETA_M, x.dtheta_m);
+        v.set_real2(F, f);
+        v.set_real2(P, p);
+        Ok(())
+    }
+
+    fn do_step(&mut self, ctx: &mut Context<'_>, h: f64) -> Result<StepOutcome, ModelError> {
+        let u = ctx.values.real2(U);
+        let f_ext = ctx.values.real2(F_EXT);
+        let time = ctx.time;
+        let plant = self.plant()?;
+        plant.step(u, f_ext, h);
+        let x = plant.state().to_array();
+        if !x.iter().all(|v| v.is_finite()) {
+            return Err(status(format!(
+                "the arm's state is no longer finite after the step from t = {time} s \
+                 (u = {u:?} N.m, F_ext = {f_ext:?} N): take smaller steps or more substeps"
+            )));
+        }
+        Ok(StepOutcome::Complete)
+    }
+
+    fn save_state(&self, out: &mut Vec<u8>) {
+        if let Some(plant) = &self.plant {
+            let bytes = plant.save_state();
+            out.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
+            out.extend_from_slice(&bytes);
+        } else {
+            out.extend_from_slice(&0u64.to_le_bytes());
+        }
+    }
+
+    fn restore_state(
+        &mut self,
+        ctx: &mut Context<'_>,
+        r: &mut Reader<'_>,
+    ) -> Result<(), ModelError> {
+        let n = r.u64().map_err(status)? as usize;
+        let bytes = r.bytes(n).map_err(status)?;
+        // The saved parameters are back in the values: a plant of them, then its state.
+        self.parameters_changed(ctx)?;
+        if n > 0 {
+            self.plant()?.restore_state(bytes).map_err(status)?;
+        }
+        Ok(())
+    }
+
+    fn reset(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
+        *self = PlantFmu::default();
+        Ok(())
+    }
+}
