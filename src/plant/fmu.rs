@@ -252,12 +252,13 @@ fn build_description() -> ModelDescription {
         b.variable(fixed_parameter(
             "substeps",
             Value::Integer(plant.substeps as i32),
-            "Rapier physics steps per communication step (accuracy against cost)",
+            "Rapier physics steps per communication step (accuracy against cost), 1 to 100000",
         )),
         SUBSTEPS,
         "substeps",
     );
-    b.bounds(Some(1.0), Some(100_000.0));
+    // No min/max on this Integer: the layer's XML writes bounds as Reals ("1.0"), which the
+    // schema refuses for an Integer; PlantParams::validate checks 1..=100000 instead.
     expect(
         b.variable(fixed_parameter(
             "rotor2_on_link1",
