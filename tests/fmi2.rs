@@ -572,6 +572,37 @@ fn registry_guids_are_distinct_and_stable() {
     assert!(registry::by_identifier("ImpedanceController").is_some());
 }
 
+/// What the layer promises for every model of the registry, the plant's and the HIL adapter's
+/// too: a model description that fmi-schema reads, with every output's dependencies, and an
+/// instance that the C ABI makes and frees by GUID.
+#[test]
+fn every_registered_model_describes_itself_and_instantiates_by_guid() {
+    for entry in registry::MODELS {
+        let d = (entry.description)();
+        let text = xml::fmi2_model_description(d);
+        let md: fmi_schema::fmi2::Fmi2ModelDescription = text
+            .parse()
+            .unwrap_or_else(|e| panic!("{}: {e}", d.model_name));
+        assert_eq!(md.guid, d.guid);
+        assert_eq!(
+            md.model_structure.outputs.unknowns.len(),
+            d.outputs().count(),
+            "{}",
+            d.model_name
+        );
+        assert!(d.variables.iter().all(|v| !v.description.is_empty()));
+        if d.capabilities.can_be_instantiated_only_once_per_process {
+            // Its own tests own the one instance this process may have.
+            continue;
+        }
+        let name = unique_name(d.model_identifier);
+        let c = instantiate_raw(Some(&name), fmi2Type_fmi2CoSimulation, Some(&d.guid));
+        assert!(!c.is_null(), "{}: {:?}", d.model_name, logs_of(&name));
+        // SAFETY: the live instance just made, freed once.
+        unsafe { (api().free)(c) };
+    }
+}
+
 fn cbindgen_header() -> String {
     let config = cbindgen::Config::from_file(root().join("cbindgen.toml")).unwrap();
     let mut out = Vec::new();
