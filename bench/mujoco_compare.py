@@ -1,0 +1,171 @@
+#!/usr/bin/env python3
+"""Rapier plant against MuJoCo on the same work (issue 4): the paper loop's torques and pushes,
+recorded on the exact reference plant, replayed open loop into each simulator for 5 s at 1 ms
+communication steps; error against the reference state at every communication point, and cost.
+
+    .venv/bin/pip install -r python/requirements.txt   # fmpy, ..., mujoco
+    .venv/bin/python bench/mujoco_compare.py
+
+The torques and the Rapier figures come from `cargo run --release --example replay`
+(examples/replay.rs). The arm maps exactly onto MuJoCo as two hinges in series per joint, both in
+the link's body about the same axis: a motor hinge with `armature` = I_M (its angle is theta_m),
+then a deflection hinge with `stiffness` = K (its angle is theta - theta_m, so the spring torque is
+K (theta_m - theta)); the link's inertia then sees theta = motor + deflection, the armature only the
+motor angle, which is CONTROL.md's reduced model. u drives the motor hinges; the push F_ext is two
+site actuators at the tip measured in a world-fixed reference site (a force along world x and y).
+The arm parameters are CONTROL.md's defaults, as in ArmParams::default().
+"""
+
+import csv
+import math
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+import mujoco
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+H = 1e-3
+
+# CONTROL.md defaults (src/model/mod.rs, ArmParams::default).
+L = (0.343, 0.267)
+M = (0.8, 0.3)
+LC = (0.17, 0.13)
+I = (M[0] * L[0] ** 2 / 12, M[1] * L[1] ** 2 / 12)
+M_ELBOW, M_TIP = 1.5, 0.25
+K = (9.0, 4.0)
+I_M = (0.0635, 0.0030)
+THETA_0 = (0.0, math.pi / 2)
+
+
+def cargo_example(*args):
+    done = subprocess.run(
+        ["cargo", "run", "--release", "--quiet", "--example", "replay", "--", *args],
+        cwd=REPO, capture_output=True, text=True, check=False,
+    )
+    if done.returncode != 0:
+        sys.exit(done.stderr)
+    return done.stdout
+
+
+def body_inertial(parts):
+    """Mass, centre along x and inertia about it of rods/point masses (mass, x, own inertia)."""
+    m = sum(p[0] for p in parts)
+    c = sum(p[0] * p[1] for p in parts) / m
+    i = sum(ii + mi * (xi - c) ** 2 for mi, xi, ii in parts)
+    return m, c, i
+
+
+def model_xml(timestep, integrator):
+    m1, c1, i1 = body_inertial([(M[0], LC[0], I[0]), (M_ELBOW, L[0], 0.0)])
+    m2, c2, i2 = body_inertial([(M[1], LC[1], I[1]), (M_TIP, L[1], 0.0)])
+    # Only izz matters (every hinge is about z); the others just satisfy MuJoCo's checks.
+    return f"""
+<mujoco model="flexjoint arm">
+  <option timestep="{timestep!r}" integrator="{integrator}" gravity="0 0 0"/>
+  <worldbody>
+    <site name="origin" pos="0 0 0"/>
+    <body name="link1">
+      <joint name="motor1" type="hinge" axis="0 0 1" armature="{I_M[0]!r}"/>
+      <joint name="deflection1" type="hinge" axis="0 0 1" stiffness="{K[0]!r}"/>
+      <inertial pos="{c1!r} 0 0" mass="{m1!r}" diaginertia="{i1!r} {i1!r} {i1!r}"/>
+      <body name="link2" pos="{L[0]!r} 0 0">
+        <joint name="motor2" type="hinge" axis="0 0 1" armature="{I_M[1]!r}"/>
+        <joint name="deflection2" type="hinge" axis="0 0 1" stiffness="{K[1]!r}"/>
+        <inertial pos="{c2!r} 0 0" mass="{m2!r}" diaginertia="{i2!r} {i2!r} {i2!r}"/>
+        <site name="tip" pos="{L[1]!r} 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="motor1"/>
+    <motor joint="motor2"/>
+    <general site="tip" refsite="origin" gear="1 0 0 0 0 0"/>
+    <general site="tip" refsite="origin" gear="0 1 0 0 0 0"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def replay_mujoco(rows, timestep, integrator):
+    model = mujoco.MjModel.from_xml_string(model_xml(timestep, integrator))
+    data = mujoco.MjData(model)
+    # qpos: motor1, deflection1, motor2, deflection2; springs relaxed at 0.
+    data.qpos[:] = [THETA_0[0], 0.0, THETA_0[1], 0.0]
+    mujoco.mj_forward(model, data)
+    nstep = int(round(H / timestep))
+    err = np.zeros(3)
+    elapsed = 0.0
+    for r in rows:
+        qp, qv = data.qpos, data.qvel
+        theta = np.array([qp[0] + qp[1], qp[2] + qp[3]])
+        dtheta = np.array([qv[0] + qv[1], qv[2] + qv[3]])
+        deflection = -np.array([qp[1], qp[3]])
+        ref_theta = r[5:7]
+        ref_defl = r[9:11] - r[5:7]
+        err = np.maximum(err, [np.abs(theta - ref_theta).max(),
+                               np.abs(deflection - ref_defl).max(),
+                               np.abs(dtheta - r[7:9]).max()])
+        data.ctrl[:] = r[1:5]
+        t0 = time.perf_counter()
+        mujoco.mj_step(model, data, nstep=nstep)
+        elapsed += time.perf_counter() - t0
+    return err, elapsed / len(rows) * 1e6
+
+
+def main():
+    with tempfile.TemporaryDirectory() as tmp:
+        path = pathlib.Path(tmp) / "torques.csv"
+        cargo_example("torques", str(path))
+        with open(path) as f:
+            reader = csv.reader(f)
+            next(reader)
+            rows = np.array([[float(x) for x in row] for row in reader])
+
+    results = []
+    for integrator, steps in (("Euler", (1e-3, 5e-4, 2e-4, 1e-4, 5e-5)), ("RK4", (1e-3, 5e-4))):
+        for dt in steps:
+            best = None
+            for _ in range(3):
+                err, cost = replay_mujoco(rows, dt, integrator)
+                if best is None or cost < best[1]:
+                    best = (err, cost)
+            results.append((f"MuJoCo {integrator} {dt * 1e3:g} ms", *best))
+
+    out = cargo_example("rapier", "1", "2", "5", "10", "20")
+    rapier = {}
+    for line in out.splitlines()[1:]:
+        n, e1, e2, e3, cost = line.split(",")
+        rapier[int(n)] = (np.array([float(e1), float(e2), float(e3)]), float(cost))
+        results.append((f"Rapier plant {n} substeps", rapier[int(n)][0], float(cost)))
+
+    print("replay of the paper loop's torques (5 s, 1 ms steps) against the exact reference")
+    print(f"{'simulator':28} {'max|Δθ| rad':>12} {'max|Δ(θM−θ)|':>13} {'max|Δθ̇| rad/s':>14}"
+          f" {'µs / 1 ms':>10} {'× real time':>11}")
+    for name, err, cost in results:
+        print(f"{name:28} {err[0]:12.3e} {err[1]:13.3e} {err[2]:14.3e} {cost:10.2f} {1e3 / cost:11.1f}")
+
+    default = 5
+    err_r, cost_r = rapier[default]
+    print(f"\nRapier plant at its default {default} substeps against each MuJoCo run"
+          " (ratio < 1: Rapier better / cheaper)")
+    print(f"{'MuJoCo run':28} {'error ratio Δθ':>15} {'cost ratio':>11}")
+    for name, err, cost in results:
+        if name.startswith("MuJoCo"):
+            print(f"{name:28} {err_r[0] / err[0]:15.3g} {cost_r / cost:11.3g}")
+
+    # Equal accuracy: the cost MuJoCo's Euler needs to reach the Rapier default's max |Δθ|
+    # (its error is first order in the step, so interpolate on log-log).
+    euler = [(cost, err[0]) for name, err, cost in results if name.startswith("MuJoCo Euler")]
+    costs, errs = np.log([c for c, _ in euler]), np.log([e for _, e in euler])
+    order = np.argsort(errs)
+    needed = math.exp(np.interp(math.log(err_r[0]), errs[order], costs[order]))
+    print(f"\nMuJoCo Euler at the Rapier default's accuracy ({err_r[0]:.2e} rad): about"
+          f" {needed:.1f} µs per 1 ms step; Rapier {cost_r:.1f} µs (ratio {cost_r / needed:.2f})")
+
+
+if __name__ == "__main__":
+    main()

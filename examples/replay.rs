@@ -1,0 +1,82 @@
+//! The replay of the paper loop's torques, for `bench/mujoco_compare.py` (and anyone who wants
+//! the numbers): the reference loop's held inputs and states, and the Rapier plant's errors and
+//! cost against them.
+//!
+//! ```text
+//! cargo run --release --example replay -- torques FILE.csv   # t, u, F_ext, reference state
+//! cargo run --release --example replay -- rapier 1 5 10      # one CSV row per substeps value
+//! ```
+//!
+//! `torques` writes one row per 1 ms communication point: `t, u1, u2, fext1, fext2` (held over
+//! [t, t + 1 ms]) then the reference state at t: `q1, q2, qd1, qd2, thm1, thm2, thmd1, thmd2`.
+//! `rapier` prints `substeps, max_dtheta, max_deflection, max_ddtheta, us_per_step` (rad, rad,
+//! rad/s, µs per 1 ms step, best of three runs) for the same replay.
+
+use flexjoint::plant::replay::{paper_experiment, paper_samples, replay};
+use flexjoint::plant::PlantParams;
+use std::io::Write;
+
+const H: f64 = 1e-3;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let samples = paper_samples()?;
+    match args.first().map(String::as_str) {
+        Some("torques") => {
+            let path = args.get(1).ok_or("torques needs an output file")?;
+            let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+            writeln!(
+                out,
+                "t,u1,u2,fext1,fext2,q1,q2,qd1,qd2,thm1,thm2,thmd1,thmd2"
+            )?;
+            for s in &samples {
+                let x = &s.inputs;
+                let row = [
+                    s.t,
+                    s.applied[0],
+                    s.applied[1],
+                    s.f_ext[0],
+                    s.f_ext[1],
+                    x.theta[0],
+                    x.theta[1],
+                    x.dtheta[0],
+                    x.dtheta[1],
+                    x.theta_m[0],
+                    x.theta_m[1],
+                    x.dtheta_m[0],
+                    x.dtheta_m[1],
+                ];
+                // `{:?}` prints the shortest text that reads back to the same f64.
+                let text: Vec<String> = row.iter().map(|v| format!("{v:?}")).collect();
+                writeln!(out, "{}", text.join(","))?;
+            }
+        }
+        Some("rapier") => {
+            println!("substeps,max_dtheta,max_deflection,max_ddtheta,us_per_step");
+            let params = paper_experiment().plant;
+            for n in &args[1..] {
+                let substeps: u32 = n.parse()?;
+                let mut best = None;
+                for _ in 0..3 {
+                    let r = replay(PlantParams { substeps, ..params }, &samples, H)?;
+                    if best.is_none_or(|b: flexjoint::plant::replay::ReplayReport| {
+                        r.seconds < b.seconds
+                    }) {
+                        best = Some(r);
+                    }
+                }
+                let r = best.expect("three runs");
+                println!(
+                    "{},{:e},{:e},{:e},{}",
+                    substeps,
+                    r.max_theta,
+                    r.max_deflection,
+                    r.max_dtheta,
+                    r.per_step() * 1e6
+                );
+            }
+        }
+        _ => return Err("usage: replay torques FILE.csv | replay rapier SUBSTEPS...".into()),
+    }
+    Ok(())
+}
