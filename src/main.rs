@@ -82,10 +82,7 @@ fn package(dir: &std::path::Path) -> Result<()> {
     for path in flexjoint::fmi::package::write_all(dir)? {
         println!("wrote {}", path.display());
     }
-    // TODO(lead): strict once the plant FMU is registered.
-    if dir.join("FlexibleJointArm.fmu").exists() {
-        println!("wrote {}", runner::ssp::write(dir)?.display());
-    }
+    println!("wrote {}", runner::ssp::write(dir)?.display());
     Ok(())
 }
 

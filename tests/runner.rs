@@ -22,6 +22,27 @@ fn shipped_scenarios() -> Vec<PathBuf> {
     v
 }
 
+/// The FMUs as `cargo run --release -- fmu` packages them, once per test run, in a folder of
+/// this test binary's own.
+fn fmus() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir =
+            std::env::temp_dir().join(format!("flexjoint-runner-fmus-{}", std::process::id()));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+            .args(["fmu", "--fmu-dir"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        dir
+    })
+}
+
 #[test]
 fn every_shipped_scenario_parses_and_runs_a_short_version() {
     let files = shipped_scenarios();
@@ -38,15 +59,28 @@ fn every_shipped_scenario_parses_and_runs_a_short_version() {
     for file in files {
         let mut spec = Scenario::from_file(&file).unwrap_or_else(|e| panic!("{e}"));
         spec.duration = 1.5;
+        // Through the FMUs, and on the exact reference loop: the two agree.
+        spec.backend = Backend::Fmu;
+        let fmu = simulate(&spec, fmus());
         spec.backend = Backend::Reference;
-        let out = simulate(&spec, Path::new("unused"));
-        assert!(out.error.is_none(), "{}: {:?}", file.display(), out.error);
-        assert_eq!(out.records.len(), 1500, "{}", file.display());
+        let reference = simulate(&spec, Path::new("unused"));
+        for out in [&fmu, &reference] {
+            assert!(out.error.is_none(), "{}: {:?}", file.display(), out.error);
+            assert_eq!(out.records.len(), 1500, "{}", file.display());
+            let e = out.summary.free_error;
+            assert!(e < 5e-3, "{}: {e:e}", file.display());
+        }
+        let dp = fmu
+            .records
+            .iter()
+            .zip(&reference.records)
+            .map(|(a, b)| (a.p[0] - b.p[0]).hypot(a.p[1] - b.p[1]))
+            .fold(0.0, f64::max);
+        eprintln!("{}: max |p_fmu - p_ref| = {dp:.3e} m", file.display());
         assert!(
-            out.summary.free_error < 5e-3,
-            "{}: {:e}",
-            file.display(),
-            out.summary.free_error
+            dp < 1e-3,
+            "{}: FMUs and reference differ by {dp:e} m",
+            file.display()
         );
     }
 }
@@ -113,9 +147,11 @@ fn bad_scenario_files_name_the_field() {
 
 #[test]
 fn the_reference_backend_is_the_closed_loop() {
-    let mut spec = RunSpec::default();
-    spec.backend = Backend::Reference;
-    spec.duration = 2.0;
+    let spec = RunSpec {
+        backend: Backend::Reference,
+        duration: 2.0,
+        ..RunSpec::default()
+    };
     let out = simulate(&spec, Path::new("unused"));
     let cfg = LoopConfig {
         controller: spec.controller.clone(),
@@ -136,9 +172,11 @@ fn the_reference_backend_is_the_closed_loop() {
 
 #[test]
 fn csv_round_trips_with_fmu_names() {
-    let mut spec = RunSpec::default();
-    spec.backend = Backend::Reference;
-    spec.duration = 0.2;
+    let spec = RunSpec {
+        backend: Backend::Reference,
+        duration: 0.2,
+        ..RunSpec::default()
+    };
     let out = simulate(&spec, Path::new("unused"));
     let dir = tempdir();
     let path = dir.join("results.csv");
@@ -233,9 +271,11 @@ fn bad_sweep_files_are_refused_with_the_field() {
 
 #[test]
 fn runs_write_results_and_figures() {
-    let mut spec = RunSpec::default();
-    spec.backend = Backend::Reference;
-    spec.duration = 0.5;
+    let spec = RunSpec {
+        backend: Backend::Reference,
+        duration: 0.5,
+        ..RunSpec::default()
+    };
     let dir = tempdir().join("report");
     let out = runner::run_and_report(&spec, Path::new("unused"), &dir).unwrap();
     assert!(out.error.is_none());
@@ -279,12 +319,18 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("controller and plant FMUs"), "{stdout}");
-    for f in ["ImpedanceController.fmu", "FlexibleJointArm.fmu", "FlexibleJointImpedance.ssp"] {
+    for f in [
+        "ImpedanceController.fmu",
+        "FlexibleJointArm.fmu",
+        "FlexibleJointImpedance.ssp",
+    ] {
         assert!(dir.join("fmu").join(f).exists(), "{f} not packaged");
     }
     let fmu = read_csv(&dir.join("out/paper/results.csv")).unwrap();
-    let mut spec = RunSpec::default();
-    spec.backend = Backend::Reference;
+    let spec = RunSpec {
+        backend: Backend::Reference,
+        ..RunSpec::default()
+    };
     let reference = simulate(&spec, Path::new("unused"));
     assert_eq!(fmu.len(), 5000);
     assert_eq!(fmu.len(), reference.records.len());
@@ -298,15 +344,24 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
         assert!(same_plan < 1e-9, "the planned path differs at t = {}", a.t);
     }
     // The Rapier plant's stated accuracy is 5e-4 rad on the links open loop; closed loop, the
-    // tip of the two runs stays within 0.3 mm, the torques within 0.05 N.m.
-    assert!(dp < 3e-4, "max |p_fmu - p_ref| = {dp:e} m");
-    assert!(du < 5e-2, "max |u_fmu - u_ref| = {du:e} N.m");
+    // tip of the two runs stays within 20 µm, the torques within 1e-3 N.m.
+    eprintln!("main job: max |p_fmu - p_ref| = {dp:.3e} m, max |u_fmu - u_ref| = {du:.3e} N.m");
+    assert!(dp < 2e-5, "max |p_fmu - p_ref| = {dp:e} m");
+    assert!(du < 1e-3, "max |u_fmu - u_ref| = {du:e} N.m");
     let summary = flexjoint::runner::results::Summary::of(&spec, &fmu);
-    assert!(summary.free_error < 1e-3, "free tracking {:e}", summary.free_error);
+    assert!(
+        summary.free_error < 1e-3,
+        "free tracking {:e}",
+        summary.free_error
+    );
     for (c, r) in summary.compliance.iter().zip(&reference.summary.compliance) {
         assert!((c.ratio - r.ratio).abs() < 0.01, "{c:?} vs {r:?}");
     }
-    for f in ["fig2_workspace_path.png", "fig7_control_inputs.png", "summary.txt"] {
+    for f in [
+        "fig2_workspace_path.png",
+        "fig7_control_inputs.png",
+        "summary.txt",
+    ] {
         assert!(dir.join("out/paper").join(f).exists(), "{f}");
     }
 }

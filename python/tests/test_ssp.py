@@ -36,7 +36,7 @@ def ssp():
     return str(SSP)
 
 
-def test_ssp_is_schema_valid_and_complete(ssp):
+def test_ssp_is_schema_valid_and_complete(ssp, tmp_path):
     from fmpy.ssp.ssd import read_ssd, find_components, get_connections
 
     ssd = read_ssd(ssp, validate=True)  # raises on any SSP 1.0 schema violation
@@ -52,12 +52,18 @@ def test_ssp_is_schema_valid_and_complete(ssp):
 
     for component in find_components(ssd.system):
         with zipfile.ZipFile(ssp) as z:
-            z.extract(component.source, path=pathlib.Path(ssp).parent / "_ssp_check")
-        md = read_model_description(str(pathlib.Path(ssp).parent / "_ssp_check" / component.source))
+            z.extract(component.source, path=tmp_path)
+        md = read_model_description(str(tmp_path / component.source))
         params = {v.name for v in md.modelVariables if v.causality == "parameter"}
-        for binding in component.parameterBindings:
-            for p in binding.parameterValues.parameters:
-                assert p.name in params, f"{component.name}: no parameter {p.name}"
+        bound = [
+            p.name
+            for binding in component.parameterBindings
+            for parameter_set in binding.parameterValues
+            for p in parameter_set.parameters
+        ]
+        assert len(bound) > 20, f"{component.name}: only {len(bound)} parameters bound"
+        for name in bound:
+            assert name in params, f"{component.name}: no parameter {name}"
 
 
 def fmpy_run(ssp, k_theta2, stop=3.0):

@@ -272,14 +272,21 @@ const CONTROLLER_OUT: [&str; 11] = [
 ];
 
 /// Runs the scenario through the two FMUs in `fmu_dir`. On a failed call the records so far are
-/// returned with the error.
-pub fn run(spec: &RunSpec, fmu_dir: &FsPath) -> (Vec<Record>, Option<CosimError>) {
+/// returned with the error. The last value is the time spent loading and initializing (s).
+pub fn run(spec: &RunSpec, fmu_dir: &FsPath) -> (Vec<Record>, Option<CosimError>, f64) {
     let mut records = Vec::new();
-    let err = run_into(spec, fmu_dir, &mut records).err();
-    (records, err)
+    let mut setup = 0.0;
+    let err = run_into(spec, fmu_dir, &mut records, &mut setup).err();
+    (records, err, setup)
 }
 
-fn run_into(spec: &RunSpec, fmu_dir: &FsPath, records: &mut Vec<Record>) -> Result<(), CosimError> {
+fn run_into(
+    spec: &RunSpec,
+    fmu_dir: &FsPath,
+    records: &mut Vec<Record>,
+    setup: &mut f64,
+) -> Result<(), CosimError> {
+    let start = std::time::Instant::now();
     let mut ctl = Slave::load(&fmu_dir.join("ImpedanceController.fmu"), "controller")?;
     let mut plant = Slave::load(&fmu_dir.join("FlexibleJointArm.fmu"), "plant")?;
     ctl.setup(&controller_parameters(&spec.controller), spec.duration)?;
@@ -294,6 +301,7 @@ fn run_into(spec: &RunSpec, fmu_dir: &FsPath, records: &mut Vec<Record>) -> Resu
     let ctl_in = ctl.vrs(&CONTROLLER_IN)?;
     let ctl_out = ctl.vrs(&CONTROLLER_OUT)?;
     let saturated = ctl.vrs(&["saturated"])?[0];
+    *setup = start.elapsed().as_secs_f64();
 
     let n = (spec.duration / spec.step).round() as usize;
     records.reserve(n);

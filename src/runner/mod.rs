@@ -20,8 +20,10 @@ use std::time::Instant;
 pub struct RunOutput {
     pub records: Vec<Record>,
     pub summary: Summary,
-    /// Wall time of the co-simulation alone (s).
+    /// Wall time of the co-simulation's steps (s).
     pub wall_time: f64,
+    /// Wall time of loading and initializing the FMUs before the first step (s).
+    pub setup_time: f64,
     /// Why the run ended early, if it did.
     pub error: Option<String>,
 }
@@ -36,7 +38,7 @@ impl RunOutput {
 /// Runs the scenario with its backend; `fmu_dir` holds the FMUs for [`Backend::Fmu`].
 pub fn simulate(spec: &RunSpec, fmu_dir: &Path) -> RunOutput {
     let start = Instant::now();
-    let (records, error) = match spec.backend {
+    let (records, error, setup_time) = match spec.backend {
         Backend::Reference => {
             let cfg = LoopConfig {
                 controller: spec.controller.clone(),
@@ -51,19 +53,21 @@ pub fn simulate(spec: &RunSpec, fmu_dir: &Path) -> RunOutput {
             (
                 samples.iter().map(Record::from_sample).collect(),
                 err.map(|e| e.to_string()),
+                0.0,
             )
         }
         Backend::Fmu => {
-            let (records, err) = cosim::run(spec, fmu_dir);
-            (records, err.map(|e| e.to_string()))
+            let (records, err, setup) = cosim::run(spec, fmu_dir);
+            (records, err.map(|e| e.to_string()), setup)
         }
     };
-    let wall_time = start.elapsed().as_secs_f64();
+    let wall_time = start.elapsed().as_secs_f64() - setup_time;
     let summary = Summary::of(spec, &records);
     RunOutput {
         records,
         summary,
         wall_time,
+        setup_time,
         error,
     }
 }
@@ -118,9 +122,11 @@ pub fn run_and_report(
     out.summary.print(&mut text)?;
     writeln!(
         text,
-        "  co-simulation wall time:     {:.3} s, {:.0} times faster than real time",
+        "  co-simulation wall time:     {:.3} s, {:.0} times faster than real time \
+         (+ {:.3} s loading the FMUs)",
         out.wall_time,
-        out.real_time_factor(spec)
+        out.real_time_factor(spec),
+        out.setup_time
     )?;
     if let Some(e) = &out.error {
         writeln!(text, "  stopped: {e}")?;
