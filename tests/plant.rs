@@ -326,6 +326,30 @@ fn snapshot_and_restore_are_exact() {
 }
 
 #[test]
+fn rotors_keep_counting_past_a_turn() {
+    // Constant torques spin the arm through several turns: the angles stay continuous (a body's
+    // rotation alone only knows them modulo 2π) and follow the reference.
+    let params = PlantParams::default();
+    let mut reference = flexjoint::plant::ReferencePlant::new(params).expect("valid plant");
+    let mut plant = RapierPlant::new(params).expect("valid plant");
+    let u = [0.6, 0.08];
+    for _ in 0..3000 {
+        reference.step(u, [0.0; 2], H);
+        plant.step(u, [0.0; 2], H);
+    }
+    let (r, x) = (reference.state(), plant.state());
+    println!(
+        "after 3 s: θ_M = {:?}, reference {:?}",
+        x.theta_m, r.theta_m
+    );
+    assert!(x.theta_m[0] > std::f64::consts::TAU, "{:?}", x.theta_m);
+    for i in 0..2 {
+        assert!((x.theta_m[i] - r.theta_m[i]).abs() < 1e-3 * r.theta_m[i].abs().max(1.0));
+        assert!((x.q[i] - r.q[i]).abs() < 1e-3 * r.q[i].abs().max(1.0));
+    }
+}
+
+#[test]
 fn starts_at_rest_in_its_initial_pose() {
     let theta_0 = [0.3, 1.2];
     let plant = RapierPlant::new(PlantParams {

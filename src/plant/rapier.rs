@@ -1,6 +1,8 @@
-//! The flexible-joint arm in Rapier (rapier2d-f64): link and rotor bodies on revolute joints of one
-//! reduced-coordinate multibody, each motor-link coupling a torsional spring that this module
-//! applies itself, and the end effector a ball collider that touches a wall made of colliders.
+//! The flexible-joint arm in Rapier (rapier2d-f64): the links on revolute joints of a
+//! reduced-coordinate multibody, one rotor body per motor (grounded, turning about its locked
+//! centre; rotor 2 a multibody link on link 1 in the complete model), each motor-link coupling a
+//! torsional spring that this module applies itself, and the end effector a ball collider that
+//! touches a wall made of colliders.
 //!
 //! Why it is built this way (issue 4, measured on Rapier 0.36):
 //!
@@ -52,10 +54,9 @@ struct Handles {
     tip: ColliderHandle,
     wall: Option<ColliderHandle>,
     multibody: MultibodyIndex,
-    /// Multibody link ids of link 1, link 2, rotor 1, rotor 2 (for their joint coordinates).
-    link_ids: [usize; 4],
-    /// Index in the generalized vectors of q1, q2, θ_M1, θ_M2.
-    dofs: [usize; 4],
+    /// Where q1, q2, θ_M1, θ_M2 live: a multibody link (its id, and its index in the generalized
+    /// vectors), or `None` for a grounded rotor, a free body turning about its locked centre.
+    dofs: [Option<(usize, usize)>; 4],
 }
 
 /// The plant's own state beside the Rapier world.
@@ -71,6 +72,8 @@ struct Own {
     dv: [f64; 4],
     /// Tip position when the narrow phase last ran (the start of the last physics step).
     tip_at_detection: [f64; 2],
+    /// Angles of the grounded rotors, unwrapped (a body's rotation only knows them modulo 2π).
+    rotor_angle: [f64; 2],
 }
 
 /// What a serialized snapshot holds.
@@ -147,21 +150,21 @@ impl RapierPlant {
             ])),
         ));
         // Rotors spin about their centre: their mass only matters when they are carried (rotor 2
-        // on link 1, where it is the elbow mass).
-        let rotor1 = world.bodies.insert(body(
-            RigidBodyBuilder::dynamic().additional_mass_properties(MassProperties::new(
-                Vector::ZERO,
-                0.0,
-                arm.i_m[0],
-            )),
-        ));
-        let rotor2 = world.bodies.insert(body(
-            RigidBodyBuilder::dynamic().additional_mass_properties(MassProperties::new(
-                Vector::ZERO,
-                if complete { arm.m_elbow } else { 0.0 },
-                arm.i_m[1],
-            )),
-        ));
+        // on link 1, where it is the elbow mass). A grounded rotor (the reduced model's, CONTROL.md
+        // I_M θ̈_M: it sees only its own spin) is a free body with its translation locked rather
+        // than a multibody link: the same motion, and a multibody half the size to solve.
+        let rotor =
+            |mass: f64, inertia: f64, grounded: bool| {
+                let b = RigidBodyBuilder::dynamic()
+                    .additional_mass_properties(MassProperties::new(Vector::ZERO, mass, inertia));
+                body(if grounded { b.lock_translations() } else { b })
+            };
+        let rotor1 = world.bodies.insert(rotor(0.0, arm.i_m[0], true));
+        let rotor2 = world.bodies.insert(if complete {
+            rotor(arm.m_elbow, arm.i_m[1], false)
+        } else {
+            rotor(0.0, arm.i_m[1], true)
+        });
 
         let elbow_anchor = Vector::new(arm.l[0], 0.0);
         let hinge = |anchor: Vector| {
@@ -175,14 +178,8 @@ impl RapierPlant {
             .expect(joint);
         mbj.insert(link1, link2, hinge(elbow_anchor), true)
             .expect(joint);
-        mbj.insert(ground, rotor1, hinge(Vector::ZERO), true)
-            .expect(joint);
         if complete {
             mbj.insert(link1, rotor2, hinge(elbow_anchor), true)
-                .expect(joint);
-        } else {
-            // The reduced model's rotor 2 sees only its own spin (CONTROL.md, I_M θ̈_M): grounded.
-            mbj.insert(ground, rotor2, hinge(elbow_anchor), true)
                 .expect(joint);
         }
 
@@ -219,7 +216,8 @@ impl RapierPlant {
                 .rigid_body_link(h)
                 .expect("every arm body is a multibody link")
         };
-        let ids = [link1, link2, rotor1, rotor2].map(link_of);
+        let ids = [link1, link2].map(link_of);
+        let rotor2_id = complete.then(|| link_of(rotor2).id);
         let multibody = ids[0].multibody;
         let mb = world
             .multibody_joints
@@ -229,8 +227,13 @@ impl RapierPlant {
         // fixed and drops those dofs, which renumbers the generalized coordinates.
         mb.forward_kinematics(&world.bodies, true);
         mb.damping_mut().fill(0.0);
-        let link_ids = ids.map(|l| l.id);
-        let dofs = link_ids.map(|id| mb.link(id).expect("arm link").assembly_id());
+        let dof = |id: usize| Some((id, mb.link(id).expect("arm link").assembly_id()));
+        let dofs = [
+            dof(ids[0].id),
+            dof(ids[1].id),
+            None,
+            rotor2_id.and_then(dof),
+        ];
 
         let mut plant = RapierPlant {
             h: Handles {
@@ -239,7 +242,6 @@ impl RapierPlant {
                 tip,
                 wall,
                 multibody,
-                link_ids,
                 dofs,
             },
             world,
@@ -250,6 +252,7 @@ impl RapierPlant {
                 prev_f_ext: [0.0; 2],
                 dv: [0.0; 4],
                 tip_at_detection: [0.0; 2],
+                rotor_angle: [0.0; 2],
             },
             params,
         };
@@ -276,16 +279,27 @@ impl RapierPlant {
     /// Joint coordinates q1, q2, θ_M1, θ_M2 as Rapier holds them.
     fn coords(&self) -> [f64; 4] {
         let mb = self.multibody();
-        // The angle of a 2D revolute joint is its third spatial coordinate (after x, y).
-        self.h
-            .link_ids
-            .map(|id| mb.link(id).expect("arm link").joint().coords()[2])
+        std::array::from_fn(|i| match self.h.dofs[i] {
+            // The angle of a 2D revolute joint is its third spatial coordinate (after x, y).
+            Some((id, _)) => mb.link(id).expect("arm link").joint().coords()[2],
+            None => self.own.rotor_angle[i - 2],
+        })
     }
 
     /// Generalized velocities as Rapier stores them (half a physics step behind, once stepped).
     fn stored_velocities(&self) -> [f64; 4] {
         let v = self.multibody().generalized_velocity();
-        self.h.dofs.map(|i| v[i])
+        std::array::from_fn(|i| match self.h.dofs[i] {
+            Some((_, k)) => v[k],
+            None => self.world.bodies[self.h.rotors[i - 2]].angvel(),
+        })
+    }
+
+    /// Angles of the grounded rotors' bodies, in (−π, π].
+    fn rotor_body_angles(&self) -> [f64; 2] {
+        self.h
+            .rotors
+            .map(|r| self.world.bodies[r].rotation().angle())
     }
 
     /// Velocities at the positions' time: the stored ones plus half the last kick.
@@ -323,13 +337,23 @@ impl RapierPlant {
         let mut vel = vec![0.0; mb.ndofs()];
         let v = [s.qd[0], s.qd[1], s.dtheta_m[0], s.dtheta_m[1]];
         for i in 0..4 {
-            disp[h.dofs[i]] = target[i] - now[i];
-            vel[h.dofs[i]] = v[i];
+            if let Some((_, k)) = h.dofs[i] {
+                disp[k] = target[i] - now[i];
+                vel[k] = v[i];
+            }
         }
         mb.apply_displacements(&disp);
         mb.generalized_velocity_mut().copy_from_slice(&vel);
         mb.forward_kinematics(&self.world.bodies, false);
         mb.update_rigid_bodies(&mut self.world.bodies, true);
+        for i in 2..4 {
+            if h.dofs[i].is_none() {
+                let rb = &mut self.world.bodies[h.rotors[i - 2]];
+                rb.set_rotation(Rotation::from_angle(target[i]), true);
+                rb.set_angvel(v[i], true);
+                self.own.rotor_angle[i - 2] = target[i];
+            }
+        }
         // A zero-length step moves the colliders and runs the narrow phase at the new pose.
         self.world.integration_parameters.dt = 0.0;
         self.world.step();
@@ -340,9 +364,11 @@ impl RapierPlant {
         self.own.tip_at_detection = self.tip_collider();
     }
 
-    /// Adds `dv` to the generalized velocities and `dq` to the joint coordinates, in the order of
-    /// `Handles::dofs`. The bodies follow the coordinates at the start of the next physics step, or
-    /// at [`Self::sync_bodies`]; between physics steps they lag by the tiny `dq`.
+    /// Adds `dv` to the generalized velocities and `dq` to the joint coordinates of the
+    /// multibody, in the order of `Handles::dofs`; a grounded rotor has no velocity-dependent
+    /// force, so shifting it would change nothing and it is left alone. The bodies follow the
+    /// coordinates at the start of the next physics step, or at [`Self::sync_bodies`]; between
+    /// physics steps they lag by the tiny `dq`.
     fn shift(&mut self, dv: [f64; 4], dq: [f64; 4]) {
         let h = self.h;
         let mb = self
@@ -352,12 +378,16 @@ impl RapierPlant {
             .expect("the arm's multibody");
         let mut v = mb.generalized_velocity_mut();
         for i in 0..4 {
-            v[h.dofs[i]] += dv[i];
+            if let Some((_, k)) = h.dofs[i] {
+                v[k] += dv[i];
+            }
         }
         if dq != [0.0; 4] {
-            let mut disp = vec![0.0; mb.ndofs()];
+            let mut disp = [0.0; 4];
             for i in 0..4 {
-                disp[h.dofs[i]] = dq[i];
+                if let Some((_, k)) = h.dofs[i] {
+                    disp[k] = dq[i];
+                }
             }
             mb.apply_displacements(&disp);
         }
@@ -523,7 +553,15 @@ impl RapierPlant {
             let before = self.stored_velocities();
             self.shift(half.map(|d| -d), [0.0; 4]);
             self.own.tip_at_detection = self.tip_collider();
+            let turned = self.rotor_body_angles();
             self.world.step();
+            let turns = self.rotor_body_angles();
+            for i in 0..2 {
+                // One physics step turns a rotor by far less than π.
+                let d = turns[i] - turned[i];
+                let wrapped = d - std::f64::consts::TAU * (d / std::f64::consts::TAU).round();
+                self.own.rotor_angle[i] += wrapped;
+            }
             self.shift(half, half.map(|d| d * dt));
             let after = self.stored_velocities();
             self.own.dv = std::array::from_fn(|i| (after[i] - before[i]) / weight);
