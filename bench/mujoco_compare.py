@@ -135,7 +135,9 @@ def main():
                     best = (err, cost)
             results.append((f"MuJoCo {integrator} {dt * 1e3:g} ms", *best))
 
-    out = cargo_example("rapier", "1", "2", "5", "10", "20")
+    default = int(cargo_example("default-substeps"))
+    sweep = sorted({1, 2, default, 2 * default, 4 * default})
+    out = cargo_example("rapier", *map(str, sweep))
     rapier = {}
     for line in out.splitlines()[1:]:
         n, e1, e2, e3, cost = line.split(",")
@@ -148,7 +150,6 @@ def main():
     for name, err, cost in results:
         print(f"{name:28} {err[0]:12.3e} {err[1]:13.3e} {err[2]:14.3e} {cost:10.2f} {1e3 / cost:11.1f}")
 
-    default = 5
     err_r, cost_r = rapier[default]
     print(f"\nRapier plant at its default {default} substeps against each MuJoCo run"
           " (ratio < 1: Rapier better / cheaper)")

@@ -5,6 +5,7 @@
 //! ```text
 //! cargo run --release --example replay -- torques FILE.csv   # t, u, F_ext, reference state
 //! cargo run --release --example replay -- rapier 1 5 10      # one CSV row per substeps value
+//! cargo run --release --example replay -- default-substeps    # PlantParams::default().substeps
 //! ```
 //!
 //! `torques` writes one row per 1 ms communication point: `t, u1, u2, fext1, fext2` (held over
@@ -76,7 +77,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 );
             }
         }
-        _ => return Err("usage: replay torques FILE.csv | replay rapier SUBSTEPS...".into()),
+        Some("default-substeps") => println!("{}", PlantParams::default().substeps),
+        _ => return Err(
+            "usage: replay torques FILE.csv | replay rapier SUBSTEPS... | replay default-substeps"
+                .into(),
+        ),
     }
     Ok(())
 }

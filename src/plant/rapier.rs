@@ -377,16 +377,16 @@ impl RapierPlant {
             .get_multibody_mut(h.multibody)
             .expect("the arm's multibody");
         let mut v = mb.generalized_velocity_mut();
-        for i in 0..4 {
-            if let Some((_, k)) = h.dofs[i] {
-                v[k] += dv[i];
+        for (dof, dv) in h.dofs.iter().zip(dv) {
+            if let Some((_, k)) = dof {
+                v[*k] += dv;
             }
         }
         if dq != [0.0; 4] {
             let mut disp = [0.0; 4];
-            for i in 0..4 {
-                if let Some((_, k)) = h.dofs[i] {
-                    disp[k] = dq[i];
+            for (dof, dq) in h.dofs.iter().zip(dq) {
+                if let Some((_, k)) = dof {
+                    disp[*k] = dq;
                 }
             }
             mb.apply_displacements(&disp);
