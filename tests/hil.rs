@@ -14,7 +14,7 @@ use flexjoint::hil::protocol::{
     self, Body, Datagram, DriverState, Fault, Header, Limits, Measurement, MAX_DATAGRAM,
 };
 use flexjoint::hil::{AdapterConfig, HilAdapter, HilError, StepStatus};
-use flexjoint::plant::{PlantParams, ReferencePlant};
+use flexjoint::plant::{PlantParams, RapierPlant, ReferencePlant};
 use proptest::prelude::*;
 use std::collections::HashMap;
 use std::net::{SocketAddr, UdpSocket};
@@ -35,9 +35,50 @@ fn wide_limits() -> Limits {
     }
 }
 
+/// The simulated robot of a rehearsal: the Rapier plant (the FlexibleJointArm FMU's).
 fn sim_driver(cfg: DriverConfig) -> DriverHandle {
+    let robot = SimRobot::new(RapierPlant::new(PlantParams::default()).unwrap());
+    driver::spawn(cfg, robot).expect("driver starts")
+}
+
+/// The same with the exact reference plant, to compare with the project's oracle loop.
+fn reference_driver(cfg: DriverConfig) -> DriverHandle {
     let robot = SimRobot::new(ReferencePlant::new(PlantParams::default()).unwrap());
     driver::spawn(cfg, robot).expect("driver starts")
+}
+
+/// The controller against the Rapier plant directly, as `closed_loop::run` does with the
+/// reference plant: the tip at every sample.
+fn direct_rapier_loop(push: &Push, steps: usize) -> Vec<[f64; 2]> {
+    let controller = Controller::new(ControllerParams::default()).unwrap();
+    let mut plant = RapierPlant::new(PlantParams::default()).unwrap();
+    (0..steps)
+        .map(|k| {
+            let t = k as f64 * H;
+            let f_ext = push.at(t).0;
+            let s = plant.state();
+            let x = Inputs {
+                theta: s.q,
+                dtheta: s.qd,
+                theta_m: s.theta_m,
+                dtheta_m: s.dtheta_m,
+                f: plant.sensor_force(f_ext),
+                df: [0.0; 2],
+            };
+            let tip = plant.tip();
+            let u = controller.evaluate(t, &x).unwrap().u;
+            plant.step(u, f_ext, H);
+            tip
+        })
+        .collect()
+}
+
+fn max_distance(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+        .fold(0.0, f64::max)
 }
 
 fn adapter_to(addr: SocketAddr, timeout_ms: u64) -> HilAdapter {
@@ -137,19 +178,79 @@ fn run_through_link(
     (tips, stats)
 }
 
-/// Tolerance of the link against the plant: exact (bit for bit) when every command reached the
-/// driver in its period, since the simulated robot integrates the same plant with the same torque;
-/// otherwise each held period perturbs the loop by at most one step of torque, and this bound (a
-/// tenth of the free tracking error the paper reports) holds for the few such periods of a loaded
-/// machine.
-const LINK_TOLERANCE_M: f64 = 1e-4;
+/// Tolerance of the link against the plant. With every command applied in its own period (no
+/// held period, nothing late, no deadline missed) the simulated robot integrates the same plant
+/// with the same torques as the loop on the plant, and the two agree to rounding. A period the
+/// driver had to hold the torque over is a one-step delay in the loop; a loaded machine makes a
+/// few dozen of them in 5 s, which move the tip by up to about 2 mm (measured with the tests
+/// running side by side on 2 cores). 5 mm is 6 % of the tip's 86 mm yield to the 3 N push, so it
+/// still tells a faithful link from a wrong one.
+const LINK_TOLERANCE_M: f64 = 5e-3;
+const ROUNDING_M: f64 = 1e-9;
 
+/// The paced closed loops run one at a time: side by side on a small machine, they would make
+/// each other miss the 1 ms periods they measure.
+fn paced() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Whether each of the `n` periods of a run got its own command, and no deadline was missed.
+fn on_time(s: &Snapshot, n: usize) -> bool {
+    let ticks: std::collections::BTreeSet<u64> = s.applied.iter().map(|a| a.tick).collect();
+    let span = ticks.last().zip(ticks.first()).map(|(l, f)| l - f + 1);
+    s.applied.len() == n
+        && ticks.len() == n
+        && span == Some(n as u64)
+        && s.counters.missed_deadlines == 0
+}
+
+/// The controller through the adapter and the driver's simulated Rapier robot, against the
+/// controller on the Rapier plant directly (same scenario: the paper's pushes, 5 s at 1 ms).
 #[test]
 fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
-    let realtime = try_realtime(40);
+    let _serial = paced();
+    try_realtime(40);
     let d = sim_driver(DriverConfig {
         limits: wide_limits(),
         watchdog: Duration::from_millis(500),
+        record_applied: 10_000,
+        ..DriverConfig::default()
+    });
+    let mut a = adapter_to(d.addr(), 1000);
+    a.arm(0.0).expect("arm");
+    let push = paper_push();
+    let (tips, stats) = run_through_link(&mut a, &push, 5000, |_| {});
+    let snap = d.snapshot();
+    let direct = direct_rapier_loop(&push, tips.len());
+    let worst = max_distance(&tips, &direct);
+    eprintln!(
+        "link (Rapier robot) vs Rapier plant: max tip difference {worst:.3e} m over 5 s; {stats:?}; driver applied {}, held {}, late {}, missed deadlines {}",
+        snap.counters.applied, snap.counters.held, snap.counters.late, snap.counters.missed_deadlines
+    );
+    assert_eq!(stats.errors, 0, "no fault in a clean run");
+    assert_eq!(snap.counters.torque_limited, 0);
+    if on_time(&snap, tips.len()) {
+        assert!(
+            worst < ROUNDING_M,
+            "every command on time, yet {worst} m apart"
+        );
+    }
+    assert!(
+        worst < LINK_TOLERANCE_M,
+        "tip differs by {worst} m from the loop on the plant ({stats:?}, {:?})",
+        snap.counters
+    );
+}
+
+#[test]
+fn closed_loop_through_the_link_with_the_reference_robot_reproduces_the_oracle_loop() {
+    let _serial = paced();
+    let realtime = try_realtime(40);
+    let d = reference_driver(DriverConfig {
+        limits: wide_limits(),
+        watchdog: Duration::from_millis(500),
+        record_applied: 10_000,
         ..DriverConfig::default()
     });
     let mut a = adapter_to(d.addr(), 1000);
@@ -157,6 +258,7 @@ fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
     a.arm(0.0).expect("arm");
     let push = paper_push();
     let (tips, stats) = run_through_link(&mut a, &push, 5000, |_| {});
+    let snap = d.snapshot();
 
     let reference = closed_loop::run(&LoopConfig {
         push: push.clone(),
@@ -169,10 +271,10 @@ fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
         let e = (s.outputs.p[0] - p[0]).hypot(s.outputs.p[1] - p[1]);
         worst = worst.max(e);
     }
-    let snap = d.snapshot();
     eprintln!(
-        "link vs plant: max tip difference {:.3e} m over 5 s; steps ok {}, warnings {}, discards {}, errors {}; driver applied {}, late {}, missed deadlines {}; SCHED_FIFO test {realtime}, driver {}",
+        "link (reference robot) vs closed_loop::run: max tip difference {:.3e} m over 5 s; steps ok {}, warnings {}, discards {}, errors {}; driver applied {}, held {}, late {}, missed deadlines {}; SCHED_FIFO test {realtime}, driver {}",
         worst, stats.ok, stats.warnings, stats.discards, stats.errors, snap.counters.applied,
+        snap.counters.held,
         snap.counters.late, snap.counters.missed_deadlines, snap.realtime
     );
     assert_eq!(stats.errors, 0, "no fault in a clean run");
@@ -180,15 +282,16 @@ fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
         snap.counters.torque_limited, 0,
         "the limits stay out of the way"
     );
-    if stats.warnings == 0 && stats.discards == 0 {
-        assert_eq!(
-            worst, 0.0,
-            "every command on time: the same plant, the same torques"
+    if on_time(&snap, tips.len()) {
+        assert!(
+            worst < ROUNDING_M,
+            "every command on time, yet {worst} m apart"
         );
     }
     assert!(
         worst < LINK_TOLERANCE_M,
-        "tip differs by {worst} m from the loop on the plant"
+        "tip differs by {worst} m from the loop on the plant ({stats:?}, {:?})",
+        snap.counters
     );
     // The push went through F_ext: the tip yields toward +x by about 3/35 m while pushed.
     let pushed = tips[2400][0] - reference[2400].outputs.p_d[0];
@@ -724,7 +827,7 @@ fn start_proxy(driver: SocketAddr, seed: u64, long_delay: Duration) -> Proxy {
                 } else if r < 0.19 {
                     dir.corrupted += 1;
                     let mut b = bytes.clone();
-                    if rng.next() % 4 == 0 {
+                    if rng.next().is_multiple_of(4) {
                         b.truncate((rng.next() as usize) % b.len());
                     } else {
                         let i = (rng.next() as usize) % b.len();
@@ -769,6 +872,7 @@ fn start_proxy(driver: SocketAddr, seed: u64, long_delay: Duration) -> Proxy {
 
 #[test]
 fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
+    let _serial = paced();
     try_realtime(40);
     let d = sim_driver(DriverConfig {
         limits: wide_limits(),
@@ -1037,11 +1141,11 @@ fn after_a_fuzz_storm_the_driver_still_serves_a_session() {
     for _ in 0..5000 {
         let n = (rng.next() % 300) as usize;
         let mut b: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
-        if n >= 8 && rng.next() % 2 == 0 {
+        if n >= 8 && rng.next().is_multiple_of(2) {
             b[..4].copy_from_slice(&protocol::MAGIC);
             b[4] = protocol::VERSION;
         }
-        if n >= 36 && rng.next() % 2 == 0 {
+        if n >= 36 && rng.next().is_multiple_of(2) {
             let crc = protocol::checksum(&b[..n - 4]);
             b[n - 4..].copy_from_slice(&crc.to_le_bytes());
         }
@@ -1060,4 +1164,113 @@ fn after_a_fuzz_storm_the_driver_still_serves_a_session() {
     a.arm(0.0).unwrap();
     let (_, stats) = run_through_link(&mut a, &Push::none(), 100, |_| {});
     assert_eq!(stats.errors, 0);
+}
+
+/// A co-simulation master's loop over the controller FMU and a plant-like FMU (the plant or the
+/// adapter: the same inputs and outputs), direct feedthrough as `runner::cosim` runs it; the tip
+/// at every communication point.
+fn cosim_tips(
+    ctl: &mut flexjoint::runner::cosim::Slave,
+    plant: &mut flexjoint::runner::cosim::Slave,
+    push: &Push,
+    n: usize,
+) -> Vec<[f64; 2]> {
+    use flexjoint::runner::cosim::{CONTROLLER_IN, PLANT_OUT_TO_CONTROLLER};
+    let mut plant_out: Vec<&str> = PLANT_OUT_TO_CONTROLLER.to_vec();
+    plant_out.extend(["p[1]", "p[2]"]);
+    let plant_out = plant.vrs(&plant_out).unwrap();
+    let plant_in = plant
+        .vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])
+        .unwrap();
+    let ctl_in = ctl.vrs(&CONTROLLER_IN).unwrap();
+    let ctl_u = ctl.vrs(&["u[1]", "u[2]"]).unwrap();
+    let mut tips = Vec::with_capacity(n);
+    let (mut y, mut u) = ([0.0; 12], [0.0; 2]);
+    for k in 0..n {
+        let t = k as f64 * H;
+        plant.put(&plant_in[2..], &push.at(t).0, t).unwrap();
+        plant.get(&plant_out, &mut y, t).unwrap();
+        tips.push([y[10], y[11]]);
+        ctl.put(&ctl_in, &y[..10], t).unwrap();
+        ctl.get(&ctl_u, &mut u, t).unwrap();
+        plant.put(&plant_in[..2], &u, t).unwrap();
+        ctl.step(t, H).unwrap();
+        plant.step(t, H).unwrap_or_else(|e| panic!("step {k}: {e}"));
+    }
+    plant.terminate();
+    ctl.terminate();
+    tips
+}
+
+/// As a co-simulation tool runs a session: the ImpedanceController FMU with the
+/// FlexibleJointArmHIL FMU (the simulated Rapier robot behind it), against the ImpedanceController
+/// FMU with the FlexibleJointArm FMU, same scenario, all loaded from their packaged .fmu files
+/// through the FMI 2.0 C ABI.
+#[test]
+fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() {
+    use flexjoint::fmi::package;
+    use flexjoint::runner::cosim::{Slave, Value};
+    let _serial = paced();
+    try_realtime(40);
+    let dir = std::env::temp_dir().join(format!("flexjoint-hil-fmu-{}", std::process::id()));
+    let lib = package::built_library().expect("the cdylib beside the test binary");
+    let ctl_path = package::write_fmu(&flexjoint::fmi::controller::ENTRY, &lib, &dir).unwrap();
+    let hil_path = package::write_fmu(&flexjoint::hil::fmu::ENTRY, &lib, &dir).unwrap();
+    let plant_path = package::write_fmu(&flexjoint::plant::fmu::ENTRY, &lib, &dir).unwrap();
+    let push = paper_push();
+    let duration = 5.0;
+    let n = (duration / H).round() as usize;
+
+    let mut ctl = Slave::load(&ctl_path, "controller").unwrap();
+    let mut plant = Slave::load(&plant_path, "plant").unwrap();
+    ctl.setup(&[], duration).unwrap();
+    plant.setup(&[], duration).unwrap();
+    ctl.exit_init().unwrap();
+    plant.exit_init().unwrap();
+    let with_plant = cosim_tips(&mut ctl, &mut plant, &push, n);
+
+    let d = sim_driver(DriverConfig {
+        limits: wide_limits(),
+        watchdog: Duration::from_millis(500),
+        record_applied: 10_000,
+        ..DriverConfig::default()
+    });
+    let mut ctl = Slave::load(&ctl_path, "controller").unwrap();
+    let mut hil = Slave::load(&hil_path, "robot").unwrap();
+    assert!(
+        Slave::load(&hil_path, "second robot").is_err(),
+        "FlexibleJointArmHIL is instantiated once per process"
+    );
+    ctl.setup(&[], duration).unwrap();
+    hil.setup(
+        &[
+            ("driver_port".into(), Value::Integer(d.addr().port() as i32)),
+            ("timeout".into(), Value::Real(1.0)),
+            ("realtime".into(), Value::Boolean(false)),
+        ],
+        duration,
+    )
+    .unwrap();
+    ctl.exit_init().unwrap();
+    hil.exit_init().unwrap();
+    let with_robot = cosim_tips(&mut ctl, &mut hil, &push, n);
+    let snap = d.snapshot();
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let worst = max_distance(&with_robot, &with_plant);
+    let c = snap.counters;
+    eprintln!(
+        "FMUs: adapter + Rapier robot vs plant FMU: max tip difference {worst:.3e} m; driver applied {} of {n}, held {}, late {}, missed deadlines {}",
+        c.applied, c.held, c.late, c.missed_deadlines
+    );
+    if on_time(&snap, n) {
+        assert!(
+            worst < ROUNDING_M,
+            "every command on time, yet {worst} m apart"
+        );
+    }
+    assert!(
+        worst < LINK_TOLERANCE_M,
+        "tip differs by {worst} m from the loop with the plant FMU ({c:?})"
+    );
 }

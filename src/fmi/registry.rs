@@ -25,7 +25,11 @@ impl std::fmt::Debug for ModelEntry {
 }
 
 /// Every model the project packages as an FMU. Add one line per model.
-pub const MODELS: &[ModelEntry] = &[super::controller::ENTRY, crate::plant::fmu::ENTRY];
+pub const MODELS: &[ModelEntry] = &[
+    super::controller::ENTRY,
+    crate::hil::fmu::ENTRY,
+    crate::plant::fmu::ENTRY,
+];
 
 /// The model whose GUID (FMI 2.0) or instantiation token (FMI 3.0) this is.
 pub fn by_guid(guid: &str) -> Option<&'static ModelEntry> {

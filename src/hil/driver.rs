@@ -12,6 +12,7 @@ use super::protocol::{
     Kind, Limits, Measurement, SeqClass, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
+use crate::plant::rapier::RapierPlant;
 use crate::plant::{ArmState, ReferencePlant};
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
@@ -124,6 +125,24 @@ impl SimPlant for ReferencePlant {
     }
     fn name(&self) -> &'static str {
         "reference plant (RK4)"
+    }
+}
+
+impl SimPlant for RapierPlant {
+    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
+        RapierPlant::step(self, u, f_ext, h)
+    }
+    fn arm_state(&self) -> ArmState {
+        self.state()
+    }
+    fn contact_force(&self) -> [f64; 2] {
+        RapierPlant::contact_force(self)
+    }
+    fn arm(&self) -> ArmParams {
+        self.params().arm
+    }
+    fn name(&self) -> &'static str {
+        "Rapier plant"
     }
 }
 
@@ -606,8 +625,13 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.tick += expirations;
         self.counters.ticks += expirations;
         let now = protocol::monotonic_ns();
-        if self.state == DriverState::Armed && !self.fresh_this_period {
-            self.period_flags |= flags::HELD;
+        if self.state == DriverState::Armed {
+            // Overslept periods never had a chance at a command of their own.
+            let held = expirations - 1 + u64::from(!self.fresh_this_period);
+            if held > 0 {
+                self.period_flags |= flags::HELD;
+                self.counters.held += held;
+            }
         }
         let applied_torque = self.u_now;
         let period_flags = self.period_flags;
@@ -870,9 +894,11 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
         self.state = DriverState::Armed;
         self.fault = Fault::None;
-        // Torque restarts from zero, and the rate limit slews away from it.
+        // Torque restarts from zero, and the rate limit slews away from it; the zero written
+        // now is this period's torque.
         self.zero_torque();
         self.u_prev = [0.0; 2];
+        self.fresh_this_period = true;
         self.last_valid_ns = protocol::monotonic_ns();
         self.send(self.status_body());
     }

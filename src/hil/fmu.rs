@@ -3,7 +3,8 @@
 //! for the measurement of t + h, never longer than `timeout`.
 //!
 //! The adapter owns a socket and a session with the one robot a process may drive, so it is
-//! instantiated at most once per process (the only process-wide state of this model, a flag), and
+//! instantiated at most once per process (claimed through a process-wide name, see
+//! [`ProcessSlot`]), and
 //! it cannot roll back: the robot does not go back in time.
 
 use super::adapter::{AdapterConfig, HilAdapter, StepStatus};
@@ -15,7 +16,6 @@ use crate::fmi::table::{
     Capabilities, Causality, DefaultExperiment, LogCategory, ModelDescription, TableBuilder, Unit,
     Value, Variability, Variable, Vr,
 };
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 use std::time::Duration;
 
@@ -254,33 +254,51 @@ torque is zero; fmi2Reset and a new initialization re-arm the robot.</li>
 limits, the watchdog and the e-stop hold whatever this FMU or the network does.</p>
 "#;
 
-/// Set while an instance exists: the process drives one robot.
-static IN_USE: AtomicBool = AtomicBool::new(false);
+/// The process's claim on the robot: an abstract Unix socket named after the process id. A
+/// static flag would not do, because a master that imports the FMU twice loads two copies of
+/// the library (from two unpacked folders), each with its own statics; the socket name is one
+/// per process whichever copy binds it, and the kernel releases it with the process.
+struct ProcessSlot {
+    _socket: std::os::unix::net::UnixDatagram,
+}
+
+impl ProcessSlot {
+    fn claim() -> std::io::Result<ProcessSlot> {
+        use std::os::linux::net::SocketAddrExt;
+        let name = format!("flexjoint-hil-adapter-{}", std::process::id());
+        let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())?;
+        std::os::unix::net::UnixDatagram::bind_addr(&addr).map(|s| ProcessSlot { _socket: s })
+    }
+}
 
 fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
-    if IN_USE.swap(true, Ordering::SeqCst) {
-        return Err(ModelError::error(
+    let slot = ProcessSlot::claim().map_err(|e| {
+        let why = if e.kind() == std::io::ErrorKind::AddrInUse {
+            "another instance exists in this process".to_owned()
+        } else {
+            e.to_string()
+        };
+        ModelError::error(
             "logStatusError",
-            "FlexibleJointArmHIL is instantiated once per process (it drives one robot); \
-             free the other instance first",
-        ));
-    }
-    Ok(Box::new(HilFmu::default()))
+            format!(
+                "FlexibleJointArmHIL is instantiated once per process (it drives one robot): \
+                 {why}; free the other instance first"
+            ),
+        )
+    })?;
+    Ok(Box::new(HilFmu {
+        cfg: None,
+        adapter: None,
+        _slot: slot,
+    }))
 }
 
 /// One instance of the adapter.
-#[derive(Default)]
 pub struct HilFmu {
     cfg: Option<AdapterConfig>,
     adapter: Option<HilAdapter>,
-}
-
-impl Drop for HilFmu {
-    fn drop(&mut self) {
-        // Disarms through the adapter's own Drop first, then frees the process's slot.
-        self.adapter = None;
-        IN_USE.store(false, Ordering::SeqCst);
-    }
+    /// Released after the adapter (fields drop in order), so that the robot is disarmed first.
+    _slot: ProcessSlot,
 }
 
 fn error(msg: impl Into<String>) -> ModelError {

@@ -9,6 +9,7 @@ pub mod protocol;
 pub use adapter::{AdapterConfig, HilAdapter, HilError, PlantOutputs, StepStatus};
 pub use driver::{DriverConfig, DriverHandle, RobotDriver, SimPlant, SimRobot};
 
+use crate::plant::rapier::RapierPlant;
 use crate::plant::{PlantParams, ReferencePlant, Wall};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -16,6 +17,8 @@ use std::time::{Duration, Instant};
 /// Which plant the simulated robot runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SimPlantKind {
+    /// The FlexibleJointArm plant: link and rotor bodies in Rapier.
+    Rapier,
     /// Spong's reduced model integrated by RK4 (the project's oracle).
     Reference,
 }
@@ -33,7 +36,7 @@ pub struct DriverArgs {
     /// Address to listen on; 0.0.0.0 to accept clients from other machines.
     #[arg(long, default_value = "127.0.0.1")]
     pub host: String,
-    #[arg(long, value_enum, default_value_t = SimPlantKind::Reference)]
+    #[arg(long, value_enum, default_value_t = SimPlantKind::Rapier)]
     pub plant: SimPlantKind,
     /// Loop period (µs).
     #[arg(long, default_value_t = 1000)]
@@ -103,6 +106,7 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         ..PlantParams::default()
     };
     let handle = match args.plant {
+        SimPlantKind::Rapier => driver::spawn(cfg, SimRobot::new(RapierPlant::new(plant)?))?,
         SimPlantKind::Reference => driver::spawn(cfg, SimRobot::new(ReferencePlant::new(plant)?))?,
     };
     // SAFETY: `on_signal` only stores to an atomic, which is async-signal-safe.

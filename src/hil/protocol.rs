@@ -262,12 +262,15 @@ pub struct Counters {
     pub missed_deadlines: u64,
     /// Ticks run.
     pub ticks: u64,
+    /// Periods run armed without a fresh command (the torque before held over them),
+    /// overslept ones included.
+    pub held: u64,
 }
 
-const COUNTERS_LEN: usize = 14 * 8;
+const COUNTERS_LEN: usize = 15 * 8;
 
 impl Counters {
-    fn to_array(self) -> [u64; 14] {
+    fn to_array(self) -> [u64; 15] {
         [
             self.received,
             self.corrupt,
@@ -283,9 +286,10 @@ impl Counters {
             self.faults,
             self.missed_deadlines,
             self.ticks,
+            self.held,
         ]
     }
-    fn from_array(a: [u64; 14]) -> Self {
+    fn from_array(a: [u64; 15]) -> Self {
         Counters {
             received: a[0],
             corrupt: a[1],
@@ -301,6 +305,7 @@ impl Counters {
             faults: a[11],
             missed_deadlines: a[12],
             ticks: a[13],
+            held: a[14],
         }
     }
 }
