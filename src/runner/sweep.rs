@@ -425,13 +425,13 @@ fn write_csv(
 /// closer the compliance to K_d⁻¹F), red where not.
 fn map(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::error::Error>> {
     use plotters::prelude::*;
-    let couplings: Vec<String> = {
-        let mut c: Vec<String> = rows.iter().map(|r| r.point.coupling.clone()).collect();
-        c.dedup();
-        c.sort();
-        c.dedup();
-        c
-    };
+    // Panels in the order the sweep file lists the couplings.
+    let mut couplings: Vec<String> = Vec::new();
+    for r in rows {
+        if !couplings.contains(&r.point.coupling) {
+            couplings.push(r.point.coupling.clone());
+        }
+    }
     let root = BitMapBackend::new(path, (520 * couplings.len() as u32, 520)).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((1, couplings.len()));
