@@ -3,7 +3,8 @@
 //! versus substeps and cost. Goal: at least 25 times faster than real time (40 µs per 1 ms step)
 //! at the default accuracy. `cargo bench --bench plant_step`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use flexjoint::control::{Controller, ControllerParams, Inputs};
 use flexjoint::plant::replay::{paper_experiment, paper_samples, replay};
 use flexjoint::plant::{PlantParams, RapierPlant, Wall};
 use std::hint::black_box;
@@ -22,21 +23,53 @@ fn bench(c: &mut Criterion) {
         b.iter(|| plant.step(black_box(u), black_box([0.0; 2]), H))
     });
 
-    // Pressed into the wall: the tip held 3 mm deep by a constant push.
-    let wall = Wall::default();
-    let mut pressed = RapierPlant::new(PlantParams {
-        wall: Some(wall),
-        theta_0: [-0.3, 1.9],
+    // Pressed into the wall: the paper's controller drives the tip into the default wall
+    // (x = 0.25 m) for 4 s; every timed step starts again from that snapshot.
+    let wall_params = PlantParams {
+        wall: Some(Wall::default()),
         ..PlantParams::default()
-    })
-    .expect("valid plant");
-    let push = [-3.0, 0.0];
-    for _ in 0..200 {
-        pressed.step([0.0; 2], push, H);
+    };
+    let controller = Controller::new(ControllerParams::default()).expect("valid controller");
+    let mut pressed = RapierPlant::new(wall_params).expect("valid plant");
+    let mut u = [0.0; 2];
+    for k in 0..4000 {
+        let x = pressed.state();
+        let inputs = Inputs {
+            theta: x.q,
+            dtheta: x.qd,
+            theta_m: x.theta_m,
+            dtheta_m: x.dtheta_m,
+            f: pressed.sensor_force([0.0; 2]),
+            df: [0.0; 2],
+        };
+        u = controller
+            .evaluate(k as f64 * H, &inputs)
+            .expect("finite")
+            .u;
+        pressed.step(u, [0.0; 2], H);
     }
-    c.bench_function("rapier plant 1 ms step (default substeps, wall)", |b| {
-        b.iter(|| pressed.step(black_box([0.0; 2]), black_box(push), H))
-    });
+    assert!(
+        pressed.contact_force()[0] > 1.0,
+        "the tip must press on the wall"
+    );
+    let snapshot = pressed.save_state();
+    c.bench_function(
+        "rapier plant 1 ms step (default substeps, pressing on the wall)",
+        |b| {
+            b.iter_batched(
+                || {
+                    let mut p = RapierPlant::new(wall_params).expect("valid plant");
+                    p.restore_state(&snapshot).expect("own snapshot");
+                    p
+                },
+                |mut p| {
+                    p.step(black_box(u), black_box([0.0; 2]), H);
+                    p
+                },
+                BatchSize::SmallInput,
+            )
+        },
+    );
 
     let params = paper_experiment().plant;
     println!();
