@@ -1,16 +1,16 @@
 //! HIL link latency and driver timing on loopback.
 //!
 //! Prints the round trip of a Ping through the driver's loop (p50, p99, p99.9), then runs the
-//! paper's experiment through the link with the driver at 1 kHz and prints the driver's period
+//! paper's experiment through the link with the driver (the simulated Rapier robot) at 1 kHz and prints the driver's period
 //! jitter (wake-up lateness after each absolute deadline) and missed deadlines.
 //!
 //! Short by default so that CI stays cheap; `HIL_BENCH_SECS=30 cargo bench --bench hil_latency`
 //! runs the 30 s measurement (the closed loop repeats the 5 s experiment).
 
 use flexjoint::control::{Controller, ControllerParams, Inputs};
-use flexjoint::hil::driver::{self, DriverConfig, SimRobot};
+use flexjoint::hil::driver::{self, try_realtime, DriverConfig, SimRobot};
 use flexjoint::hil::{AdapterConfig, HilAdapter, StepStatus};
-use flexjoint::plant::{PlantParams, ReferencePlant};
+use flexjoint::plant::{PlantParams, RapierPlant};
 use std::time::Duration;
 
 fn percentile(sorted: &[u64], p: f64) -> f64 {
@@ -31,7 +31,9 @@ fn main() {
         watchdog: Duration::from_millis(200),
         ..DriverConfig::default()
     };
-    let robot = SimRobot::new(ReferencePlant::new(PlantParams::default()).unwrap());
+    // The client thread asks for SCHED_FIFO too, as an HIL master on a real-time host would.
+    let client_rt = try_realtime(40);
+    let robot = SimRobot::new(RapierPlant::new(PlantParams::default()).unwrap());
     let drv = driver::spawn(cfg, robot).expect("driver");
     let mut adapter = HilAdapter::connect(AdapterConfig {
         port: drv.addr().port(),
@@ -46,7 +48,8 @@ fn main() {
         .collect();
     rtt.sort_unstable();
     println!(
-        "hil_latency: ping round trip through the driver loop, {} of {} answered: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+        "hil_latency: ping round trip through the driver loop (client SCHED_FIFO {}), {} of {} answered: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+        if client_rt { "granted" } else { "refused" },
         rtt.len(),
         pings,
         percentile(&rtt, 50.0),
@@ -111,9 +114,10 @@ fn main() {
         c.missed_deadlines - before.missed_deadlines
     );
     println!(
-        "hil_latency: closed loop {steps} steps: {} commands applied, {} late, {} steps with a warning, {} failed steps",
+        "hil_latency: closed loop {steps} steps: {} commands applied, {} late, {} periods held, {} steps with a warning, {} failed steps",
         c.applied - before.applied,
         c.late - before.late,
+        c.held - before.held,
         warnings,
         failures
     );

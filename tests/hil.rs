@@ -1274,3 +1274,33 @@ fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() 
         "tip differs by {worst} m from the loop with the plant FMU ({c:?})"
     );
 }
+
+/// The driver's default rate and deflection limits stay out of the way of the paper's experiment
+/// (with its pushes) by a factor of two, so that they only catch what is wrong; its torque limits
+/// are the physical drives' and are not part of this claim.
+#[test]
+fn default_rate_and_deflection_limits_leave_the_paper_experiment_alone() {
+    let r = closed_loop::run(&LoopConfig {
+        push: paper_push(),
+        ..LoopConfig::default()
+    })
+    .unwrap();
+    let l = Limits::default();
+    // Arming starts the torque from zero, so the first command is a step too.
+    let mut previous = [0.0; 2];
+    for s in &r {
+        let rate = [0, 1].map(|i| (s.applied[i] - previous[i]).abs() / H);
+        let deflection = [0, 1].map(|i| (s.inputs.theta_m[i] - s.inputs.theta[i]).abs());
+        assert!(
+            rate[0] < 0.5 * l.du_max[0] && rate[1] < 0.5 * l.du_max[1],
+            "t = {}: du/dt = {rate:?}",
+            s.t
+        );
+        assert!(
+            deflection[0] < 0.5 * l.deflection_max[0] && deflection[1] < 0.5 * l.deflection_max[1],
+            "t = {}: deflection {deflection:?}",
+            s.t
+        );
+        previous = s.applied;
+    }
+}

@@ -48,7 +48,7 @@ pub struct DriverArgs {
     #[arg(long, num_args = 2, value_names = ["U1", "U2"], default_values_t = [8.4, 0.82])]
     pub u_max: Vec<f64>,
     /// Torque-rate limits (N·m/s).
-    #[arg(long, num_args = 2, value_names = ["R1", "R2"], default_values_t = [400.0, 100.0])]
+    #[arg(long, num_args = 2, value_names = ["R1", "R2"], default_values_t = [400.0, 400.0])]
     pub du_max: Vec<f64>,
     /// Spring-deflection limits |θ_M − q| (rad).
     #[arg(long, num_args = 2, value_names = ["D1", "D2"], default_values_t = [0.6, 0.6])]
