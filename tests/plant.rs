@@ -65,6 +65,32 @@ fn replay_error_falls_as_substeps_grow() {
     }
 }
 
+#[test]
+fn motor_friction_matches_the_reference() {
+    // CONTROL.md's fitted motor viscous friction (unmodelled by the law) on both plants: the
+    // reference loop with it, its torques replayed into the Rapier plant.
+    let plant = PlantParams {
+        b_m: [4.0, 1.5],
+        ..PlantParams::default()
+    };
+    let cfg = LoopConfig {
+        plant,
+        ..paper_experiment()
+    };
+    let samples = closed_loop::run(&cfg).expect("reference loop");
+    let r = replay(plant, &samples, H).expect("valid plant");
+    println!("{r:?}");
+    assert!(r.max_theta <= 5e-4, "max |Δθ| = {:.3e} rad", r.max_theta);
+    assert!(
+        r.max_deflection <= 1e-4,
+        "max |Δ(θ_M − θ)| = {:.3e}",
+        r.max_deflection
+    );
+    // Without friction in the Rapier plant the same torques end elsewhere: friction is applied.
+    let frictionless = replay(PlantParams::default(), &samples, H).expect("valid plant");
+    assert!(frictionless.max_theta > 10.0 * r.max_theta);
+}
+
 /// A free oscillation: deflected springs, moving links, no torque, 5 s.
 fn free_oscillation(params: PlantParams) -> (f64, Vec<f64>) {
     let mut plant = RapierPlant::new(params).expect("valid plant");
