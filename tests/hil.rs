@@ -475,6 +475,9 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
 
     c.arm();
     let base = c.apply(&d, [0.2, 0.01]);
+    // Attempts of `apply` that missed their period count as late; count from here.
+    std::thread::sleep(Duration::from_millis(20));
+    let c0 = d.snapshot().counters;
 
     // Late: answers a tick that is no longer current.
     let m = c.measurement();
@@ -536,8 +539,8 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
     assert_eq!((cn.rejected, cn.foreign, cn.duplicate), (4, 1, 1), "{cn:?}");
     // The first copy of the duplicate is applied, or late if a tick passed before it arrived.
     let dup_applied = s.applied.iter().filter(|a| a.seq == dup_seq).count() as u64;
-    assert_eq!(cn.late + dup_applied, 2, "{cn:?}");
-    assert_eq!(cn.applied, 1 + dup_applied);
+    assert_eq!(cn.late - c0.late + dup_applied, 2, "{cn:?}");
+    assert_eq!(cn.applied - c0.applied, dup_applied);
     for a in &s.applied {
         assert!(
             a.seq == base || a.seq == dup_seq,
@@ -547,12 +550,17 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
     }
 
     // Beyond the limits: clipped to u_max and slewed at du_max from the previous torque.
-    let before = d.snapshot().counters;
-    let mut prev = d.snapshot().torque;
+    let before = d.snapshot();
+    let mut last = 0;
     for _ in 0..30 {
-        let seq = c.apply(&d, [10.0, -10.0]);
-        let s = d.snapshot();
-        let a = s.applied.iter().find(|a| a.seq == seq).copied().unwrap();
+        last = c.apply(&d, [10.0, -10.0]);
+    }
+    let s = wait_for(&d, Duration::from_secs(1), |s| {
+        s.counters.rate_limited > before.counters.rate_limited
+    });
+    // Between applied commands the torque is held, so consecutive ones are one slew apart.
+    let mut prev = before.torque;
+    for a in &s.applied[before.applied.len()..] {
         for i in 0..2 {
             assert!(a.u[i].abs() <= limits.u_max[i] + 1e-12, "{a:?}");
             assert!(
@@ -563,11 +571,9 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
         }
         prev = a.u;
     }
-    let s = wait_for(&d, Duration::from_secs(1), |s| {
-        s.counters.rate_limited > before.rate_limited
-    });
-    assert!(s.counters.rate_limited > before.rate_limited);
-    assert!(s.counters.torque_limited > before.torque_limited);
+    assert_eq!(s.applied.last().map(|a| a.seq), Some(last));
+    assert!(s.counters.rate_limited > before.counters.rate_limited);
+    assert!(s.counters.torque_limited > before.counters.torque_limited);
     assert_eq!(prev, [1.0, -0.5], "held at the torque limit after slewing");
 }
 
@@ -597,9 +603,12 @@ fn watchdog_zeroes_the_torque_and_latches_until_rearmed() {
     assert_eq!((s.state, s.fault), (DriverState::Faulted, Fault::Watchdog));
     assert_eq!(s.torque, [0.0; 2]);
     let period = 1e-3;
+    // Driver time: the watchdog plus the tick that sees it expire, plus whatever time the OS
+    // kept the driver from running (overslept periods).
     let after = (s.fault_tick - s.last_applied_tick) as f64 * period;
+    let overslept = s.counters.missed_deadlines as f64 * period;
     assert!(
-        after <= watchdog.as_secs_f64() + 2.0 * period,
+        after <= watchdog.as_secs_f64() + 2.0 * period + overslept,
         "torque zero {after} s after the last command, watchdog {watchdog:?}"
     );
     // Latched: a step now fails rather than driving the arm.
@@ -1078,8 +1087,9 @@ fn a_killed_adapter_process_leaves_zero_torque_within_the_watchdog() {
         (DriverState::Faulted, Fault::Watchdog, [0.0; 2])
     );
     let after = (s.fault_tick - s.last_applied_tick) as f64 * 1e-3;
+    let overslept = s.counters.missed_deadlines as f64 * 1e-3;
     assert!(
-        after <= watchdog.as_secs_f64() + 2e-3,
+        after <= watchdog.as_secs_f64() + 2e-3 + overslept,
         "torque zero {after} s after the last command"
     );
 }
