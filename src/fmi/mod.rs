@@ -3,12 +3,28 @@
 //! # One binary, several FMUs
 //!
 //! The crate's cdylib (`target/release/libflexjoint.so`) exports the FMI 2.0 functions once
-//! ([`fmi2`]). Every FMU of the project ships a copy of that same library renamed to its model
-//! identifier (`binaries/linux64/ImpedanceController.so`, `.../FlexibleJointArm.so`, …), and
-//! `fmi2Instantiate` picks the model whose GUID it is given ([`registry::by_guid`]). The GUID is a
-//! hash of the model's variable table ([`table::ModelDescription::finish`]), so it is stable
-//! across builds and changes whenever the table does: an FMU whose binary and
-//! `modelDescription.xml` disagree is refused at instantiation, with a log line.
+//! ([`fmi2`]) and the FMI 3.0 Co-Simulation functions beside them ([`fmi3`]; FMI 3.0 prefixes
+//! every name with `fmi3`, so the two sets never clash). Every FMU of the project ships a copy of
+//! that same library renamed to its model identifier (`binaries/linux64/ImpedanceController.so`,
+//! `.../FlexibleJointArm.so`, …), and `fmi2Instantiate` picks the model whose GUID it is given
+//! ([`registry::by_guid`]). The GUID is a hash of the model's variable table
+//! ([`table::ModelDescription::finish`]), so it is stable across builds and changes whenever the
+//! table does: an FMU whose binary and `modelDescription.xml` disagree is refused at
+//! instantiation, with a log line.
+//!
+//! # FMI 2.0 and FMI 3.0 from one table
+//!
+//! Every model is packaged twice, from the same table and the same binary:
+//! `fmu/<modelIdentifier>.fmu` (FMI 2.0, `binaries/linux64/`) and
+//! `fmu/fmi3/<modelIdentifier>.fmu` (FMI 3.0 Co-Simulation, `binaries/x86_64-linux/`). The FMI 3.0
+//! `instantiationToken` is the FMI 2.0 GUID, so `fmi3InstantiateCoSimulation` finds the model the
+//! same way. Both descriptions ([`xml::fmi2_model_description`], [`xml::fmi3_model_description`])
+//! declare the same scalar variables with the same names (`theta[1]`, `theta[2]`, …) and value
+//! references; FMI 3.0 adds `time` at value reference 0. Arrays (`theta` of dimension 2) were
+//! considered and not taken: one naming for both versions lets users, SSP files and scripts move
+//! between them unchanged, and keeps per-element dependencies in `ModelStructure` (see
+//! [`fmi3`]'s module docs). A [`model::Model`] knows nothing of the version: the two layers
+//! drive it through the same calls.
 //!
 //! # Writing a model
 //!
@@ -20,7 +36,7 @@
 //!    declare them as constants and check them while building (see `controller.rs`). Give
 //!    every output its input dependencies (`Some(vec![])` for none), every variable a
 //!    description, every Real a unit from the table's `units`. The table is the one source of
-//!    the model description (FMI 2.0 now, FMI 3.0 later), the documentation page and the layer's
+//!    the model description (FMI 2.0 and FMI 3.0), the documentation page and the layer's
 //!    run-time checks.
 //! 2. **A type implementing [`model::Model`]**. The layer has already checked the state machine,
 //!    value references, types, causality and variability (no write to an output, no write to a
@@ -54,8 +70,9 @@
 //! ```
 //!
 //! Packaging ([`package::write_all`], `cargo run --release -- fmu`) then writes
-//! `fmu/<modelIdentifier>.fmu` for every registered model, and the tests in `tests/fmi2.rs` that
-//! iterate over the registry (model description valid, GUID check, state round trip) cover it.
+//! `fmu/<modelIdentifier>.fmu` and `fmu/fmi3/<modelIdentifier>.fmu` for every registered model,
+//! and the tests in `tests/fmi2.rs` and `tests/fmi3.rs` that iterate over the registry (model
+//! description valid, GUID check, state round trip) cover it.
 //!
 //! # Rules the layer keeps
 //!
@@ -67,6 +84,7 @@
 
 pub mod controller;
 pub mod fmi2;
+pub mod fmi3;
 pub mod model;
 pub mod package;
 pub mod registry;

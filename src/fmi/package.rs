@@ -1,6 +1,7 @@
-//! Packaging: `fmu/<modelIdentifier>.fmu` for every model in the registry, each holding its
-//! `modelDescription.xml`, a copy of the one shared library renamed to the model identifier, and
-//! `documentation/index.html`.
+//! Packaging: `fmu/<modelIdentifier>.fmu` (FMI 2.0) and `fmu/fmi3/<modelIdentifier>.fmu`
+//! (FMI 3.0) for every model in the registry, each holding its `modelDescription.xml`, a copy of
+//! the one shared library renamed to the model identifier (under the version's platform folder:
+//! `binaries/linux64/` or `binaries/x86_64-linux/`), and `documentation/index.html`.
 
 use super::registry::{self, ModelEntry};
 use super::xml;
@@ -74,8 +75,59 @@ pub fn built_library() -> Result<PathBuf, PackageError> {
     Ok(lib)
 }
 
-/// Writes one model's FMU into `out_dir` from the shared library `lib`.
+/// The platform tuple of FMI 3.0 binaries for this build (FMI 3.0 section 2.5.1.1:
+/// `<architecture>-<operating system>`) and the library suffix.
+pub fn fmi3_platform() -> (&'static str, &'static str) {
+    let arch = if cfg!(target_arch = "x86_64") {
+        "x86_64"
+    } else if cfg!(target_arch = "aarch64") {
+        "aarch64"
+    } else if cfg!(target_arch = "x86") {
+        "x86"
+    } else {
+        "unknown"
+    };
+    let (os, ext) = if cfg!(target_os = "windows") {
+        ("windows", "dll")
+    } else if cfg!(target_os = "macos") {
+        ("darwin", "dylib")
+    } else {
+        ("linux", "so")
+    };
+    match (arch, os) {
+        ("x86_64", "linux") => ("x86_64-linux", ext),
+        ("aarch64", "linux") => ("aarch64-linux", ext),
+        ("x86_64", "windows") => ("x86_64-windows", ext),
+        ("x86_64", "darwin") => ("x86_64-darwin", ext),
+        ("aarch64", "darwin") => ("aarch64-darwin", ext),
+        ("x86", "linux") => ("x86-linux", ext),
+        _ => ("unknown", ext),
+    }
+}
+
+/// The FMI version an FMU is packaged for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FmiVersion {
+    Fmi2,
+    Fmi3,
+}
+
+/// Writes one model's FMI 2.0 FMU into `out_dir` from the shared library `lib`.
 pub fn write_fmu(entry: &ModelEntry, lib: &Path, out_dir: &Path) -> Result<PathBuf, PackageError> {
+    write_fmu_version(entry, lib, out_dir, FmiVersion::Fmi2)
+}
+
+/// Writes one model's FMI 3.0 FMU into `out_dir` (`fmu/fmi3/` for `write_all`).
+pub fn write_fmu3(entry: &ModelEntry, lib: &Path, out_dir: &Path) -> Result<PathBuf, PackageError> {
+    write_fmu_version(entry, lib, out_dir, FmiVersion::Fmi3)
+}
+
+fn write_fmu_version(
+    entry: &ModelEntry,
+    lib: &Path,
+    out_dir: &Path,
+    version: FmiVersion,
+) -> Result<PathBuf, PackageError> {
     let desc = (entry.description)();
     fs::create_dir_all(out_dir).map_err(io(out_dir))?;
     let path = out_dir.join(format!("{}.fmu", desc.model_identifier));
@@ -90,9 +142,26 @@ pub fn write_fmu(entry: &ModelEntry, lib: &Path, out_dir: &Path) -> Result<PathB
     let opts = zip::write::SimpleFileOptions::default()
         .compression_method(zip::CompressionMethod::Deflated)
         .last_modified_time(zip::DateTime::default());
-    let (platform, ext) = platform();
-    let md = xml::fmi2_model_description(desc);
-    let doc = xml::documentation_html(desc);
+    let (platform, ext, md, doc) = match version {
+        FmiVersion::Fmi2 => {
+            let (p, e) = platform();
+            (
+                p,
+                e,
+                xml::fmi2_model_description(desc),
+                xml::documentation_html(desc),
+            )
+        }
+        FmiVersion::Fmi3 => {
+            let (p, e) = fmi3_platform();
+            (
+                p,
+                e,
+                xml::fmi3_model_description(desc),
+                xml::fmi3_documentation_html(desc),
+            )
+        }
+    };
     let files: [(String, &[u8]); 3] = [
         ("modelDescription.xml".into(), md.as_bytes()),
         (
@@ -114,11 +183,17 @@ pub fn write_fmu(entry: &ModelEntry, lib: &Path, out_dir: &Path) -> Result<PathB
     Ok(path)
 }
 
-/// Every model of the registry into `out_dir` (`fmu/` for `cargo run --release -- fmu`).
+/// Every model of the registry into `out_dir` (`fmu/` for `cargo run --release -- fmu`): the
+/// FMI 2.0 FMUs there, the FMI 3.0 ones in `out_dir/fmi3/`.
 pub fn write_all(out_dir: &Path) -> Result<Vec<PathBuf>, PackageError> {
     let lib = built_library()?;
-    registry::MODELS
-        .iter()
-        .map(|m| write_fmu(m, &lib, out_dir))
-        .collect()
+    let fmi3_dir = out_dir.join("fmi3");
+    let mut written = Vec::with_capacity(2 * registry::MODELS.len());
+    for m in registry::MODELS {
+        written.push(write_fmu(m, &lib, out_dir)?);
+    }
+    for m in registry::MODELS {
+        written.push(write_fmu3(m, &lib, &fmi3_dir)?);
+    }
+    Ok(written)
 }

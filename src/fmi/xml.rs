@@ -1,4 +1,7 @@
-//! `modelDescription.xml` for FMI 2.0 Co-Simulation, written from the variable table.
+//! `modelDescription.xml` for FMI 2.0 and FMI 3.0 Co-Simulation, written from the same variable
+//! table: the same scalar variables, names, value references, units, start values, causalities
+//! and dependencies (FMI 3.0 adds the independent variable `time` at value reference 0, and its
+//! `ModelStructure` names variables by value reference where FMI 2.0 uses indices).
 //!
 //! Deterministic (no generation date): the checked-in copy at the repository root is compared
 //! byte for byte with this output by the tests.
@@ -189,11 +192,12 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
         if let Some(u) = v.unit {
             let _ = write!(s, " unit=\"{}\"", escape(u));
         }
+        // Integer bounds are integers in the schema (`min="1"`, not `1.0`).
         if let Some(m) = v.min {
-            let _ = write!(s, " min=\"{}\"", real(m));
+            let _ = write!(s, " min=\"{}\"", bound_text(v.ty(), m));
         }
         if let Some(m) = v.max {
-            let _ = write!(s, " max=\"{}\"", real(m));
+            let _ = write!(s, " max=\"{}\"", bound_text(v.ty(), m));
         }
         if v.declares_start() {
             let _ = write!(s, " start=\"{}\"", start_text(v));
@@ -240,25 +244,249 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
     s
 }
 
+/// The FMI 3.0 element name of a table type.
+fn fmi3_type_name(ty: Type) -> &'static str {
+    match ty {
+        Type::Real => "Float64",
+        Type::Integer => "Int32",
+        Type::Boolean => "Boolean",
+        Type::String => "String",
+    }
+}
+
+/// A bound as the attribute text of its type (Integer/Int32 bounds are integers in both schemas).
+fn bound_text(ty: Type, x: f64) -> String {
+    match ty {
+        Type::Integer => format!("{}", x as i64),
+        _ => real(x),
+    }
+}
+
+/// A table text (description) in FMI 3.0's words: the function and status names of FMI 2.0
+/// become their FMI 3.0 counterparts, and a parenthetical about `fmi2SetRealInputDerivatives`,
+/// which FMI 3.0 has no counterpart of (an input derivative is an ordinary input there), is left
+/// out. The table stays the one source; only its FMI 2.0 vocabulary is translated.
+pub fn fmi3_text(s: &str) -> String {
+    let mut out = s.to_owned();
+    while let Some(i) = out.find("SetRealInputDerivatives") {
+        let (Some(open), Some(close)) = (out[..i].rfind('('), out[i..].find(')')) else {
+            break;
+        };
+        let start = if out[..open].ends_with(' ') {
+            open - 1
+        } else {
+            open
+        };
+        out.replace_range(start..i + close + 1, "");
+    }
+    out.replace("fmi2", "fmi3")
+}
+
+/// The FMI 3.0 Co-Simulation model description: the variables of the FMI 2.0 one, as scalars
+/// with the same names and value references (module docs of `fmi::fmi3`: why not arrays).
+pub fn fmi3_model_description(desc: &ModelDescription) -> String {
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n\
+         <fmiModelDescription\n  fmiVersion=\"3.0\"\n  modelName=\"{}\"\n  \
+         instantiationToken=\"{}\"\n  description=\"{}\"\n  version=\"{}\"\n  \
+         generationTool=\"flexjoint {}\"\n  license=\"{}\"\n  \
+         variableNamingConvention=\"structured\">\n",
+        escape(desc.model_name),
+        desc.guid,
+        escape(&fmi3_text(desc.description)),
+        env!("CARGO_PKG_VERSION"),
+        env!("CARGO_PKG_VERSION"),
+        env!("CARGO_PKG_LICENSE"),
+    );
+    let c = &desc.capabilities;
+    let _ = write!(
+        s,
+        "  <CoSimulation\n    modelIdentifier=\"{}\"",
+        escape(desc.model_identifier)
+    );
+    // canInterpolateInputs has no FMI 3.0 counterpart: the controller's input derivative dF is an
+    // ordinary input there (and in FMI 2.0 too; fmi2SetRealInputDerivatives only feeds it).
+    flag(
+        &mut s,
+        "canBeInstantiatedOnlyOncePerProcess",
+        c.can_be_instantiated_only_once_per_process,
+    );
+    flag(&mut s, "canGetAndSetFMUState", c.can_get_and_set_fmu_state);
+    flag(&mut s, "canSerializeFMUState", c.can_serialize_fmu_state);
+    flag(
+        &mut s,
+        "providesDirectionalDerivative",
+        c.provides_directional_derivative,
+    );
+    flag(
+        &mut s,
+        "canHandleVariableCommunicationStepSize",
+        c.can_handle_variable_communication_step_size,
+    );
+    if c.max_output_derivative_order > 0 {
+        let _ = write!(
+            s,
+            "\n    maxOutputDerivativeOrder=\"{}\"",
+            c.max_output_derivative_order
+        );
+    }
+    s.push_str("/>\n");
+
+    s.push_str("  <UnitDefinitions>\n");
+    for u in &desc.units {
+        let mut base = String::new();
+        for (name, e) in [("kg", u.kg), ("m", u.m), ("s", u.s), ("rad", u.rad)] {
+            if e != 0 {
+                let _ = write!(base, " {name}=\"{e}\"");
+            }
+        }
+        if u.factor != 1.0 {
+            let _ = write!(base, " factor=\"{}\"", real(u.factor));
+        }
+        let _ = writeln!(
+            s,
+            "    <Unit name=\"{}\"><BaseUnit{base}/></Unit>",
+            escape(u.name)
+        );
+    }
+    s.push_str("  </UnitDefinitions>\n");
+
+    s.push_str("  <LogCategories>\n");
+    for cat in &desc.log_categories {
+        let _ = writeln!(
+            s,
+            "    <Category name=\"{}\" description=\"{}\"/>",
+            escape(cat.name),
+            escape(&fmi3_text(cat.description))
+        );
+    }
+    s.push_str("  </LogCategories>\n");
+
+    let e = &desc.default_experiment;
+    let _ = writeln!(
+        s,
+        "  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" stepSize=\"{}\"/>",
+        real(e.start_time),
+        real(e.stop_time),
+        real(e.step_size)
+    );
+
+    s.push_str("  <ModelVariables>\n");
+    // The unit only where the table declares seconds (UnitDefinitions must hold every unit used).
+    let time_unit = if desc.units.iter().any(|u| u.name == "s") {
+        " unit=\"s\""
+    } else {
+        ""
+    };
+    let _ = writeln!(
+        s,
+        "    <Float64 name=\"time\" valueReference=\"{}\" description=\"Simulation time\" \
+         causality=\"independent\" variability=\"continuous\"{time_unit}/>",
+        super::fmi3::VR_TIME
+    );
+    for v in &desc.variables {
+        let ty = fmi3_type_name(v.ty());
+        let _ = write!(
+            s,
+            "    <{ty} name=\"{}\" valueReference=\"{}\" description=\"{}\" causality=\"{}\" \
+             variability=\"{}\"",
+            escape(&v.name),
+            v.vr,
+            escape(&fmi3_text(&v.description)),
+            causality_name(v.causality),
+            variability_name(v.variability)
+        );
+        if let Some(init) = v.initial {
+            let _ = write!(s, " initial=\"{}\"", initial_name(init));
+        }
+        if let Some(u) = v.unit {
+            let _ = write!(s, " unit=\"{}\"", escape(u));
+        }
+        if let Some(m) = v.min {
+            let _ = write!(s, " min=\"{}\"", bound_text(v.ty(), m));
+        }
+        if let Some(m) = v.max {
+            let _ = write!(s, " max=\"{}\"", bound_text(v.ty(), m));
+        }
+        match (&v.start, v.declares_start()) {
+            // FMI 3.0 gives a String its start as a child element (strings may hold anything).
+            (Value::String(x), true) => {
+                let _ = write!(
+                    s,
+                    ">\n      <Start value=\"{}\"/>\n    </{ty}>\n",
+                    escape(x)
+                );
+            }
+            (_, true) => {
+                let _ = writeln!(s, " start=\"{}\"/>", start_text(v));
+            }
+            (_, false) => s.push_str("/>\n"),
+        }
+    }
+    s.push_str("  </ModelVariables>\n");
+
+    s.push_str("  <ModelStructure>\n");
+    for v in desc.outputs() {
+        let _ = write!(s, "    <Output valueReference=\"{}\"", v.vr);
+        if let Some(deps) = &v.depends_on {
+            let list: Vec<String> = deps.iter().map(|d| d.to_string()).collect();
+            let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
+        }
+        s.push_str("/>\n");
+    }
+    // As in FMI 2.0: outputs with initial approx or calculated, and calculated parameters, their
+    // dependencies left out (= all knowns).
+    for v in desc.variables.iter().filter(|v| {
+        (v.causality == Causality::Output && v.effective_initial() != Some(Initial::Exact))
+            || v.causality == Causality::CalculatedParameter
+    }) {
+        let _ = writeln!(s, "    <InitialUnknown valueReference=\"{}\"/>", v.vr);
+    }
+    s.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
+    s
+}
+
 /// `documentation/index.html`: what the model is, its variables and its equations.
 pub fn documentation_html(desc: &ModelDescription) -> String {
+    documentation(desc, "FMI 2.0", |t| t.fmi2_name(), str::to_owned)
+}
+
+/// `documentation/index.html` of the FMI 3.0 FMU: the same page, with FMI 3.0's type names.
+pub fn fmi3_documentation_html(desc: &ModelDescription) -> String {
+    documentation(desc, "FMI 3.0", fmi3_type_name, fmi3_text)
+}
+
+fn documentation(
+    desc: &ModelDescription,
+    version: &str,
+    type_name: fn(Type) -> &'static str,
+    text: fn(&str) -> String,
+) -> String {
     let mut s = format!(
         "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n\
          <title>{0}</title>\n<style>body{{font-family:sans-serif;max-width:60em;margin:auto}}\
          table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;\
          text-align:left}}pre{{background:#f4f4f4;padding:1em;overflow-x:auto}}</style>\n\
          </head>\n<body>\n<h1>{0}</h1>\n<p>{1}</p>\n\
-         <p>FMI 2.0 Co-Simulation, generated by flexjoint {2}. GUID <code>{3}</code>. Default \
+         <p>{7} Co-Simulation, generated by flexjoint {2}. {8} <code>{3}</code>. Default \
          experiment: {4} s to {5} s, step {6} s.</p>\n",
         escape(desc.model_name),
-        escape(desc.description),
+        escape(&text(desc.description)),
         env!("CARGO_PKG_VERSION"),
         desc.guid,
         real(desc.default_experiment.start_time),
         real(desc.default_experiment.stop_time),
         real(desc.default_experiment.step_size),
+        version,
+        if version == "FMI 2.0" {
+            "GUID"
+        } else {
+            "Instantiation token"
+        },
     );
-    s.push_str(desc.equations_html);
+    s.push_str(&text(desc.equations_html));
     s.push_str(
         "<h2>Variables</h2>\n<table>\n<tr><th>name</th><th>causality</th><th>variability</th>\
          <th>type</th><th>unit</th><th>start</th><th>description</th></tr>\n",
@@ -276,15 +504,10 @@ pub fn documentation_html(desc: &ModelDescription) -> String {
             escape(&v.name),
             causality_name(v.causality),
             variability_name(v.variability),
-            match v.ty() {
-                Type::Real => "Real",
-                Type::Integer => "Integer",
-                Type::Boolean => "Boolean",
-                Type::String => "String",
-            },
+            type_name(v.ty()),
             v.unit.map(escape).unwrap_or_default(),
             start,
-            escape(&v.description)
+            escape(&text(&v.description))
         );
     }
     s.push_str("</table>\n<h2>Log categories</h2>\n<ul>\n");
@@ -293,7 +516,7 @@ pub fn documentation_html(desc: &ModelDescription) -> String {
             s,
             "<li><code>{}</code>: {}</li>",
             escape(c.name),
-            escape(c.description)
+            escape(&text(c.description))
         );
     }
     s.push_str("</ul>\n</body>\n</html>\n");
