@@ -21,9 +21,9 @@
 //!
 //! The controller is not declared as a clocked (sampled) component: in Co-Simulation a
 //! time-based clock needs Event Mode in the importer (`hasEventMode`, `eventModeUsed`), which
-//! the common importers (fmpy's `simulate_fmu` among them) do not drive, and a master running the
-//! FMU at its 1 ms period gets that period from `DefaultExperiment stepSize` exactly as with
-//! FMI 2.0. The law is evaluated at every communication point either way.
+//! importers do not drive by default (fmpy's `simulate_fmu` instantiates with `eventModeUsed =
+//! false`), and a master running the FMU at its 1 ms period gets that period from
+//! `DefaultExperiment stepSize` exactly as with FMI 2.0. The law is evaluated at every communication point either way.
 //!
 //! Departures shared with the FMI 2.0 layer, each deliberate: argument errors (bad value
 //! reference, wrong causality, null pointer, step at the wrong point) return `fmi3Error` but leave
