@@ -1,5 +1,6 @@
 //! One control cycle of the ImpedanceController FMU through its C ABI, as a master runs it:
 //! fmi2SetReal of the 12 inputs, fmi2GetReal of u, fmi2DoStep. Goal (issue 3): at most 3 µs.
+//! The same cycle through FMI 3.0 (fmi3SetFloat64, fmi3GetFloat64, fmi3DoStep) beside it.
 //!
 //! Loads `target/release/libflexjoint.so` (build it first: `cargo build --release --lib`).
 
@@ -126,9 +127,99 @@ fn cycle(c: &mut Criterion) {
     }
 }
 
+/// The FMI 3.0 cycle, on the same library and model, over the same moving inputs.
+fn cycle3(c: &mut Criterion) {
+    use fmi_sys::fmi3 as f3;
+    type SetF64 = unsafe extern "C" fn(
+        f3::fmi3Instance,
+        *const f3::fmi3ValueReference,
+        usize,
+        *const f3::fmi3Float64,
+        usize,
+    ) -> f3::fmi3Status;
+    type GetF64 = unsafe extern "C" fn(
+        f3::fmi3Instance,
+        *const f3::fmi3ValueReference,
+        usize,
+        *mut f3::fmi3Float64,
+        usize,
+    ) -> f3::fmi3Status;
+    let lib = library();
+    // SAFETY (every call below): the symbols are the library's FMI 3.0 functions with these
+    // signatures (checked against fmi3Functions.h in tests/fmi3.rs), called on a live instance
+    // with arrays of the stated lengths and valid out-pointers.
+    unsafe {
+        let instantiate: f3::fmi3InstantiateCoSimulationTYPE =
+            *lib.get(b"fmi3InstantiateCoSimulation\0").unwrap();
+        let enter: f3::fmi3EnterInitializationModeTYPE =
+            *lib.get(b"fmi3EnterInitializationMode\0").unwrap();
+        let exit: f3::fmi3ExitInitializationModeTYPE =
+            *lib.get(b"fmi3ExitInitializationMode\0").unwrap();
+        let set: SetF64 = *lib.get(b"fmi3SetFloat64\0").unwrap();
+        let get: GetF64 = *lib.get(b"fmi3GetFloat64\0").unwrap();
+        let do_step: f3::fmi3DoStepTYPE = *lib.get(b"fmi3DoStep\0").unwrap();
+        let free: f3::fmi3FreeInstanceTYPE = *lib.get(b"fmi3FreeInstance\0").unwrap();
+        let name = CString::new("bench3").unwrap();
+        let token = CString::new(ctl::description().guid.as_str()).unwrap();
+        let inst = instantiate.unwrap()(
+            name.as_ptr(),
+            token.as_ptr(),
+            std::ptr::null(),
+            false,
+            false,
+            false,
+            false,
+            std::ptr::null(),
+            0,
+            std::ptr::null_mut(),
+            None,
+            None,
+        );
+        assert!(!inst.is_null());
+        assert_eq!(enter.unwrap()(inst, false, 0.0, 0.0, false, 0.0), 0);
+        assert_eq!(exit.unwrap()(inst), 0);
+        let in_vrs: Vec<f3::fmi3ValueReference> = ctl::INPUTS.collect();
+        let u_vrs = [ctl::U, ctl::U + 1];
+        let base = Inputs::default().to_array();
+        let h = 1e-3;
+        let mut k: u64 = 0;
+        c.bench_function(
+            "fmi3 cycle: SetFloat64(12 inputs) + GetFloat64(u) + DoStep",
+            |b| {
+                b.iter(|| {
+                    // Time runs on: the path is held after 5 s, so the cost is that of a
+                    // running controller either way.
+                    let t = k as f64 * h;
+                    let mut x = base;
+                    x[2] = 0.01 * (k % 17) as f64;
+                    x[6] = 0.02 * (k % 13) as f64;
+                    let mut u = [0.0; 2];
+                    let (mut event, mut terminate, mut early, mut last) =
+                        (false, false, false, 0.0);
+                    black_box(set(inst, in_vrs.as_ptr(), 12, x.as_ptr(), 12));
+                    black_box(get(inst, u_vrs.as_ptr(), 2, u.as_mut_ptr(), 2));
+                    black_box(do_step.unwrap()(
+                        inst,
+                        t,
+                        h,
+                        true,
+                        &mut event,
+                        &mut terminate,
+                        &mut early,
+                        &mut last,
+                    ));
+                    k += 1;
+                    black_box(u)
+                })
+            },
+        );
+        free.unwrap()(inst);
+    }
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().measurement_time(Duration::from_secs(5));
-    targets = cycle
+    targets = cycle, cycle3
 }
 criterion_main!(benches);

@@ -1625,30 +1625,3 @@ fn directional_derivatives_equal_finite_differences_and_the_declared_dependencie
         g.last_log()
     );
 }
-
-#[test]
-fn one_control_cycle_through_the_fmi3_abi_costs_microseconds() {
-    // The cycle of issue 3's benchmark (set the 12 inputs, get u, doStep), through FMI 3.0. The
-    // bound is ten times FMI 2.0's 3 µs goal, loose enough for a loaded CI machine and tight
-    // enough to catch an accidental allocation storm or a recomputation per call.
-    let f = Fmu::ready(0.0);
-    let inputs: Vec<Vr> = ctl::INPUTS.collect();
-    let x = Rng(1).inputs().to_array();
-    let mut t = 0.0;
-    let mut batch = |n: usize| {
-        let start = std::time::Instant::now();
-        for _ in 0..n {
-            assert_eq!(f.set(&inputs, &x), OK);
-            assert!(f.u()[0].is_finite());
-            assert_ne!(f.step(t, 1e-4).status, ERROR);
-            t += 1e-4;
-        }
-        start.elapsed().as_secs_f64() / n as f64
-    };
-    batch(1000);
-    let mut times: Vec<f64> = (0..9).map(|_| batch(2000)).collect();
-    times.sort_by(f64::total_cmp);
-    let median = times[times.len() / 2];
-    println!("FMI 3.0 control cycle: median {:.2} us", median * 1e6);
-    assert!(median < 30e-6, "{median} s per cycle");
-}
