@@ -61,6 +61,28 @@ impl Push {
         Push::default()
     }
 
+    /// The main job's hand on the sensor: 3 N along x in mid-path, then 2 N along −y, each with
+    /// 0.2 s raised-cosine ramps (the paper touched the sensor "at random"; these are fixed so
+    /// runs compare).
+    pub fn paper() -> Self {
+        Push {
+            segments: vec![
+                PushSegment {
+                    start: 1.0,
+                    end: 2.5,
+                    force: [3.0, 0.0],
+                    ramp: 0.2,
+                },
+                PushSegment {
+                    start: 3.0,
+                    end: 4.0,
+                    force: [0.0, -2.0],
+                    ramp: 0.2,
+                },
+            ],
+        }
+    }
+
     /// A single step push.
     pub fn constant(force: [f64; 2], start: f64, end: f64) -> Self {
         Push {

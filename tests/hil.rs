@@ -6,7 +6,7 @@
 //! asserted tightly: what the driver guarantees is checked on its own tick count, and wall-clock
 //! bounds carry generous slack for a loaded machine.
 
-use flexjoint::closed_loop::{self, LoopConfig, Push, PushSegment};
+use flexjoint::closed_loop::{self, LoopConfig, Push};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
 use flexjoint::hil::adapter::{AdapterCounters, PlantOutputs};
 use flexjoint::hil::driver::{self, try_realtime, DriverConfig, DriverHandle, SimRobot, Snapshot};
@@ -99,26 +99,6 @@ fn inputs(y: &PlantOutputs) -> Inputs {
         dtheta_m: y.dtheta_m,
         f: y.f,
         df: [0.0; 2],
-    }
-}
-
-/// The paper's pushes (the main job's scenario): 3 N in x over 1–2.5 s, −2 N in y over 3–4 s.
-fn paper_push() -> Push {
-    Push {
-        segments: vec![
-            PushSegment {
-                start: 1.0,
-                end: 2.5,
-                force: [3.0, 0.0],
-                ramp: 0.2,
-            },
-            PushSegment {
-                start: 3.0,
-                end: 4.0,
-                force: [0.0, -2.0],
-                ramp: 0.2,
-            },
-        ],
     }
 }
 
@@ -219,7 +199,7 @@ fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
     });
     let mut a = adapter_to(d.addr(), 1000);
     a.arm(0.0).expect("arm");
-    let push = paper_push();
+    let push = Push::paper();
     let (tips, stats) = run_through_link(&mut a, &push, 5000, |_| {});
     let snap = d.snapshot();
     let direct = direct_rapier_loop(&push, tips.len());
@@ -256,7 +236,7 @@ fn closed_loop_through_the_link_with_the_reference_robot_reproduces_the_oracle_l
     let mut a = adapter_to(d.addr(), 1000);
     assert!(a.driver_info().virtual_push);
     a.arm(0.0).expect("arm");
-    let push = paper_push();
+    let push = Push::paper();
     let (tips, stats) = run_through_link(&mut a, &push, 5000, |_| {});
     let snap = d.snapshot();
 
@@ -894,7 +874,7 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
     let mut a = adapter_to(proxy.addr, timeout_ms);
     a.arm(0.0).expect("arm through the faulty link");
     let mut seen: Vec<Measurement> = Vec::new();
-    let (tips, stats) = run_through_link(&mut a, &paper_push(), 2000, |a| {
+    let (tips, stats) = run_through_link(&mut a, &Push::paper(), 2000, |a| {
         if let Some(m) = a.last_measurement() {
             seen.push(*m);
         }
@@ -1227,7 +1207,7 @@ fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() 
     let ctl_path = package::write_fmu(&flexjoint::fmi::controller::ENTRY, &lib, &dir).unwrap();
     let hil_path = package::write_fmu(&flexjoint::hil::fmu::ENTRY, &lib, &dir).unwrap();
     let plant_path = package::write_fmu(&flexjoint::plant::fmu::ENTRY, &lib, &dir).unwrap();
-    let push = paper_push();
+    let push = Push::paper();
     let duration = 5.0;
     let n = (duration / H).round() as usize;
 
@@ -1291,7 +1271,7 @@ fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() 
 #[test]
 fn default_rate_and_deflection_limits_leave_the_paper_experiment_alone() {
     let r = closed_loop::run(&LoopConfig {
-        push: paper_push(),
+        push: Push::paper(),
         ..LoopConfig::default()
     })
     .unwrap();

@@ -2,29 +2,14 @@
 //! against the exact reference (issue 4), shared by its tests, its bench and `examples/replay.rs`.
 
 use super::{PlantParams, RapierPlant};
-use crate::closed_loop::{self, LoopConfig, LoopError, Push, PushSegment, Sample};
+use crate::closed_loop::{self, LoopConfig, LoopError, Push, Sample};
 use crate::model::ParamError;
 
 /// The paper's experiment (section V) on the reference loop at 1 ms for 5 s, with a push in x and
 /// then one in y on the end effector, so that the replay exercises F_ext too.
 pub fn paper_experiment() -> LoopConfig {
     LoopConfig {
-        push: Push {
-            segments: vec![
-                PushSegment {
-                    start: 1.0,
-                    end: 2.5,
-                    force: [3.0, 0.0],
-                    ramp: 0.2,
-                },
-                PushSegment {
-                    start: 3.0,
-                    end: 4.0,
-                    force: [0.0, -2.0],
-                    ramp: 0.2,
-                },
-            ],
-        },
+        push: Push::paper(),
         ..LoopConfig::default()
     }
 }

@@ -227,26 +227,6 @@ pub struct RunSpec {
     pub duration: f64,
 }
 
-/// The main job's push: 3 N along x in mid-path, then 2 N along −y, each with 0.2 s ramps.
-pub fn default_push() -> Push {
-    Push {
-        segments: vec![
-            PushSegment {
-                start: 1.0,
-                end: 2.5,
-                force: [3.0, 0.0],
-                ramp: 0.2,
-            },
-            PushSegment {
-                start: 3.0,
-                end: 4.0,
-                force: [0.0, -2.0],
-                ramp: 0.2,
-            },
-        ],
-    }
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     #[error("cannot read scenario {path}: {source}")]
@@ -350,7 +330,7 @@ impl Scenario {
         plant.validate()?;
 
         let push = match &self.push {
-            None => default_push(),
+            None => Push::paper(),
             Some(list) => Push {
                 segments: list
                     .iter()
