@@ -2,7 +2,7 @@
 //! fmi2SetReal of the 12 inputs, fmi2GetReal of u, fmi2DoStep. Goal (issue 3): at most 3 µs.
 //! The same cycle through FMI 3.0 (fmi3SetFloat64, fmi3GetFloat64, fmi3DoStep) beside it.
 //!
-//! Loads `target/release/libflexjoint.so` (build it first: `cargo build --release --lib`).
+//! Loads this build's `libflexjoint.so` (`flexjoint::fmi::package::built_library`).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use flexjoint::control::Inputs;
@@ -31,16 +31,9 @@ type StateFn = unsafe extern "C" fn(fmi2Component, *mut fmi2FMUstate) -> fmi2Sta
 type SetState = unsafe extern "C" fn(fmi2Component, fmi2FMUstate) -> fmi2Status;
 
 fn library() -> Library {
-    let exe = std::env::current_exe().unwrap();
-    let lib = exe
-        .parent()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join("libflexjoint.so");
+    let lib = flexjoint::fmi::package::built_library().unwrap_or_else(|e| panic!("{e}"));
     // SAFETY: our own library; its initialisers have no side effects.
-    unsafe { Library::new(&lib) }
-        .unwrap_or_else(|e| panic!("{}: {e}; run `cargo build --release --lib`", lib.display()))
+    unsafe { Library::new(&lib) }.unwrap_or_else(|e| panic!("{}: {e}", lib.display()))
 }
 
 fn cycle(c: &mut Criterion) {

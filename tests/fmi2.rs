@@ -166,18 +166,10 @@ struct Api {
     test_panic: unsafe extern "C" fn(fmi2Component) -> fmi2Status,
 }
 
-/// `target/release/libflexjoint.so`, built by the same `cargo test --release` (the lib target's
+/// This build's `libflexjoint.so`, compiled by the same `cargo test --release` (the lib target's
 /// cdylib is compiled with its rlib).
 fn library_path() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap();
-    let lib = dir.join("libflexjoint.so");
-    assert!(
-        lib.exists(),
-        "{} is missing: run `cargo build --release --lib`",
-        lib.display()
-    );
-    lib
+    flexjoint::fmi::package::built_library().unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn api() -> &'static Api {

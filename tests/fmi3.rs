@@ -1,5 +1,5 @@
 //! The FMI 3.0 layer as a master sees it: through the C ABI of the built shared library
-//! (`target/release/libflexjoint.so`, loaded with libloading), plus the generated artefacts (C
+//! (this build's `libflexjoint.so`, loaded with libloading), plus the generated artefacts (C
 //! header, model descriptions, packaging). The misuse cases of the FMI 2.0 controller FMU, for
 //! FMI 3.0, and the FMI 3.0 controller against the FMI 2.0 one in the same process.
 //!
@@ -161,17 +161,9 @@ struct Api {
     test_panic: unsafe extern "C" fn(fmi3Instance) -> fmi3Status,
 }
 
-/// `target/release/libflexjoint.so`, built by the same `cargo test --release`.
+/// This build's `libflexjoint.so`, compiled by the same `cargo test --release`.
 fn library_path() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap();
-    let lib = dir.join("libflexjoint.so");
-    assert!(
-        lib.exists(),
-        "{} is missing: run `cargo build --release --lib`",
-        lib.display()
-    );
-    lib
+    flexjoint::fmi::package::built_library().unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn api() -> &'static Api {

@@ -200,12 +200,9 @@ fn csv_round_trips_with_fmu_names() {
             "{name} missing from {first}"
         );
     }
+    // Shortest round-trip text: the CSV holds every value exactly.
     let back = read_csv(&path).unwrap();
-    assert_eq!(back.len(), out.records.len());
-    for (a, b) in back.iter().zip(&out.records) {
-        assert!((a.u[1] - b.u[1]).abs() <= 1e-11 * (1.0 + b.u[1].abs()));
-        assert!((a.p[0] - b.p[0]).abs() <= 1e-12);
-    }
+    assert_eq!(back, out.records);
 }
 
 fn tempdir() -> PathBuf {

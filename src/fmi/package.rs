@@ -45,25 +45,31 @@ pub fn platform() -> (&'static str, &'static str) {
     }
 }
 
-/// The shared library cargo builds next to the running executable (`target/release/`), checked to
-/// be at least as new as the Rust library it was compiled with.
+/// The shared library cargo built with the running executable, checked to be at least as new
+/// as the Rust library it was compiled with.
 ///
 /// cargo compiles the lib target's crate types (rlib for the binary, cdylib for the FMUs) in one
-/// rustc run, so `cargo run --release -- fmu` brings both up to date; a missing or older cdylib
-/// means it came from another command, and the message says how to rebuild it.
+/// rustc run into `target/release/deps/`, and copies them up to `target/release/` only for
+/// `cargo build` and `cargo run`, not for the dependencies of `cargo test`. So the newest of
+/// `libflexjoint.so` beside the executable and in its `deps/` is this build's (a test or bench
+/// executable lives in `deps/` itself). A missing or older cdylib means it came from another
+/// command, and the message says how to rebuild it.
 pub fn built_library() -> Result<PathBuf, PackageError> {
     let exe = std::env::current_exe().map_err(|e| PackageError::Library(e.to_string()))?;
     let dir = exe
         .parent()
         .ok_or_else(|| PackageError::Library("the executable has no folder".into()))?;
     let (_, ext) = platform();
-    let lib = dir.join(format!("libflexjoint.{ext}"));
-    let rlib = dir.join("libflexjoint.rlib");
+    let name = format!("libflexjoint.{ext}");
     let fix = "run `cargo build --release --lib`, then `cargo run --release -- fmu` again";
-    let lib_time = fs::metadata(&lib)
-        .and_then(|m| m.modified())
-        .map_err(|e| PackageError::Library(format!("{}: {e}; {fix}", lib.display())))?;
-    if let Ok(rlib_time) = fs::metadata(&rlib).and_then(|m| m.modified()) {
+    let modified = |p: &Path| fs::metadata(p).and_then(|m| m.modified()).ok();
+    let (lib, lib_time) = [dir.join(&name), dir.join("deps").join(&name)]
+        .into_iter()
+        .filter_map(|p| modified(&p).map(|t| (p, t)))
+        .max_by_key(|(_, t)| *t)
+        .ok_or_else(|| PackageError::Library(format!("no {name} in {}; {fix}", dir.display())))?;
+    let rlib = dir.join("libflexjoint.rlib");
+    if let Some(rlib_time) = modified(&rlib) {
         if lib_time < rlib_time {
             return Err(PackageError::Library(format!(
                 "{} is older than {}: it may not hold this build's models; {fix}",

@@ -129,7 +129,8 @@ pub fn write_csv(path: &std::path::Path, records: &[Record]) -> std::io::Result<
     let mut buf = Vec::with_capacity(27);
     for r in records {
         buf.clear();
-        buf.extend(r.row().iter().map(|v| format!("{v:.12e}")));
+        // The shortest text that reads back to the same f64: exact, and cheaper than fixed digits.
+        buf.extend(r.row().iter().map(|v| v.to_string()));
         w.write_record(&buf)?;
     }
     w.flush()
