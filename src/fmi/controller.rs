@@ -7,8 +7,8 @@
 use super::model::{Context, InstanceArgs, Logger, Model, ModelError, Reader, StepOutcome};
 use super::registry::{self, ModelEntry};
 use super::table::{
-    Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder, Unit,
-    Variability, Vr,
+    expect, pair, Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder,
+    Unit, Variability, Vr,
 };
 use crate::control::{Controller, ControllerParams, CosineLine, Gains, Inputs, Path};
 use crate::model::ArmParams;
@@ -63,27 +63,6 @@ pub const LOG_SATURATION: &str = "logSaturation";
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
     registry::cached(&CELL, build_description)
-}
-
-fn expect(vr: Vr, want: Vr, name: &str) {
-    assert_eq!(
-        vr, want,
-        "`{name}` got value reference {vr}, its constant says {want}"
-    );
-}
-
-/// The two variables `name[1]`, `name[2]` made by `make`, at value reference `want`.
-fn pair(
-    b: &mut TableBuilder,
-    want: Vr,
-    name: &str,
-    mut make: impl FnMut(&mut TableBuilder, &str, usize) -> Vr,
-) {
-    for i in 0..2 {
-        let n = format!("{name}[{}]", i + 1);
-        let vr = make(b, &n, i);
-        expect(vr, want + i as Vr, &n);
-    }
 }
 
 fn build_description() -> ModelDescription {
@@ -196,67 +175,10 @@ fn build_description() -> ModelDescription {
 
     let fixed = Variability::Fixed;
     let tunable = Variability::Tunable;
-    pair(&mut b, L, "l", |b, n, i| {
-        b.real_parameter(
-            n,
-            "m",
-            arm.l[i],
-            fixed,
-            &format!("length of link {}", i + 1),
-        )
-    });
-    pair(&mut b, M, "m", |b, n, i| {
-        b.real_parameter(n, "kg", arm.m[i], fixed, &format!("mass of link {}", i + 1))
-    });
-    pair(&mut b, LC, "lc", |b, n, i| {
-        let d = format!(
-            "distance from joint {0} to the centre of mass of link {0}",
-            i + 1
-        );
-        b.real_parameter(n, "m", arm.lc[i], fixed, &d)
-    });
-    pair(&mut b, I, "I", |b, n, i| {
-        let d = format!("inertia of link {} about its centre of mass", i + 1);
-        b.real_parameter(n, "kg.m2", arm.inertia[i], fixed, &d)
-    });
+    super::arm::declare(&mut b, L, &arm, &joint);
     let one = |b: &mut TableBuilder, want: Vr, n: &str, unit, x: f64, var, d: &str| {
         expect(b.real_parameter(n, unit, x, var, d), want, n);
     };
-    one(
-        &mut b,
-        M_ELBOW,
-        "m_elbow",
-        "kg",
-        arm.m_elbow,
-        fixed,
-        "mass lumped at the elbow (joint-2 drive)",
-    );
-    one(
-        &mut b,
-        M_TIP,
-        "m_tip",
-        "kg",
-        arm.m_tip,
-        fixed,
-        "mass at the tip (force sensor and tool)",
-    );
-    one(
-        &mut b,
-        G,
-        "g",
-        "m/s2",
-        arm.g,
-        fixed,
-        "gravity along -y; 0 for an arm in the horizontal plane",
-    );
-    pair(&mut b, K, "K", |b, n, i| {
-        let d = format!("joint spring stiffness of {}", joint[i]);
-        b.real_parameter(n, "N.m/rad", arm.k[i], fixed, &d)
-    });
-    pair(&mut b, I_M, "I_M", |b, n, i| {
-        let d = format!("motor inertia reflected through the gear, {}", joint[i]);
-        b.real_parameter(n, "kg.m2", arm.i_m[i], fixed, &d)
-    });
     pair(&mut b, D_D, "D_d", |b, n, i| {
         let d = format!("desired workspace damping along {}", axis[i]);
         b.real_parameter(n, "N.s/m", gains.d_d[i], tunable, &d)
@@ -403,17 +325,7 @@ pub struct ControllerFmu {
 fn params_from(ctx: &Context<'_>) -> ControllerParams {
     let v = &*ctx.values;
     ControllerParams {
-        arm: ArmParams {
-            l: v.real2(L),
-            m: v.real2(M),
-            lc: v.real2(LC),
-            inertia: v.real2(I),
-            m_elbow: v.real(M_ELBOW),
-            m_tip: v.real(M_TIP),
-            g: v.real(G),
-            k: v.real2(K),
-            i_m: v.real2(I_M),
-        },
+        arm: super::arm::read(v, L),
         gains: Gains {
             d_d: v.real2(D_D),
             k_d: v.real2(K_D),

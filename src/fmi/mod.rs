@@ -82,6 +82,7 @@
 //! - Every entry point catches panics; every pointer argument is checked.
 //! - Communication steps may vary; a step must start at the current communication point.
 
+pub mod arm;
 pub mod controller;
 pub mod fmi2;
 pub mod fmi3;

@@ -494,3 +494,26 @@ impl TableBuilder {
         self.vars
     }
 }
+
+/// Checks, while a table is built, that a variable got the value reference its model's constant
+/// says (the constants are what the model's code reads and writes).
+pub fn expect(vr: Vr, want: Vr, name: &str) {
+    assert_eq!(
+        vr, want,
+        "`{name}` got value reference {vr}, its constant says {want}"
+    );
+}
+
+/// The two variables `name[1]`, `name[2]` made by `make`, at value references `want`, `want + 1`.
+pub fn pair(
+    b: &mut TableBuilder,
+    want: Vr,
+    name: &str,
+    mut make: impl FnMut(&mut TableBuilder, &str, usize) -> Vr,
+) {
+    for i in 0..2 {
+        let n = format!("{name}[{}]", i + 1);
+        let vr = make(b, &n, i);
+        expect(vr, want + i as Vr, &n);
+    }
+}

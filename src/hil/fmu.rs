@@ -13,8 +13,8 @@ use crate::fmi::model::{
 };
 use crate::fmi::registry::{self, ModelEntry};
 use crate::fmi::table::{
-    Capabilities, Causality, DefaultExperiment, LogCategory, ModelDescription, TableBuilder, Unit,
-    Value, Variability, Variable, Vr,
+    expect, pair, Capabilities, Causality, DefaultExperiment, LogCategory, ModelDescription,
+    TableBuilder, Unit, Value, Variability, Variable, Vr,
 };
 use std::sync::OnceLock;
 use std::time::Duration;
@@ -46,13 +46,6 @@ pub fn description() -> &'static ModelDescription {
     registry::cached(&CELL, build_description)
 }
 
-fn expect(vr: Vr, want: Vr, name: &str) {
-    assert_eq!(
-        vr, want,
-        "`{name}` got value reference {vr}, its constant says {want}"
-    );
-}
-
 fn parameter(name: &str, start: Value, unit: Option<&'static str>, desc: &str) -> Variable {
     Variable {
         vr: 0,
@@ -69,31 +62,18 @@ fn parameter(name: &str, start: Value, unit: Option<&'static str>, desc: &str) -
     }
 }
 
-/// The two variables `name[1]`, `name[2]` made by `make`, at value reference `want`.
-fn pair(
-    b: &mut TableBuilder,
-    want: Vr,
-    name: &str,
-    make: &dyn Fn(&mut TableBuilder, &str, usize) -> Vr,
-) {
-    for i in 0..2 {
-        let n = format!("{name}[{}]", i + 1);
-        expect(make(b, &n, i), want + i as Vr, &n);
-    }
-}
-
 fn build_description() -> ModelDescription {
     let mut b = TableBuilder::new();
     let axis = ["x", "y"];
     let joint = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
-    pair(&mut b, U, "u", &|b, n, i| {
+    pair(&mut b, U, "u", |b, n, i| {
         let d = format!(
             "motor torque of {}, held over the step; the driver clips it to its limits",
             joint[i]
         );
         b.real_input(n, "N.m", 0.0, &d)
     });
-    pair(&mut b, F_EXT, "F_ext", &|b, n, i| {
+    pair(&mut b, F_EXT, "F_ext", |b, n, i| {
         let d = format!(
             "a push at the end effector, workspace {}: applied by a simulated robot only \
              (a physical arm is pushed by a hand)",
@@ -120,7 +100,7 @@ fn build_description() -> ModelDescription {
     ];
     for (vr, name, unit, what) in outputs {
         let none = none.clone();
-        pair(&mut b, vr, name, &|b, n, i| {
+        pair(&mut b, vr, name, |b, n, i| {
             b.real_output(
                 n,
                 Some(unit),
@@ -132,7 +112,7 @@ fn build_description() -> ModelDescription {
             )
         });
     }
-    pair(&mut b, F, "F", &|b, n, i| {
+    pair(&mut b, F, "F", |b, n, i| {
         let d = format!(
             "end-effector force sensor, workspace {}: the force acting on the robot \
              (environment contact, plus F_ext on a simulated robot)",
@@ -140,7 +120,7 @@ fn build_description() -> ModelDescription {
         );
         b.real_output(n, Some("N"), Some(vec![F_EXT + i as Vr]), &d)
     });
-    pair(&mut b, P, "p", &|b, n, i| {
+    pair(&mut b, P, "p", |b, n, i| {
         let d = format!(
             "end-effector position from the encoders, workspace {}",
             axis[i]

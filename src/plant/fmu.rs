@@ -9,8 +9,8 @@ use super::{PlantParams, RapierPlant, Wall};
 use crate::fmi::model::{Context, InstanceArgs, Logger, Model, ModelError, Reader, StepOutcome};
 use crate::fmi::registry::{self, ModelEntry};
 use crate::fmi::table::{
-    Capabilities, Causality, DefaultExperiment, ModelDescription, TableBuilder, Unit, Value,
-    Variability, Variable, Vr,
+    expect, pair, Capabilities, Causality, DefaultExperiment, ModelDescription, TableBuilder, Unit,
+    Value, Variability, Variable, Vr,
 };
 use crate::model::ArmParams;
 use std::sync::OnceLock;
@@ -52,27 +52,6 @@ pub const ROTOR2_ON_LINK1: Vr = 44;
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
     registry::cached(&CELL, build_description)
-}
-
-fn expect(vr: Vr, want: Vr, name: &str) {
-    assert_eq!(
-        vr, want,
-        "`{name}` got value reference {vr}, its constant says {want}"
-    );
-}
-
-/// The two variables `name[1]`, `name[2]` made by `make`, at value reference `want`.
-fn pair(
-    b: &mut TableBuilder,
-    want: Vr,
-    name: &str,
-    mut make: impl FnMut(&mut TableBuilder, &str, usize) -> Vr,
-) {
-    for i in 0..2 {
-        let n = format!("{name}[{}]", i + 1);
-        let vr = make(b, &n, i);
-        expect(vr, want + i as Vr, &n);
-    }
 }
 
 /// An Integer or Boolean parameter (the table's helpers make Reals).
@@ -140,64 +119,10 @@ fn build_description() -> ModelDescription {
     });
 
     let fixed = Variability::Fixed;
-    pair(&mut b, L, "l", |b, n, i| {
-        b.real_parameter(
-            n,
-            "m",
-            arm.l[i],
-            fixed,
-            &format!("length of link {}", i + 1),
-        )
-    });
-    pair(&mut b, M, "m", |b, n, i| {
-        b.real_parameter(n, "kg", arm.m[i], fixed, &format!("mass of link {}", i + 1))
-    });
-    pair(&mut b, LC, "lc", |b, n, i| {
-        let d = format!(
-            "distance from joint {0} to the centre of mass of link {0}",
-            i + 1
-        );
-        b.real_parameter(n, "m", arm.lc[i], fixed, &d)
-    });
-    pair(&mut b, I, "I", |b, n, i| {
-        let d = format!("inertia of link {} about its centre of mass", i + 1);
-        b.real_parameter(n, "kg.m2", arm.inertia[i], fixed, &d)
-    });
+    crate::fmi::arm::declare(&mut b, L, &arm, &joint);
     let one = |b: &mut TableBuilder, want: Vr, n: &str, unit, x: f64, d: &str| {
         expect(b.real_parameter(n, unit, x, fixed, d), want, n);
     };
-    one(
-        &mut b,
-        M_ELBOW,
-        "m_elbow",
-        "kg",
-        arm.m_elbow,
-        "mass lumped at the elbow (joint-2 drive)",
-    );
-    one(
-        &mut b,
-        M_TIP,
-        "m_tip",
-        "kg",
-        arm.m_tip,
-        "mass at the tip (force sensor and tool)",
-    );
-    one(
-        &mut b,
-        G,
-        "g",
-        "m/s2",
-        arm.g,
-        "gravity along -y; 0 for an arm in the horizontal plane",
-    );
-    pair(&mut b, K, "K", |b, n, i| {
-        let d = format!("joint spring stiffness of {}", joint[i]);
-        b.real_parameter(n, "N.m/rad", arm.k[i], fixed, &d)
-    });
-    pair(&mut b, I_M, "I_M", |b, n, i| {
-        let d = format!("motor inertia reflected through the gear, {}", joint[i]);
-        b.real_parameter(n, "kg.m2", arm.i_m[i], fixed, &d)
-    });
     pair(&mut b, THETA_0, "theta_0", |b, n, i| {
         let d = format!(
             "initial link angle of {}; the motor starts there at rest, spring relaxed",
@@ -353,17 +278,7 @@ fn params_from(ctx: &Context<'_>) -> Result<PlantParams, ModelError> {
         )
     })?;
     Ok(PlantParams {
-        arm: ArmParams {
-            l: v.real2(L),
-            m: v.real2(M),
-            lc: v.real2(LC),
-            inertia: v.real2(I),
-            m_elbow: v.real(M_ELBOW),
-            m_tip: v.real(M_TIP),
-            g: v.real(G),
-            k: v.real2(K),
-            i_m: v.real2(I_M),
-        },
+        arm: crate::fmi::arm::read(v, L),
         theta_0: v.real2(THETA_0),
         b_m: v.real2(B_M),
         wall: v.boolean(WALL).then(|| Wall {
