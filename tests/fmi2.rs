@@ -1661,3 +1661,31 @@ fn ten_thousand_instantiate_free_cycles_do_not_leak() {
     // would be tens of megabytes. Allow for allocator noise only.
     assert!(growth < 256 * 1024, "{line}");
 }
+
+/// INTERFACE.md: the HIL adapter has exactly the plant's inputs and outputs, so a user swaps one
+/// FMU for the other without rewiring. The two tables are written apart (their descriptions
+/// differ: a simulation, a robot); this holds them to the same names, value references, types,
+/// units, causalities, start values and output dependencies.
+#[test]
+fn the_hil_adapter_has_exactly_the_plants_inputs_and_outputs() {
+    let interface = |d: &flexjoint::fmi::ModelDescription| {
+        d.variables
+            .iter()
+            .filter(|v| matches!(v.causality, Causality::Input | Causality::Output))
+            .map(|v| {
+                (
+                    v.name.clone(),
+                    v.vr,
+                    v.causality,
+                    v.start.clone(),
+                    v.unit,
+                    v.depends_on.clone(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let plant = interface(flexjoint::plant::fmu::description());
+    let hil = interface(flexjoint::hil::fmu::description());
+    assert_eq!(plant.len(), 16);
+    assert_eq!(plant, hil);
+}
