@@ -4,12 +4,18 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# fmi-sys runs bindgen, which needs libclang.
-if ! ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1; then
-  echo "== installing libclang-dev (for fmi-sys's bindgen)"
+# Debian packages, installed only when what the tests use is missing. Each guard asks for the exact
+# thing: a C compiler (the cc crate builds the FMI 2.0 logger; the tests compile the C headers), and
+# a Python that can make a virtual environment with pip.
+need=()
+command -v gcc >/dev/null 2>&1 || need+=(gcc libc6-dev)
+command -v python3 >/dev/null 2>&1 || need+=(python3)
+python3 -c 'import venv, ensurepip' >/dev/null 2>&1 || need+=(python3-venv)
+if [ ${#need[@]} -gt 0 ]; then
+  echo "== installing ${need[*]}"
   if [ "$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi
   $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libclang-dev
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need[@]}"
 fi
 
 echo "== cargo fmt --check, clippy"
@@ -19,12 +25,10 @@ cargo clippy --release --all-targets -- -D warnings
 echo "== Rust tests"
 cargo test --release
 
-if [ -d python/tests ] && ls python/tests/test_*.py >/dev/null 2>&1; then
-  echo "== FMUs"
-  cargo run --release -- fmu
-  echo "== Python environment (.venv)"
-  [ -x .venv/bin/python ] || python3 -m venv .venv
-  .venv/bin/pip install -q --disable-pip-version-check -r python/requirements.txt
-  echo "== Python tests"
-  .venv/bin/python -m pytest -q python/tests
-fi
+echo "== FMUs"
+cargo run --release -- fmu
+echo "== Python environment (.venv)"
+[ -x .venv/bin/python ] || python3 -m venv .venv
+.venv/bin/pip install -q --disable-pip-version-check -r python/requirements.txt
+echo "== Python tests"
+.venv/bin/python -m pytest -q python/tests

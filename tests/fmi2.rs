@@ -453,6 +453,46 @@ fn model_description_is_the_checked_in_one() {
     );
 }
 
+/// docs/interface.md with every `<!-- generated: Model -->` section filled from the model's table.
+fn interface_doc(checked_in: &str) -> String {
+    let mut out = String::new();
+    let mut rest = checked_in;
+    while let Some(i) = rest.find("<!-- generated: ") {
+        let (head, tail) = rest.split_at(i);
+        out.push_str(head);
+        let line_end = tail.find('\n').expect("a marker line ends");
+        let name = tail["<!-- generated: ".len()..line_end].trim_end_matches(" -->");
+        let end = tail
+            .find("<!-- end generated -->")
+            .expect("every generated section ends with <!-- end generated -->");
+        let entry = registry::MODELS
+            .iter()
+            .find(|m| (m.description)().model_name == name)
+            .unwrap_or_else(|| panic!("docs/interface.md names no model `{name}`"));
+        out.push_str(&tail[..=line_end]);
+        out.push('\n');
+        out.push_str(&xml::interface_markdown((entry.description)()));
+        out.push('\n');
+        rest = &tail[end..];
+    }
+    out.push_str(rest);
+    out
+}
+
+#[test]
+fn interface_doc_lists_every_model_as_its_table_says() {
+    let path = root().join("docs/interface.md");
+    let checked_in = std::fs::read_to_string(&path).expect("docs/interface.md");
+    for m in registry::MODELS {
+        let name = (m.description)().model_name;
+        assert!(
+            checked_in.contains(&format!("<!-- generated: {name} -->")),
+            "docs/interface.md has no section for {name}"
+        );
+    }
+    check_artefact(&path, &interface_doc(&checked_in));
+}
+
 #[test]
 fn model_description_parses_and_matches_the_interface() {
     let text = xml::fmi2_model_description(ctl::description());
@@ -470,7 +510,7 @@ fn model_description_parses_and_matches_the_interface() {
         md.unit_definitions.as_ref().unwrap().units.len(),
         d.units.len()
     );
-    // INTERFACE.md, section ImpedanceController: names and causalities.
+    // docs/interface.md, section ImpedanceController: names and causalities.
     let inputs = [
         "theta[1]",
         "theta[2]",
@@ -529,7 +569,7 @@ fn model_description_parses_and_matches_the_interface() {
             "u_max[2]"
         ]
     );
-    // Starts are CONTROL.md's defaults, as the core's Default impls hold them.
+    // Starts are the defaults of docs/control-law.md, as the core's Default impls hold them.
     let p = ControllerParams::default();
     let start = |n: &str| match d.by_name(n).unwrap().start {
         flexjoint::fmi::table::Value::Real(x) => x,
@@ -611,12 +651,12 @@ fn cbindgen_header() -> String {
 fn header_is_the_checked_in_one() {
     check_artefact(&root().join("include/flexjoint_fmi2.h"), &cbindgen_header());
 }
-
-/// The official headers that fmi-sys ships (and generated its Rust types from).
+/// The official FMI headers: those of the crates.io fmi-sys crate, which tools/fmi-bindgen depends on
+/// to generate crates/fmi-sys (cargo downloads it on first use).
 fn official_headers() -> PathBuf {
     let out = std::process::Command::new(env!("CARGO"))
-        .args(["metadata", "--format-version", "1", "--offline"])
-        .current_dir(root())
+        .args(["metadata", "--format-version", "1", "--manifest-path"])
+        .arg(root().join("tools/fmi-bindgen/Cargo.toml"))
         .output()
         .expect("cargo metadata");
     assert!(
@@ -629,9 +669,9 @@ fn official_headers() -> PathBuf {
         .as_array()
         .unwrap()
         .iter()
-        .find(|p| p["name"] == "fmi-sys")
+        .find(|p| p["name"] == "fmi-sys" && p["source"].is_string())
         .and_then(|p| p["manifest_path"].as_str())
-        .expect("fmi-sys in cargo metadata");
+        .expect("the crates.io fmi-sys in tools/fmi-bindgen's cargo metadata");
     Path::new(manifest)
         .parent()
         .unwrap()
@@ -1016,7 +1056,7 @@ fn calls_in_the_wrong_state_are_refused() {
     assert_eq!(f.enter_init(), OK);
     wrong(f.enter_init(), "enter twice");
     wrong(f.setup(0.0), "setup in initialization mode");
-    // Outputs during initialization are finite and meaningful (INTERFACE.md).
+    // Outputs during initialization are finite and meaningful (docs/interface.md).
     let p = f.get_ok(&[ctl::P, ctl::P + 1, ctl::P_D, ctl::P_D + 1]);
     assert!(
         (p[0] - 0.343).abs() < 1e-12 && (p[1] - 0.267).abs() < 1e-12,
@@ -1202,7 +1242,7 @@ fn debug_logging_categories() {
 
 #[test]
 fn sampled_data_caution_is_a_warning_at_the_first_step() {
-    // CONTROL.md: K_theta[2] h / I_M[2] = 4.5 * 0.001 / 0.003 = 1.5 > 1.
+    // docs/control-law.md (24): K_theta[2] h / I_M[2] = 4.5 * 0.001 / 0.003 = 1.5 > 1.
     let f = Fmu::ready("sampling", 0.0);
     assert_eq!(f.step(0.0, 0.001), WARNING);
     let logs = logs_of(&f.name);
@@ -1662,8 +1702,8 @@ fn ten_thousand_instantiate_free_cycles_do_not_leak() {
     assert!(growth < 256 * 1024, "{line}");
 }
 
-/// INTERFACE.md: the HIL adapter has exactly the plant's inputs and outputs, so a user swaps one
-/// FMU for the other without rewiring. The two tables are written apart (their descriptions
+/// docs/interface.md: the HIL adapter has exactly the plant's inputs and outputs, so a user swaps
+/// one FMU for the other without rewiring. The two tables are written apart (their descriptions
 /// differ: a simulation, a robot); this holds them to the same names, value references, types,
 /// units, causalities, start values and output dependencies.
 #[test]

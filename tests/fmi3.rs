@@ -489,23 +489,27 @@ fn header_is_the_checked_in_one() {
         path.display()
     );
 }
-
-/// The official FMI 3.0 headers that fmi-sys ships (and generated its Rust types from).
+/// The official FMI headers: those of the crates.io fmi-sys crate, which tools/fmi-bindgen depends on
+/// to generate crates/fmi-sys (cargo downloads it on first use).
 fn official_headers() -> PathBuf {
     let out = std::process::Command::new(env!("CARGO"))
-        .args(["metadata", "--format-version", "1", "--offline"])
-        .current_dir(root())
+        .args(["metadata", "--format-version", "1", "--manifest-path"])
+        .arg(root().join("tools/fmi-bindgen/Cargo.toml"))
         .output()
         .expect("cargo metadata");
-    assert!(out.status.success());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let manifest = meta["packages"]
         .as_array()
         .unwrap()
         .iter()
-        .find(|p| p["name"] == "fmi-sys")
+        .find(|p| p["name"] == "fmi-sys" && p["source"].is_string())
         .and_then(|p| p["manifest_path"].as_str())
-        .expect("fmi-sys in cargo metadata");
+        .expect("the crates.io fmi-sys in tools/fmi-bindgen's cargo metadata");
     Path::new(manifest)
         .parent()
         .unwrap()

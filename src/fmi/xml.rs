@@ -522,3 +522,78 @@ fn documentation(
     s.push_str("</ul>\n</body>\n</html>\n");
     s
 }
+
+/// Escapes text for a Markdown table cell.
+fn md_cell(s: &str) -> String {
+    s.replace('|', "\\|").replace('\n', " ")
+}
+
+/// The variable table of one model as a Markdown section for `docs/interface.md`: every variable
+/// with its value reference, causality, variability, type (FMI 2.0 / FMI 3.0), unit, start, bounds,
+/// the inputs an output depends on, and its description.
+pub fn interface_markdown(desc: &ModelDescription) -> String {
+    let mut s = format!(
+        "### {}\n\n{}\n\nGUID / instantiation token `{}`; default experiment {} s to {} s, step {} s.\n\n\
+         | vr | name | causality | variability | type | unit | start | range | depends on | description |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+        desc.model_name,
+        md_cell(desc.description),
+        desc.guid,
+        real(desc.default_experiment.start_time),
+        real(desc.default_experiment.stop_time),
+        real(desc.default_experiment.step_size),
+    );
+    let name_of = |vr: u32| {
+        desc.variable(vr)
+            .map_or_else(|| format!("vr {vr}"), |v| format!("`{}`", v.name))
+    };
+    for v in &desc.variables {
+        let start = if v.declares_start() {
+            format!("{}", start_text(v))
+        } else {
+            String::new()
+        };
+        let range = match (v.min, v.max) {
+            (None, None) => String::new(),
+            (min, max) => format!(
+                "{} … {}",
+                min.map_or("−∞".to_owned(), real),
+                max.map_or("∞".to_owned(), real)
+            ),
+        };
+        let deps = match (&v.causality, &v.depends_on) {
+            (Causality::Output, None) => "all inputs".to_owned(),
+            (Causality::Output, Some(d)) if d.is_empty() => "none".to_owned(),
+            (Causality::Output, Some(d)) => d
+                .iter()
+                .map(|&vr| name_of(vr))
+                .collect::<Vec<_>>()
+                .join(", "),
+            _ => String::new(),
+        };
+        let _ = writeln!(
+            s,
+            "| {} | `{}` | {} | {} | {} / {} | {} | {} | {} | {} | {} |",
+            v.vr,
+            md_cell(&v.name),
+            causality_name(v.causality),
+            variability_name(v.variability),
+            v.ty().fmi2_name(),
+            fmi3_type_name(v.ty()),
+            v.unit.unwrap_or(""),
+            md_cell(&start),
+            range,
+            deps,
+            md_cell(&v.description)
+        );
+    }
+    s.push_str("\nLog categories: ");
+    let cats: Vec<String> = desc
+        .log_categories
+        .iter()
+        .map(|c| format!("`{}` ({})", c.name, md_cell(c.description)))
+        .collect();
+    s.push_str(&cats.join("; "));
+    s.push_str(".\n");
+    s
+}

@@ -1,0 +1,6 @@
+//! FMI 3.0 (`fmi3Functions.h`), generated: do not edit `bindings.rs`.
+#![allow(non_upper_case_globals)]
+#![allow(non_camel_case_types)]
+#![allow(non_snake_case)]
+#![allow(clippy::all)]
+include!("bindings.rs");

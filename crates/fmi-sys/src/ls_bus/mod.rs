@@ -1,0 +1,6 @@
+//! FMI-LS-BUS (`fmi3LsBusCan.h`, `fmi3LsBusUtil.h`), generated: do not edit `bindings.rs`.
+#![allow(non_upper_case_globals)]
+#![allow(non_camel_case_types)]
+#![allow(non_snake_case)]
+#![allow(clippy::all)]
+include!("bindings.rs");
