@@ -7,13 +7,14 @@ communication steps; error against the reference state at every communication po
     .venv/bin/python bench/mujoco_compare.py
 
 The torques and the Rapier figures come from `cargo run --release --example replay`
-(examples/replay.rs). The arm maps exactly onto MuJoCo as two hinges in series per joint, both in
-the link's body about the same axis: a motor hinge with `armature` = I_M (its angle is theta_m),
-then a deflection hinge with `stiffness` = K (its angle is theta - theta_m, so the spring torque is
-K (theta_m - theta)); the link's inertia then sees theta = motor + deflection, the armature only the
-motor angle, which is CONTROL.md's reduced model. u drives the motor hinges; the push F_ext is two
-site actuators at the tip measured in a world-fixed reference site (a force along world x and y).
-The arm parameters are CONTROL.md's defaults, as in ArmParams::default().
+(examples/replay.rs). The arm maps exactly onto MuJoCo as two hinges in series per joint, both
+in the link's body about the same axis: a motor hinge with `armature` = I_M (its angle is
+theta_m), then a deflection hinge with `stiffness` = K (its angle is theta - theta_m, so the
+spring torque is K (theta_m - theta)); the link's inertia then sees theta = motor + deflection,
+the armature only the motor angle, which is the reduced model of docs/control-law.md (1)-(2).
+u drives the motor hinges; the push F_ext is two site actuators at the tip measured in a
+world-fixed reference site (a force along world x and y). The arm parameters are the defaults
+of docs/control-law.md, as in ArmParams::default().
 """
 
 import csv
@@ -30,7 +31,7 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 H = 1e-3
 
-# CONTROL.md defaults (src/model/mod.rs, ArmParams::default).
+# docs/control-law.md defaults (src/model/mod.rs, ArmParams::default).
 L = (0.343, 0.267)
 M = (0.8, 0.3)
 LC = (0.17, 0.13)

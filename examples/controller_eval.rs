@@ -4,7 +4,7 @@
 //! stdin: one sample per line, `t` and the twelve inputs in FMU order (`Inputs::named`),
 //! whitespace-separated. stdout: per line `u[1] u[2] p[1] p[2] p_d[1] p_d[2] tau_d[1] tau_d[2]
 //! e_tau[1] e_tau[2] V saturated`, Reals in Rust's shortest round-trip form, so the comparison
-//! sees every bit. Default parameters (CONTROL.md).
+//! sees every bit. Default parameters (docs/control-law.md, "Defaults").
 
 use flexjoint::control::{Controller, ControllerParams, Inputs};
 use std::io::{BufRead, Write};

@@ -1,5 +1,6 @@
-//! flexjoint: the backstepping impedance controller for flexible-joint arms of Jiang and Irie
-//! (2020), corrected as CONTROL.md writes it, with an exact reference plant and closed loop.
+//! flexjoint: the backstepping impedance controller for flexible-joint arms of Jiang
+//! and Irie (2020), corrected as docs/control-law.md writes it, with an exact
+//! reference plant and closed loop.
 
 pub mod closed_loop;
 pub mod control;

@@ -147,8 +147,9 @@ impl Flow {
         }
     }
 
-    /// Residuals of the three identities of CONTROL.md, each relative to the size of its terms,
-    /// and the V̇ residual relative to the link's dissipation ΔṖᵀD_dΔṖ alone.
+    /// Residuals of the three identities of docs/control-law.md (16), (17), (19),
+    /// each relative to the size of its terms, and the V̇ residual relative to the
+    /// link's dissipation ΔṖᵀD_dΔṖ alone.
     fn residuals(&self) -> [f64; 4] {
         let p = self.controller.params();
         let (arm, g) = (&p.arm, &p.gains);
@@ -260,7 +261,8 @@ fn paper_printed_first_law_breaks_the_lyapunov_identity() {
 
 #[test]
 fn first_law_joint_form_equals_workspace_form() {
-    // τ_d = Jᵀ [M_P P̈_d + μ Ṗ_d + g_P − D_d ΔṖ − K_d ΔP], μ = J⁻ᵀ (C − M J⁻¹ J̇) J⁻¹ (CONTROL.md).
+    // τ_d = Jᵀ [M_P P̈_d + μ Ṗ_d + g_P − D_d ΔṖ − K_d ΔP], μ = J⁻ᵀ (C − M J⁻¹ J̇) J⁻¹
+    // (docs/control-law.md (8), (12)).
     let controller = Controller::new(ControllerParams {
         arm: ArmParams {
             g: 9.81,

@@ -67,8 +67,8 @@ fn replay_error_falls_as_substeps_grow() {
 
 #[test]
 fn motor_friction_matches_the_reference() {
-    // CONTROL.md's fitted motor viscous friction (unmodelled by the law) on both plants: the
-    // reference loop with it, its torques replayed into the Rapier plant.
+    // The fitted motor viscous friction of docs/control-law.md ("Defaults"; unmodelled by the law)
+    // on both plants: the reference loop with it, its torques replayed into the Rapier plant.
     let plant = PlantParams {
         b_m: [4.0, 1.5],
         ..PlantParams::default()
@@ -254,8 +254,8 @@ fn a_tip_driven_into_the_wall_stops_at_the_depth_its_stiffness_predicts() {
     let wall = Wall::default();
     let depth = wall.depth(plant.tip());
     let reported = plant.contact_depth().expect("in contact");
-    // The impedance K_d ΔP = F (CONTROL.md) in series with the wall k d = F along x, the planned
-    // point x_d = 0.15 m behind the wall plane x = 0.25 m.
+    // The impedance K_d ΔP = F (docs/control-law.md (10)) in series with the wall k d = F along x,
+    // the planned point x_d = 0.15 m behind the wall plane x = 0.25 m.
     let k_d = ControllerParams::default().gains.k_d[0];
     let x_d = CosineLine::default().p_f[0];
     let predicted = k_d * (wall.point[0] - x_d) / (wall.k + k_d);

@@ -238,7 +238,8 @@ fn a_sweep_runs_every_point_and_maps_stability() {
             .unwrap()
             .stable
     };
-    // CONTROL.md, "Sampled-data caution": K_θ2 = 4.5 fails only behind the one-step delay.
+    // docs/control-law.md (24), "Sampled-data caution": K_θ2 = 4.5 fails
+    // only behind the one-step delay.
     assert!(stable(2.0, "direct") && stable(2.0, "delayed") && stable(4.5, "direct"));
     assert!(!stable(4.5, "delayed"));
     let csv = std::fs::read_to_string(dir.join("out/summary.csv")).unwrap();

@@ -2,9 +2,10 @@
 fmpy validates and simulates it, its torque equals the Rust core's, it closes a loop around a
 numpy model of the arm and tracks the paper's path, and libcosim loads and steps it.
 
-The numpy arm is CONTROL.md's plant model written again here, independently of the Rust code:
+The numpy arm is the plant model of docs/control-law.md (1)-(7) written again here, independently
+of the Rust code:
     M(q) q'' + C(q, q') q' = K (theta_m - q) + J(q)^T F,    I_M theta_m'' + K (theta_m - q) = u
-with g = 0 (the paper's horizontal arm) and CONTROL.md's default parameters.
+with g = 0 (the paper's horizontal arm) and the default parameters of docs/control-law.md.
 """
 
 import math
@@ -21,7 +22,7 @@ REALS_OUT = [
     "e_tau[1]", "e_tau[2]", "V",
 ]
 
-# CONTROL.md defaults.
+# docs/control-law.md defaults.
 L1, L2 = 0.343, 0.267
 M1, M2 = 0.8, 0.3
 LC1, LC2 = 0.17, 0.13
@@ -53,7 +54,7 @@ def jacobian(q):
     return np.array([[-L1 * s1 - L2 * s12, -L2 * s12], [L1 * c1 + L2 * c12, L2 * c12]])
 
 
-# M11 = a + 2 b c2, M12 = d + b c2, M22 = d (CONTROL.md, plant model).
+# M11 = a + 2 b c2, M12 = d + b c2, M22 = d (docs/control-law.md (5)).
 A = M1 * LC1**2 + I1 + M_ELBOW * L1**2 + M2 * (L1**2 + LC2**2) + I2 + M_TIP * (L1**2 + L2**2)
 B = M2 * L1 * LC2 + M_TIP * L1 * L2
 D = M2 * LC2**2 + I2 + M_TIP * L2**2
@@ -236,7 +237,7 @@ def closed_loop(controller_fmu, push=None, stop=5.0, h=1e-3, substeps=4, paramet
 def test_fmpy_closed_loop_tracks_the_paper_path(controller_fmu):
     log = closed_loop(controller_fmu)
     err = np.hypot(log[:, 1] - log[:, 3], log[:, 2] - log[:, 4])
-    # CONTROL.md: free tracking error below 1 mm, sampled at 1 ms with direct feedthrough.
+    # docs/control-law.md: free tracking error below 1 mm, sampled at 1 ms with direct feedthrough.
     assert err.max() < 1e-3, err.max()
     assert np.linalg.norm(log[-1, 1:3] - P_F) < 1e-3
     assert np.all(np.isfinite(log[:, 5]))
@@ -244,7 +245,8 @@ def test_fmpy_closed_loop_tracks_the_paper_path(controller_fmu):
 
 def test_fmpy_closed_loop_yields_to_a_push_as_the_impedance(controller_fmu):
     # A constant 3 N push in x from t = 1 s: the tip settles toward dP_x = 3 / K_d = 85.7 mm
-    # (CONTROL.md: 85.3 mm after 1.9 s), and the sensor reports the same push to the controller.
+    # (docs/control-law.md: 85.0 mm after 1.9 s), and the sensor reports the same push to the
+    # controller.
     log = closed_loop(controller_fmu, push=lambda t: (3.0, 0.0) if t >= 1.0 else (0.0, 0.0), stop=2.9)
     dpx = log[-1, 1] - log[-1, 3]
     assert abs(dpx - 3.0 / 35.0) < 3e-3, dpx

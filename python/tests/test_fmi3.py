@@ -235,8 +235,8 @@ def test_fmi3_closed_loop_matches_fmi2_and_tracks():
     # The same binary behind both APIs: the loops agree to the bit.
     diff = np.abs(log3 - log2).max()
     assert diff == 0.0, diff
-    # And the loop does what the product promises (CONTROL.md: tracking below 1 mm free, the tip
-    # yields to the push as the impedance K_d).
+    # And the loop does what the product promises (docs/control-law.md: tracking below 1 mm free,
+    # the tip yields to the push as the impedance K_d).
     free = log3[log3[:, 0] < 1.0]
     assert np.hypot(free[:, 1] - free[:, 3], free[:, 2] - free[:, 4]).max() < 1e-3
     assert np.all(np.isfinite(log3[:, 7:9]))

@@ -1,8 +1,8 @@
 """The FlexibleJointArm FMU (fmu/FlexibleJointArm.fmu): fmpy validates it, its model structure is
-INTERFACE.md's, its FMU state rolls back, and closed around the ImpedanceController FMU it
-reproduces the core's paper results: with a small fmpy master in the direct-feedthrough order
+that of docs/interface.md, its FMU state rolls back, and closed around the ImpedanceController FMU
+it reproduces the core's paper results: with a small fmpy master in the direct-feedthrough order
 (plant outputs into the controller at t, u read at t, both stepped), and in libcosim, whose
-coupling delays by one step (so K_theta[2] = 2, CONTROL.md "Sampled-data caution").
+coupling delays by one step (so K_theta[2] = 2, docs/control-law.md (24), "Sampled-data caution").
 """
 
 import math
@@ -15,7 +15,7 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 PLANT_FMU = REPO / "fmu" / "FlexibleJointArm.fmu"
 STEP = 1e-3
 
-# The paper's cosine straight line and impedance (CONTROL.md defaults).
+# The paper's cosine straight line and impedance (docs/control-law.md (25), defaults).
 P_O = np.array([0.343, 0.267])
 P_F = np.array([0.15, 0.40])
 T_F = 5.0
@@ -151,14 +151,14 @@ def closed_loop(controller_fmu, plant_fmu, push=lambda t: (0.0, 0.0), stop=5.0, 
 def test_fmpy_closed_loop_tracks_the_paper_path(controller_fmu, plant_fmu):
     log = closed_loop(controller_fmu, plant_fmu)
     err = np.hypot(log[:, 1] - log[:, 3], log[:, 2] - log[:, 4])
-    # CONTROL.md: free tracking error below 1 mm at 1 ms with direct feedthrough.
+    # docs/control-law.md: free tracking error below 1 mm at 1 ms with direct feedthrough.
     assert err.max() < 1e-3, err.max()
     assert np.linalg.norm(log[-1, 1:3] - P_F) < 1e-3
 
 
 def test_fmpy_closed_loop_yields_to_a_push_as_the_impedance(controller_fmu, plant_fmu):
     # A constant 3 N push in x from t = 1 s, applied by the plant FMU (F_ext) and measured by its
-    # sensor: the tip settles at dP = K_d^-1 F (CONTROL.md), within 2 %.
+    # sensor: the tip settles at dP = K_d^-1 F (docs/control-law.md (10)), within 2 %.
     push = lambda t: (3.0, 0.0) if t >= 1.0 else (0.0, 0.0)
     log = closed_loop(controller_fmu, plant_fmu, push=push, stop=4.0)
     assert np.all(log[log[:, 0] >= 1.0, 5] == 3.0)

@@ -4,8 +4,8 @@ parameters.
 
 Both masters here couple with a one-step delay (fmpy's simulate_ssp steps every component, then
 copies the outputs; libcosim is a Jacobi master), so the paper's K_theta[2] = 4.5 is beyond the
-delayed motor loop's limit K_theta[2] < I_M[2]/h = 3 (CONTROL.md, "Sampled-data caution"): the
-tests show that, and that K_theta[2] = 2 tracks the path.
+delayed motor loop's limit K_theta[2] < I_M[2]/h = 3 (docs/control-law.md (24), "Sampled-data
+caution"): the tests show that, and that K_theta[2] = 2 tracks the path.
 """
 
 import math
@@ -19,7 +19,7 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 SSP = REPO / "fmu" / "FlexibleJointImpedance.ssp"
 STEP = 1e-3
 
-# The paper's cosine straight line (CONTROL.md defaults).
+# The paper's cosine straight line (docs/control-law.md (25), defaults).
 P_O = np.array([0.343, 0.267])
 P_F = np.array([0.15, 0.40])
 T_F = 5.0

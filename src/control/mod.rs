@@ -1,8 +1,8 @@
-//! The corrected backstepping impedance law of CONTROL.md (paper eq. 10, 14, 16 with errata 1–3),
-//! with exact time derivatives along the model flow.
+//! The corrected backstepping impedance law of docs/control-law.md (11)–(14) (paper eq. 10, 14, 16
+//! with errata 1–3), with exact time derivatives along the model flow.
 //!
 //! `u` is a pure function of (t, q, q̇, θ_M, θ̇_M, F, Ḟ) and the parameters: q̈ and q⃛ come from the
-//! model (CONTROL.md, "Derivatives: exact, not numerical"), τ̇_d and τ̈_d from evaluating the first
+//! model (docs/control-law.md (20), (21)), τ̇_d and τ̈_d from evaluating the first
 //! law in second-order jets (`Dual2`) along the path q(t+s) = q + q̇ s + ½ q̈ s². The whole law is
 //! generic over [`Scalar`], so a dual-number input gives exact directional derivatives of every
 //! output (used by the FMU's `fmi2GetDirectionalDerivative` and by the closed-loop identity tests).
@@ -51,7 +51,7 @@ impl Default for Gains {
 /// kept to show, in tests and studies, what errata 1 and 2 break.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FirstLaw {
-    /// `τ_d = M q̈_r + C q̇_r + g − Jᵀ(D_d ΔṖ + K_d ΔP)` (CONTROL.md, first law).
+    /// `τ_d = M q̈_r + C q̇_r + g − Jᵀ(D_d ΔṖ + K_d ΔP)` (first law, docs/control-law.md (12)).
     #[default]
     Corrected,
     /// The paper's eq. 10 as printed: `τ_d = Jᵀ[M_P P̈_d + D_P Ṗ + g_P − D_d ΔṖ − K_d ΔP]`,
@@ -115,7 +115,7 @@ pub struct Inputs {
 }
 
 impl Default for Inputs {
-    /// The arm's default pose (0, π/2) at rest with relaxed springs (INTERFACE.md).
+    /// The arm's default pose (0, π/2) at rest with relaxed springs (docs/interface.md).
     fn default() -> Self {
         let pose = [0.0, std::f64::consts::FRAC_PI_2];
         Inputs {
@@ -130,7 +130,7 @@ impl Default for Inputs {
 }
 
 impl Inputs {
-    /// The twelve inputs in FMU order, with their INTERFACE.md names.
+    /// The twelve inputs in FMU order, with their docs/interface.md names.
     pub fn named(&self) -> [(&'static str, f64); 12] {
         [
             ("theta[1]", self.theta[0]),
@@ -244,7 +244,7 @@ pub enum ControlError {
     NonFiniteOutput { name: &'static str },
 }
 
-/// A warning about the sampled-data motor loop (CONTROL.md, "Sampled-data caution").
+/// A warning about the sampled-data motor loop (docs/control-law.md (24), "Sampled-data caution").
 #[derive(Debug, Clone, PartialEq)]
 pub struct SamplingWarning {
     pub joint: usize,
@@ -322,7 +322,7 @@ impl Controller {
         &self.params
     }
 
-    /// Warnings about K_θ h / I_M for the sample period h (CONTROL.md, "Sampled-data caution").
+    /// Warnings about K_θ h / I_M for the sample period h (docs/control-law.md (24)).
     pub fn sampling_check(&self, h: f64) -> Vec<SamplingWarning> {
         (0..2)
             .filter_map(|i| {
@@ -337,7 +337,7 @@ impl Controller {
             .collect()
     }
 
-    /// First law (CONTROL.md), in any scalar:
+    /// First law (docs/control-law.md (11), (12)), in any scalar:
     /// `q̇_r = J⁻¹ Ṗ_d`, `q̈_r = J⁻¹ (P̈_d − J̇ q̇_r)`,
     /// `τ_d = M q̈_r + C(q,q̇) q̇_r + g(q) − Jᵀ (D_d ΔṖ + K_d ΔP)`.
     fn first_law<S: Scalar>(

@@ -22,7 +22,8 @@ pub struct CosineLine {
 }
 
 impl Default for CosineLine {
-    /// CONTROL.md's defaults: from f(0, π/2) = (0.343, 0.267) m to (0.15, 0.40) m in 5 s.
+    /// The default path (docs/control-law.md (25), "Defaults"): from f(0, π/2) =
+    /// (0.343, 0.267) m to (0.15, 0.40) m in 5 s.
     fn default() -> Self {
         CosineLine {
             p_o: [0.343, 0.267],

@@ -1,6 +1,6 @@
-//! The arm-model parameters of INTERFACE.md (`l`, `m`, `lc`, `I`, `m_elbow`, `m_tip`, `g`, `K`,
-//! `I_M`), which the controller and the plant declare with the same names, units, defaults and
-//! descriptions: declared and read back here once, at consecutive value references.
+//! The arm-model parameters of docs/interface.md (`l`, `m`, `lc`, `I`, `m_elbow`, `m_tip`, `g`,
+//! `K`, `I_M`), which the controller and the plant declare with the same names, units, defaults
+//! and descriptions: declared and read back here once, at consecutive value references.
 
 use super::model::Values;
 use super::table::{expect, pair, TableBuilder, Variability, Vr};

@@ -1,8 +1,10 @@
-//! The ImpedanceController FMU: the corrected law of CONTROL.md bound to the FMI layer.
+//! The ImpedanceController FMU: the corrected law of docs/control-law.md (12)–(14) bound to the
+//! FMI layer.
 //!
 //! The controller has no state of its own: u is a pure function of the inputs, the parameters and
-//! the communication point t (CONTROL.md, "Derivatives: exact, not numerical"), so the outputs are
-//! recomputed whenever an input, a parameter or t changed, and `do_step` only advances t.
+//! the communication point t (docs/control-law.md, "Derivatives: exact, not
+//! numerical"), so the outputs are recomputed whenever an input, a parameter or t
+//! changed, and `do_step` only advances t.
 
 use super::model::{Context, InstanceArgs, Logger, Model, ModelError, Reader, StepOutcome};
 use super::registry::{self, ModelEntry};
@@ -115,7 +117,7 @@ fn build_description() -> ModelDescription {
         b.real_input(n, "N/s", start.df[i], &d)
     });
 
-    // Direct feedthrough (CONTROL.md, "Derivatives"): u needs q̈ and q⃛, so every input; the
+    // Direct feedthrough (docs/control-law.md (20), (21)): u needs q̈ and q⃛, so every input; the
     // first law needs q and q̇ only; θ̇_Md needs q̈ (θ_M and F) but not θ̇_M or Ḟ.
     let range = |from: Vr, to: Vr| (from..to).collect::<Vec<_>>();
     let all = range(THETA, DF + 2);
@@ -277,7 +279,7 @@ fn build_description() -> ModelDescription {
     }
 }
 
-/// The equations, for `documentation/index.html` (CONTROL.md, "The three laws, corrected").
+/// The equations, for `documentation/index.html` (docs/control-law.md (11)–(14)).
 const EQUATIONS_HTML: &str = r#"<h2>Equations</h2>
 <p>The corrected backstepping impedance law of Jiang &amp; Irie (2020). q = theta, P = f(q) the
 end-effector position, J its Jacobian, M, C, g the link-side inertia, Coriolis (from the
@@ -362,7 +364,7 @@ impl Model for ControllerFmu {
         let c = Controller::new(params_from(ctx)).map_err(|e| {
             ModelError::error(
                 "logStatusError",
-                format!("{e}; set a valid value (INTERFACE.md, section ImpedanceController)"),
+                format!("{e}; set a valid value (docs/interface.md, section ImpedanceController)"),
             )
         })?;
         self.controller = Some(c);

@@ -150,7 +150,7 @@ impl Values {
         x.clone_into(&mut self.strings[vr as usize]);
     }
 
-    /// Two consecutive reals `[vr, vr + 1]` (the `x[1]`, `x[2]` pairs of INTERFACE.md).
+    /// Two consecutive reals `[vr, vr + 1]` (the `x[1]`, `x[2]` pairs of docs/interface.md).
     pub fn real2(&self, vr: Vr) -> [f64; 2] {
         [self.real(vr), self.real(vr + 1)]
     }

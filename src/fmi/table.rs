@@ -84,7 +84,7 @@ impl Type {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Variable {
     pub vr: Vr,
-    /// Structured name (`theta[1]`), as INTERFACE.md fixes it.
+    /// Structured name (`theta[1]`), as docs/interface.md fixes it.
     pub name: String,
     pub description: String,
     pub causality: Causality,

@@ -87,7 +87,7 @@ pub struct AdapterCounters {
     pub overruns: u64,
 }
 
-/// The plant's outputs (INTERFACE.md, FlexibleJointArm).
+/// The plant's outputs (docs/interface.md, FlexibleJointArm).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PlantOutputs {
     pub theta: [f64; 2],

@@ -56,12 +56,12 @@ pub struct RobotError(pub String);
 ///
 /// What a hardware backend must provide:
 /// - `read` returns, within a small fraction of the period (the loop calls it once per tick, on
-///   the loop's thread), the link angles and motor angles in the conventions of CONTROL.md (q2
-///   relative to link 1, motor angles after the gear, zero at the calibrated pose), velocities
-///   (a tachometer, or differences of encoder counts filtered by the backend: the law
-///   differentiates nothing), and the force sensor's reading transformed to the workspace
-///   frame as the force acting on the robot, with the sensor's offset removed at start-up.
-///   It returns `Err` on any bus or device failure rather than stale values.
+///   the loop's thread), the link angles and motor angles in the conventions of
+///   docs/control-law.md (q2 relative to link 1, motor angles after the gear, zero at the
+///   calibrated pose), velocities (a tachometer, or differences of encoder counts filtered by the
+///   backend: the law differentiates nothing), and the force sensor's reading transformed to the
+///   workspace frame as the force acting on the robot, with the sensor's offset removed at
+///   start-up. It returns `Err` on any bus or device failure rather than stale values.
 /// - `write_torque` sets the motor torques (after the gear, N·m), converting to amplifier
 ///   current through the motor constants and gear ratios, and holds them until the next call.
 ///   The driver has already applied its limits; the backend applies the amplifier's own.

@@ -1,6 +1,6 @@
-//! The FlexibleJointArmHIL FMU: the plant's inputs and outputs (INTERFACE.md), served by a robot
-//! through the HIL link instead of a simulation. Each doStep sends `u` to the driver and waits
-//! for the measurement of t + h, never longer than `timeout`.
+//! The FlexibleJointArmHIL FMU: the plant's inputs and outputs (docs/interface.md), served by a
+//! robot through the HIL link instead of a simulation. Each doStep sends `u` to the driver and
+//! waits for the measurement of t + h, never longer than `timeout`.
 //!
 //! The adapter owns a socket and a session with the one robot a process may drive, so it is
 //! instantiated at most once per process (claimed through a process-wide name, see

@@ -173,10 +173,11 @@ pub struct Limits {
 const LIMITS_LEN: usize = 6 * 8;
 
 impl Default for Limits {
-    /// The physical arm's drive limits (CONTROL.md). The rate and deflection limits are twice
-    /// the peaks of the paper's experiment with its pushes (|u̇| 27 and 152 N·m/s, |θ_M − q| 0.11
-    /// and 0.23 rad), so that they catch only what is wrong. That experiment asks 0.91 N·m of
-    /// joint 2 under the 3 N push: beyond the drive's 0.82 N·m, a limit of the physical arm.
+    /// The physical arm's drive limits (docs/control-law.md, "Defaults"). The rate and
+    /// deflection limits are twice the peaks of the paper's experiment with its pushes
+    /// (|u̇| 27 and 152 N·m/s, |θ_M − q| 0.11 and 0.23 rad), so that they catch only what is
+    /// wrong. That experiment asks 0.91 N·m of joint 2 under the 3 N push: beyond the drive's
+    /// 0.82 N·m, a limit of the physical arm.
     fn default() -> Self {
         Limits {
             u_max: [8.4, 0.82],

@@ -1,5 +1,6 @@
-//! The 2-link planar flexible-joint arm of CONTROL.md (Spong's reduced model, paper eq. 1–2):
-//! kinematics, the link-side inertia, Coriolis and gravity terms, and the motor side.
+//! The 2-link planar flexible-joint arm of docs/control-law.md (1)–(7) (Spong's reduced model,
+//! paper eq. 1–2): kinematics, the link-side inertia, Coriolis and gravity terms, and the motor
+//! side.
 //!
 //! Every function is generic over [`Scalar`], so the same expressions evaluate in `f64`, in dual
 //! numbers and in jets; nothing here is differentiated by hand except the Jacobian, whose
@@ -10,7 +11,7 @@ pub mod mat2;
 pub use mat2::{c, Mat2, Scalar, Vec2};
 use num_dual::Dual;
 
-/// An invalid parameter, named as in INTERFACE.md.
+/// An invalid parameter, named as in docs/interface.md.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("parameter `{name}` = {value} is invalid: {reason}")]
 pub struct ParamError {
@@ -60,7 +61,8 @@ pub fn finite(name: &str, value: f64) -> Result<(), ParamError> {
     }
 }
 
-/// Physical parameters of the arm (INTERFACE.md names; defaults from CONTROL.md's table).
+/// Physical parameters of the arm (docs/interface.md names; defaults from docs/control-law.md,
+/// "Defaults").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmParams {
     /// Link lengths `l[i]` (m).
@@ -120,7 +122,7 @@ impl ArmParams {
     }
 
     /// The three inertia constants of M(q): `M11 = a + 2b c2`, `M12 = d + b c2`, `M22 = d`
-    /// (CONTROL.md, "Plant model").
+    /// (docs/control-law.md (5)).
     fn inertia_constants(&self) -> (f64, f64, f64) {
         let [l1, l2] = self.l;
         let [m1, m2] = self.m;
@@ -239,7 +241,7 @@ impl ArmParams {
     }
 
     /// Link acceleration along the model flow (paper eq. 1):
-    /// `q̈ = M⁻¹ ( K(θ_M − q) + Jᵀ F − C q̇ − g )` (CONTROL.md, "Derivatives").
+    /// `q̈ = M⁻¹ ( K(θ_M − q) + Jᵀ F − C q̇ − g )` (docs/control-law.md (20)).
     pub fn link_acceleration<S: Scalar>(
         &self,
         q: &Vec2<S>,

@@ -1,5 +1,5 @@
 //! The FlexibleJointArm FMU: the Rapier plant ([`RapierPlant`]) bound to the FMI layer, with the
-//! variables of INTERFACE.md (section FlexibleJointArm).
+//! variables of docs/interface.md (section FlexibleJointArm).
 //!
 //! Outputs at t depend on the state only, except the sensor force F, which includes the push
 //! F_ext applied at t (declared); u acts over the step that follows, never within the same
@@ -240,7 +240,7 @@ fn build_description() -> ModelDescription {
     }
 }
 
-/// The model, for `documentation/index.html` (CONTROL.md, "Plant model").
+/// The model, for `documentation/index.html` (docs/control-law.md (1)–(7)).
 const EQUATIONS_HTML: &str = r#"<h2>Model</h2>
 <p>Spong's flexible-joint arm, built in Rapier (rapier2d-f64) as one reduced-coordinate multibody:
 link 1 and link 2 on revolute joints, one rotor body per motor (on the ground; rotor 2 on link 1
@@ -310,7 +310,7 @@ impl Model for PlantFmu {
         // rest in theta_0, so it is simply built anew.
         let plant = RapierPlant::new(params_from(ctx)?).map_err(|e| {
             status(format!(
-                "{e}; set a valid value (INTERFACE.md, section FlexibleJointArm)"
+                "{e}; set a valid value (docs/interface.md, section FlexibleJointArm)"
             ))
         })?;
         self.plant = Some(plant);

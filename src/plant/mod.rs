@@ -11,7 +11,7 @@ pub use reference::ReferencePlant;
 
 use crate::model::{finite, non_negative, positive, ArmParams, ParamError};
 
-/// An optional wall: a half-plane with a penalty contact (INTERFACE.md `wall_*`).
+/// An optional wall: a half-plane with a penalty contact (docs/interface.md `wall_*`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Wall {
     /// A point of the wall surface, `wall_p` (m).
@@ -76,7 +76,7 @@ impl Wall {
     }
 }
 
-/// Parameters of a plant (INTERFACE.md, FlexibleJointArm).
+/// Parameters of a plant (docs/interface.md, FlexibleJointArm).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantParams {
     pub arm: ArmParams,

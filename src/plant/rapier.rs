@@ -7,11 +7,11 @@
 //! Why it is built this way (issue 4, measured on Rapier 0.36):
 //!
 //! - Rapier's joint motors and multibody springs are implicit and add numerical damping
-//!   (ζ ≈ ω·h/2): they are not the springs of CONTROL.md's model. The spring torques
-//!   `τ = K (θ_M − q)` (paper eq. 1–2) are therefore applied to both sides as body torques,
-//!   recomputed before every physics step, with `num_solver_iterations = 1` so that Rapier does not
-//!   hold them across internal substeps (that injects energy). The multibody's default joint
-//!   damping (0.1 per angular dof) is removed for the same reason.
+//!   (ζ ≈ ω·h/2): they are not the springs of the model of docs/control-law.md (1)–(2). The spring
+//!   torques `τ = K (θ_M − q)` (paper eq. 1–2) are therefore applied to both sides as body
+//!   torques, recomputed before every physics step, with `num_solver_iterations = 1` so that
+//!   Rapier does not hold them across internal substeps (that injects energy). The multibody's
+//!   default joint damping (0.1 per angular dof) is removed for the same reason.
 //! - A physics step of Rapier is symplectic Euler: `v⁺ = v + dt a(q, v)`, `q⁺ = q + dt v⁺`. Read
 //!   with the velocity living half a step behind the positions, that is the leapfrog (Störmer–Verlet,
 //!   a Strang kick-drift-kick splitting whose consecutive half-kicks merged), second order for the
@@ -134,8 +134,9 @@ impl RapierPlant {
         let body = |b: RigidBodyBuilder| b.can_sleep(false).build();
         let ground = world.bodies.insert(body(RigidBodyBuilder::fixed()));
         let complete = params.rotor2_on_link1;
-        // Link 1: a rod (m1 at lc1, I1) with the joint-2 drive lumped at the elbow (CONTROL.md's
-        // M(q)). With rotor 2 on link 1 that mass rides on rotor 2 instead, at the same point.
+        // Link 1: a rod (m1 at lc1, I1) with the joint-2 drive lumped at the elbow (the
+        // M(q) of docs/control-law.md (5)). With rotor 2 on link 1 that mass rides on
+        // rotor 2 instead, at the same point.
         let elbow = if complete { 0.0 } else { arm.m_elbow };
         let link1 = world.bodies.insert(body(
             RigidBodyBuilder::dynamic().additional_mass_properties(mass_along_x(&[
@@ -149,10 +150,11 @@ impl RapierPlant {
                 (arm.m_tip, arm.l[1], 0.0),
             ])),
         ));
-        // Rotors spin about their centre: their mass only matters when they are carried (rotor 2
-        // on link 1, where it is the elbow mass). A grounded rotor (the reduced model's, CONTROL.md
-        // I_M θ̈_M: it sees only its own spin) is a free body with its translation locked rather
-        // than a multibody link: the same motion, and a multibody half the size to solve.
+        // Rotors spin about their centre: their mass only matters when they are carried (rotor
+        // 2 on link 1, where it is the elbow mass). A grounded rotor (the reduced model's,
+        // docs/control-law.md (2), I_M θ̈_M: it sees only its own spin) is a free body with
+        // its translation locked rather than a multibody link: the same motion, and a
+        // multibody half the size to solve.
         let rotor =
             |mass: f64, inertia: f64, grounded: bool| {
                 let b = RigidBodyBuilder::dynamic()
@@ -482,7 +484,7 @@ impl RapierPlant {
         let v = self.velocities();
         let fc = self.contact_force();
         let tip = self.tip();
-        // Generalized forces on q1, q2, θ_M1, θ_M2 (CONTROL.md, "Plant model").
+        // Generalized forces on q1, q2, θ_M1, θ_M2 (docs/control-law.md (1)–(2)).
         let tau = [arm.k[0] * (x[2] - x[0]), arm.k[1] * (x[3] - x[1])];
         let motor = |i: usize| u[i] + state_weight * (-tau[i] - self.params.b_m[i] * v[2 + i]);
         let q = [
@@ -573,8 +575,8 @@ impl RapierPlant {
         self.own.time += h;
     }
 
-    /// Total mechanical energy (no contact energy): CONTROL.md's model energy, plus on the
-    /// complete model the coupling of rotor 2's spin to link 1's.
+    /// Total mechanical energy (no contact energy): the energy of the model of docs/control-law.md
+    /// (1)–(2), plus on the complete model the coupling of rotor 2's spin to link 1's.
     pub fn energy(&self) -> f64 {
         let s = self.state();
         let arm = &self.params.arm;

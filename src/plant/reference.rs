@@ -1,4 +1,4 @@
-//! The exact reference plant: Spong's reduced model (CONTROL.md, "Plant model") integrated by
+//! The exact reference plant: Spong's reduced model (docs/control-law.md (1)–(2)) integrated by
 //! classical RK4 at a fixed internal step, inputs held over each communication step.
 
 use super::{ArmState, PlantParams};

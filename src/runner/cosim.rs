@@ -51,7 +51,7 @@ fn arm_parameters(out: &mut Vec<(String, Value)>, a: &ArmParams) {
     pair(out, "I_M", a.i_m);
 }
 
-/// The controller FMU's parameters (INTERFACE.md names) for these settings.
+/// The controller FMU's parameters (docs/interface.md names) for these settings.
 pub fn controller_parameters(c: &ControllerParams) -> Vec<(String, Value)> {
     let mut out = Vec::new();
     arm_parameters(&mut out, &c.arm);
@@ -68,7 +68,7 @@ pub fn controller_parameters(c: &ControllerParams) -> Vec<(String, Value)> {
     out
 }
 
-/// The plant FMU's parameters (INTERFACE.md names) for these settings.
+/// The plant FMU's parameters (docs/interface.md names) for these settings.
 pub fn plant_parameters(p: &PlantParams) -> Vec<(String, Value)> {
     let mut out = Vec::new();
     arm_parameters(&mut out, &p.arm);
@@ -251,7 +251,7 @@ impl Slave {
 }
 
 /// The plant's outputs that feed the controller, in the controller's input order; the input of
-/// the same name takes each (INTERFACE.md keeps the names equal on both sides).
+/// the same name takes each (docs/interface.md keeps the names equal on both sides).
 pub const PLANT_OUT_TO_CONTROLLER: [&str; 10] = [
     "theta[1]",
     "theta[2]",

@@ -16,7 +16,7 @@
 //! [gains]                 # the law's gains and torque limit
 //! K_theta = [4.5, 2.0]
 //!
-//! [controller]            # the arm model inside the controller (CONTROL.md defaults)
+//! [controller]            # the arm model inside the controller (docs/control-law.md defaults)
 //! m_tip = 0.25
 //!
 //! [plant]                 # the simulated arm: the controller's model unless overridden
@@ -73,7 +73,7 @@ impl From<CouplingSpec> for Coupling {
     }
 }
 
-/// Arm-model overrides; a missing field keeps the default (INTERFACE.md names).
+/// Arm-model overrides; a missing field keeps the default (docs/interface.md names).
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmSpec {
