@@ -6,7 +6,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use flexjoint::control::Inputs;
-use flexjoint::fmi::controller as ctl;
+use flexjoint::fmus::controller as ctl;
 use fmi_sys::fmi2::*;
 use libloading::Library;
 use std::ffi::CString;

@@ -8,7 +8,9 @@
 //! runs the 30 s measurement (the closed loop repeats the 5 s experiment).
 
 use flexjoint::control::{Controller, ControllerParams, Inputs};
-use flexjoint::hil::driver::{self, try_realtime, DriverConfig, SimRobot};
+use flexjoint::hil::driver::{self, DriverConfig};
+use flexjoint::hil::os::try_realtime;
+use flexjoint::hil::sim::SimRobot;
 use flexjoint::hil::{AdapterConfig, HilAdapter, StepStatus};
 use flexjoint::plant::{PlantParams, RapierPlant};
 use std::time::Duration;

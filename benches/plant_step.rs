@@ -4,8 +4,8 @@
 //! at the default accuracy. `cargo bench --bench plant_step`.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use flexjoint::closed_loop::replay::{paper_experiment, paper_samples, replay};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
-use flexjoint::plant::replay::{paper_experiment, paper_samples, replay};
 use flexjoint::plant::{PlantParams, RapierPlant, Wall};
 use std::hint::black_box;
 

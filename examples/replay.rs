@@ -13,7 +13,7 @@
 //! `rapier` prints `substeps, max_dtheta, max_deflection, max_ddtheta, us_per_step` (rad, rad,
 //! rad/s, µs per 1 ms step, best of three runs) for the same replay.
 
-use flexjoint::plant::replay::{paper_experiment, paper_samples, replay};
+use flexjoint::closed_loop::replay::{paper_experiment, paper_samples, replay};
 use flexjoint::plant::PlantParams;
 use std::io::Write;
 
@@ -60,7 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut best = None;
                 for _ in 0..3 {
                     let r = replay(PlantParams { substeps, ..params }, &samples, H)?;
-                    if best.is_none_or(|b: flexjoint::plant::replay::ReplayReport| {
+                    if best.is_none_or(|b: flexjoint::closed_loop::replay::ReplayReport| {
                         r.seconds < b.seconds
                     }) {
                         best = Some(r);

@@ -79,7 +79,7 @@ fn main_job(fmu_dir: &std::path::Path) -> Result<()> {
 }
 
 fn package(dir: &std::path::Path) -> Result<()> {
-    for path in flexjoint::fmi::package::write_all(dir)? {
+    for path in flexjoint::fmi::package::write_all(flexjoint::fmus::MODELS, dir)? {
         println!("wrote {}", path.display());
     }
     println!("wrote {}", runner::ssp::write(dir)?.display());

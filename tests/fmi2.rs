@@ -6,53 +6,26 @@
 //! deliberate change: `FLEXJOINT_BLESS=1 cargo test --release --test fmi2`.
 
 use flexjoint::control::{Controller, ControllerParams, Inputs};
-use flexjoint::fmi::controller as ctl;
-use flexjoint::fmi::table::{Causality, Type, Vr};
-use flexjoint::fmi::{registry, xml};
+use flexjoint::fmi::table::{Causality, Vr};
+use flexjoint::fmi::xml;
+use flexjoint::fmus;
+use flexjoint::fmus::controller as ctl;
 use fmi_sys::fmi2::*;
+mod common;
+
+use common::{
+    check_artefact, fmi2_functions, interface_doc, library_path, real_outputs, root, unique_name,
+    Rng,
+};
 use libloading::Library;
 use std::ffi::{c_char, c_void, CString};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
 const OK: fmi2Status = fmi2Status_fmi2OK;
 const WARNING: fmi2Status = fmi2Status_fmi2Warning;
 const DISCARD: fmi2Status = fmi2Status_fmi2Discard;
 const ERROR: fmi2Status = fmi2Status_fmi2Error;
-const FATAL: fmi2Status = fmi2Status_fmi2Fatal;
-
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn bless() -> bool {
-    std::env::var_os("FLEXJOINT_BLESS").is_some()
-}
-
-/// Compares a generated artefact with its checked-in copy (or rewrites it when blessing).
-fn check_artefact(path: &Path, generated: &str) {
-    if bless() {
-        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        std::fs::write(path, generated).unwrap();
-        return;
-    }
-    let checked_in = std::fs::read_to_string(path).unwrap_or_default();
-    if checked_in != generated {
-        let line = checked_in
-            .lines()
-            .zip(generated.lines())
-            .position(|(a, b)| a != b)
-            .map_or("the lengths differ".to_owned(), |i| {
-                format!("line {}", i + 1)
-            });
-        panic!(
-            "{} differs from the generated one ({line}); if the change is intended, run \
-             FLEXJOINT_BLESS=1 cargo test --release --test fmi2 and commit it",
-            path.display()
-        );
-    }
-}
 
 // ---------------------------------------------------------------------------------------------
 // Loading the library and capturing its log lines
@@ -163,13 +136,6 @@ struct Api {
     get_boolean_status:
         unsafe extern "C" fn(fmi2Component, fmi2StatusKind, *mut fmi2Boolean) -> fmi2Status,
     get_status: unsafe extern "C" fn(fmi2Component, fmi2StatusKind, *mut fmi2Status) -> fmi2Status,
-    test_panic: unsafe extern "C" fn(fmi2Component) -> fmi2Status,
-}
-
-/// This build's `libflexjoint.so`, compiled by the same `cargo test --release` (the lib target's
-/// cdylib is compiled with its rlib).
-fn library_path() -> PathBuf {
-    flexjoint::fmi::package::built_library().unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn api() -> &'static Api {
@@ -215,7 +181,6 @@ fn api() -> &'static Api {
             get_real_status: sym!("fmi2GetRealStatus"),
             get_boolean_status: sym!("fmi2GetBooleanStatus"),
             get_status: sym!("fmi2GetStatus"),
-            test_panic: sym!("flexjoint_fmi2_test_panic"),
             _lib: lib,
         }
     })
@@ -274,11 +239,6 @@ fn callbacks() -> &'static fmi2CallbackFunctions {
 
 fn guid() -> CString {
     CString::new(ctl::description().guid.as_str()).unwrap()
-}
-
-fn unique_name(prefix: &str) -> String {
-    static N: AtomicUsize = AtomicUsize::new(0);
-    format!("{prefix}-{}", N.fetch_add(1, Ordering::Relaxed))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -403,44 +363,6 @@ impl Fmu {
     }
 }
 
-/// SplitMix64: reproducible random inputs without a dependency.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9e3779b97f4a7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn range(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * self.next()
-    }
-    /// Measurements in the arm's working range, away from the singular poses.
-    fn inputs(&mut self) -> Inputs {
-        let theta = [self.range(-1.0, 1.0), self.range(0.6, 2.4)];
-        Inputs {
-            theta,
-            dtheta: [self.range(-1.0, 1.0), self.range(-1.0, 1.0)],
-            theta_m: [
-                theta[0] + self.range(-0.1, 0.1),
-                theta[1] + self.range(-0.1, 0.1),
-            ],
-            dtheta_m: [self.range(-1.0, 1.0), self.range(-1.0, 1.0)],
-            f: [self.range(-5.0, 5.0), self.range(-5.0, 5.0)],
-            df: [self.range(-10.0, 10.0), self.range(-10.0, 10.0)],
-        }
-    }
-}
-
-fn real_outputs() -> Vec<Vr> {
-    ctl::description()
-        .outputs()
-        .filter(|v| v.ty() == Type::Real)
-        .map(|v| v.vr)
-        .collect()
-}
-
 // ---------------------------------------------------------------------------------------------
 // Generated artefacts
 // ---------------------------------------------------------------------------------------------
@@ -453,37 +375,11 @@ fn model_description_is_the_checked_in_one() {
     );
 }
 
-/// docs/interface.md with every `<!-- generated: Model -->` section filled from the model's table.
-fn interface_doc(checked_in: &str) -> String {
-    let mut out = String::new();
-    let mut rest = checked_in;
-    while let Some(i) = rest.find("<!-- generated: ") {
-        let (head, tail) = rest.split_at(i);
-        out.push_str(head);
-        let line_end = tail.find('\n').expect("a marker line ends");
-        let name = tail["<!-- generated: ".len()..line_end].trim_end_matches(" -->");
-        let end = tail
-            .find("<!-- end generated -->")
-            .expect("every generated section ends with <!-- end generated -->");
-        let entry = registry::MODELS
-            .iter()
-            .find(|m| (m.description)().model_name == name)
-            .unwrap_or_else(|| panic!("docs/interface.md names no model `{name}`"));
-        out.push_str(&tail[..=line_end]);
-        out.push('\n');
-        out.push_str(&xml::interface_markdown((entry.description)()));
-        out.push('\n');
-        rest = &tail[end..];
-    }
-    out.push_str(rest);
-    out
-}
-
 #[test]
 fn interface_doc_lists_every_model_as_its_table_says() {
     let path = root().join("docs/interface.md");
     let checked_in = std::fs::read_to_string(&path).expect("docs/interface.md");
-    for m in registry::MODELS {
+    for m in fmus::MODELS {
         let name = (m.description)().model_name;
         assert!(
             checked_in.contains(&format!("<!-- generated: {name} -->")),
@@ -592,16 +488,16 @@ fn model_description_parses_and_matches_the_interface() {
 
 #[test]
 fn registry_guids_are_distinct_and_stable() {
-    let guids: Vec<&str> = registry::MODELS
+    let guids: Vec<&str> = fmus::MODELS
         .iter()
         .map(|m| (m.description)().guid.as_str())
         .collect();
     for (i, g) in guids.iter().enumerate() {
         assert_eq!(g.len(), 38, "{g}");
         assert!(!guids[..i].contains(g), "GUID {g} is used twice");
-        assert!(registry::by_guid(g).is_some());
+        assert!(fmus::by_guid(g).is_some());
     }
-    assert!(registry::by_identifier("ImpedanceController").is_some());
+    assert!(fmus::by_identifier("ImpedanceController").is_some());
 }
 
 /// What the layer promises for every model of the registry, the plant's and the HIL adapter's
@@ -609,7 +505,7 @@ fn registry_guids_are_distinct_and_stable() {
 /// instance that the C ABI makes and frees by GUID.
 #[test]
 fn every_registered_model_describes_itself_and_instantiates_by_guid() {
-    for entry in registry::MODELS {
+    for entry in fmus::MODELS {
         let d = (entry.description)();
         let text = xml::fmi2_model_description(d);
         let md: fmi_schema::fmi2::Fmi2ModelDescription = text
@@ -636,46 +532,15 @@ fn every_registered_model_describes_itself_and_instantiates_by_guid() {
 }
 
 fn cbindgen_header() -> String {
-    let config = cbindgen::Config::from_file(root().join("cbindgen.toml")).unwrap();
-    let mut out = Vec::new();
-    cbindgen::Builder::new()
-        .with_crate(root())
-        .with_config(config)
-        .generate()
-        .expect("cbindgen")
-        .write(&mut out);
-    String::from_utf8(out).unwrap()
+    common::cbindgen_header("cbindgen_fmi2.toml", &["src/abi/fmi2.rs"])
 }
 
 #[test]
 fn header_is_the_checked_in_one() {
     check_artefact(&root().join("include/flexjoint_fmi2.h"), &cbindgen_header());
 }
-/// The official FMI headers: those of the crates.io fmi-sys crate, which tools/fmi-bindgen depends on
-/// to generate crates/fmi-sys (cargo downloads it on first use).
 fn official_headers() -> PathBuf {
-    let out = std::process::Command::new(env!("CARGO"))
-        .args(["metadata", "--format-version", "1", "--manifest-path"])
-        .arg(root().join("tools/fmi-bindgen/Cargo.toml"))
-        .output()
-        .expect("cargo metadata");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let manifest = meta["packages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "fmi-sys" && p["source"].is_string())
-        .and_then(|p| p["manifest_path"].as_str())
-        .expect("the crates.io fmi-sys in tools/fmi-bindgen's cargo metadata");
-    Path::new(manifest)
-        .parent()
-        .unwrap()
-        .join("fmi-standard2/headers")
+    common::official_headers("fmi-standard2/headers")
 }
 
 #[test]
@@ -724,34 +589,6 @@ fn header_compiles_against_the_official_fmi2_headers() {
     }
 }
 
-/// The common and Co-Simulation functions declared by the official fmi2Functions.h.
-fn fmi2_functions() -> Vec<String> {
-    let h = std::fs::read_to_string(official_headers().join("fmi2Functions.h")).unwrap();
-    const MODEL_EXCHANGE: [&str; 10] = [
-        "fmi2EnterEventMode",
-        "fmi2NewDiscreteStates",
-        "fmi2EnterContinuousTimeMode",
-        "fmi2CompletedIntegratorStep",
-        "fmi2SetTime",
-        "fmi2SetContinuousStates",
-        "fmi2GetDerivatives",
-        "fmi2GetEventIndicators",
-        "fmi2GetContinuousStates",
-        "fmi2GetNominalsOfContinuousStates",
-    ];
-    let fns: Vec<String> = h
-        .lines()
-        .filter_map(|l| {
-            let l = l.trim().strip_prefix("FMI2_Export ")?;
-            let name = l.split_whitespace().nth(1)?.trim_end_matches(';');
-            Some(name.to_owned())
-        })
-        .filter(|n| !MODEL_EXCHANGE.contains(&n.as_str()))
-        .collect();
-    assert_eq!(fns.len(), 34, "{fns:?}");
-    fns
-}
-
 #[test]
 fn library_exports_every_common_and_co_simulation_function() {
     // SAFETY: as in `api`.
@@ -766,7 +603,7 @@ fn library_exports_every_common_and_co_simulation_function() {
 #[test]
 fn packaging_writes_the_fmu_layout() {
     let dir = std::env::temp_dir().join(unique_name("flexjoint-fmu"));
-    let entry = registry::by_identifier("ImpedanceController").unwrap();
+    let entry = fmus::by_identifier("ImpedanceController").unwrap();
     let path = flexjoint::fmi::package::write_fmu(entry, &library_path(), &dir).unwrap();
     assert_eq!(path.file_name().unwrap(), "ImpedanceController.fmu");
     let mut zip = zip::ZipArchive::new(std::fs::File::open(&path).unwrap()).unwrap();
@@ -1184,27 +1021,6 @@ fn non_finite_inputs_get_an_error_and_never_a_non_finite_torque() {
 }
 
 #[test]
-fn a_panic_inside_is_caught_and_the_process_goes_on() {
-    let f = Fmu::ready("panic", 0.0);
-    // SAFETY: live instance; the hook panics inside the guard.
-    assert_eq!(unsafe { (api().test_panic)(f.c) }, FATAL);
-    let logs = logs_of(&f.name);
-    assert!(
-        logs.iter()
-            .any(|(l, m)| *l == log::Level::Error && m.contains("caught panic")),
-        "{logs:?}"
-    );
-    // Fatal: only fmi2FreeInstance is accepted now.
-    assert_eq!(f.step(0.0, 0.001), ERROR);
-    assert_eq!(f.get(&[ctl::U]).0, ERROR);
-    // SAFETY: live instance.
-    assert_eq!(unsafe { (api().reset)(f.c) }, ERROR);
-    drop(f);
-    let g = Fmu::ready("after-panic", 0.0);
-    assert!(g.u().iter().all(|u| u.is_finite()));
-}
-
-#[test]
 fn debug_logging_categories() {
     let f = Fmu::ready("logging", 0.0);
     let cat = CString::new("logNoSuchThing").unwrap();
@@ -1354,9 +1170,8 @@ fn two_instances_do_not_interfere() {
             tb += 0.003;
         }
     }
-    // A fatal error in one leaves the other working.
-    // SAFETY: live instance.
-    assert_eq!(unsafe { (api().test_panic)(b.c) }, FATAL);
+    // A refused call on one leaves the other working (a fatal one: src/abi/tests.rs).
+    assert_eq!(b.step(tb + 1.0, 0.001), ERROR);
     assert_ne!(a.step(ta, 0.001), ERROR);
 }
 
@@ -1724,8 +1539,8 @@ fn the_hil_adapter_has_exactly_the_plants_inputs_and_outputs() {
             })
             .collect::<Vec<_>>()
     };
-    let plant = interface(flexjoint::plant::fmu::description());
-    let hil = interface(flexjoint::hil::fmu::description());
+    let plant = interface(flexjoint::fmus::plant::description());
+    let hil = interface(flexjoint::fmus::plant_hil::description());
     assert_eq!(plant.len(), 16);
     assert_eq!(plant, hil);
 }

@@ -7,33 +7,22 @@
 //! `FLEXJOINT_BLESS=1 cargo test --release --test fmi3`.
 
 use flexjoint::control::Inputs;
-use flexjoint::fmi::controller as ctl;
-use flexjoint::fmi::table::{Type, Vr};
-use flexjoint::fmi::{registry, xml};
+use flexjoint::fmi::table::Vr;
+use flexjoint::fmi::xml;
+use flexjoint::fmus;
+use flexjoint::fmus::controller as ctl;
 use fmi_sys::fmi3::*;
+mod common;
+
+use common::{fmi3_functions, library_path, real_outputs, root, unique_name, Rng};
 use libloading::Library;
 use std::ffi::{c_char, c_void, CStr, CString};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
 const OK: fmi3Status = fmi3Status_fmi3OK;
 const WARNING: fmi3Status = fmi3Status_fmi3Warning;
 const ERROR: fmi3Status = fmi3Status_fmi3Error;
-const FATAL: fmi3Status = fmi3Status_fmi3Fatal;
-
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn bless() -> bool {
-    std::env::var_os("FLEXJOINT_BLESS").is_some()
-}
-
-fn unique_name(prefix: &str) -> String {
-    static N: AtomicUsize = AtomicUsize::new(0);
-    format!("{prefix}-{}", N.fetch_add(1, Ordering::Relaxed))
-}
 
 // ---------------------------------------------------------------------------------------------
 // Loading the library
@@ -158,12 +147,6 @@ struct Api {
         *mut bool,
         *mut f64,
     ) -> fmi3Status,
-    test_panic: unsafe extern "C" fn(fmi3Instance) -> fmi3Status,
-}
-
-/// This build's `libflexjoint.so`, compiled by the same `cargo test --release`.
-fn library_path() -> PathBuf {
-    flexjoint::fmi::package::built_library().unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn api() -> &'static Api {
@@ -209,7 +192,6 @@ fn api() -> &'static Api {
             directional: sym!("fmi3GetDirectionalDerivative"),
             adjoint: sym!("fmi3GetAdjointDerivative"),
             do_step: sym!("fmi3DoStep"),
-            test_panic: sym!("flexjoint_fmi3_test_panic"),
             lib,
         }
     })
@@ -419,116 +401,23 @@ impl Fmu {
     }
 }
 
-/// SplitMix64: reproducible random inputs without a dependency.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9e3779b97f4a7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn range(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * self.next()
-    }
-    /// Measurements in the arm's working range, away from the singular poses.
-    fn inputs(&mut self) -> Inputs {
-        let theta = [self.range(-1.0, 1.0), self.range(0.6, 2.4)];
-        Inputs {
-            theta,
-            dtheta: [self.range(-1.0, 1.0), self.range(-1.0, 1.0)],
-            theta_m: [
-                theta[0] + self.range(-0.1, 0.1),
-                theta[1] + self.range(-0.1, 0.1),
-            ],
-            dtheta_m: [self.range(-1.0, 1.0), self.range(-1.0, 1.0)],
-            f: [self.range(-5.0, 5.0), self.range(-5.0, 5.0)],
-            df: [self.range(-10.0, 10.0), self.range(-10.0, 10.0)],
-        }
-    }
-}
-
-fn real_outputs() -> Vec<Vr> {
-    ctl::description()
-        .outputs()
-        .filter(|v| v.ty() == Type::Real)
-        .map(|v| v.vr)
-        .collect()
-}
-
 // ---------------------------------------------------------------------------------------------
 // The header
 // ---------------------------------------------------------------------------------------------
 
 fn cbindgen_header() -> String {
-    let config = cbindgen::Config::from_file(root().join("cbindgen_fmi3.toml")).unwrap();
-    let mut out = Vec::new();
-    cbindgen::Builder::new()
-        .with_src(root().join("src/fmi/fmi3/ffi.rs"))
-        .with_config(config)
-        .generate()
-        .expect("cbindgen")
-        .write(&mut out);
-    String::from_utf8(out).unwrap()
+    common::cbindgen_header(
+        "cbindgen_fmi3.toml",
+        &["src/abi/fmi3.rs", "src/abi/fmi3_refused.rs"],
+    )
 }
 
 #[test]
 fn header_is_the_checked_in_one() {
-    let path = root().join("include/flexjoint_fmi3.h");
-    let generated = cbindgen_header();
-    if bless() {
-        std::fs::write(&path, &generated).unwrap();
-        return;
-    }
-    let checked_in = std::fs::read_to_string(&path).unwrap_or_default();
-    assert!(
-        checked_in == generated,
-        "{} differs from the generated one; if the change is intended, run FLEXJOINT_BLESS=1 \
-         cargo test --release --test fmi3 and commit it",
-        path.display()
-    );
+    common::check_artefact(&root().join("include/flexjoint_fmi3.h"), &cbindgen_header());
 }
-/// The official FMI headers: those of the crates.io fmi-sys crate, which tools/fmi-bindgen depends on
-/// to generate crates/fmi-sys (cargo downloads it on first use).
 fn official_headers() -> PathBuf {
-    let out = std::process::Command::new(env!("CARGO"))
-        .args(["metadata", "--format-version", "1", "--manifest-path"])
-        .arg(root().join("tools/fmi-bindgen/Cargo.toml"))
-        .output()
-        .expect("cargo metadata");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let manifest = meta["packages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "fmi-sys" && p["source"].is_string())
-        .and_then(|p| p["manifest_path"].as_str())
-        .expect("the crates.io fmi-sys in tools/fmi-bindgen's cargo metadata");
-    Path::new(manifest)
-        .parent()
-        .unwrap()
-        .join("fmi-standard3/headers")
-}
-
-/// Every function that the official fmi3Functions.h declares.
-fn fmi3_functions() -> Vec<String> {
-    let h = std::fs::read_to_string(official_headers().join("fmi3Functions.h")).unwrap();
-    let fns: Vec<String> = h
-        .lines()
-        .filter_map(|l| {
-            let l = l.trim().strip_prefix("FMI3_Export ")?;
-            let name = l.split_whitespace().nth(1)?.trim_end_matches(';');
-            name.starts_with("fmi3").then(|| name.to_owned())
-        })
-        .collect();
-    assert_eq!(fns.len(), 75, "{fns:?}");
-    fns
+    common::official_headers("fmi-standard3/headers")
 }
 
 #[test]
@@ -579,17 +468,22 @@ fn header_compiles_against_the_official_fmi3_headers() {
 }
 
 #[test]
-fn the_fmi2_header_config_leaves_every_fmi3_function_out() {
-    // cbindgen.toml parses the whole crate for include/flexjoint_fmi2.h; an FMI 3.0 prototype
-    // there would not compile against fmi2Functions.h alone.
-    let config = std::fs::read_to_string(root().join("cbindgen.toml")).unwrap();
-    for f in fmi3_functions()
+fn the_library_exports_exactly_the_fmi_functions_and_each_header_its_version() {
+    // The C ABI: the 34 common and Co-Simulation functions of FMI 2.0, the 75 of FMI 3.0, and
+    // `callback_log` (the FMI 2.0 importer's logger trampoline, which the runner links); nothing
+    // for tests only.
+    let mut want: Vec<String> = common::fmi2_functions()
         .into_iter()
-        .chain(["flexjoint_fmi3_test_panic".to_owned()])
-    {
+        .chain(fmi3_functions())
+        .chain(["callback_log".to_owned()])
+        .collect();
+    want.sort();
+    assert_eq!(common::exported_symbols(), want);
+    let h2 = std::fs::read_to_string(root().join("include/flexjoint_fmi2.h")).unwrap();
+    for f in fmi3_functions() {
         assert!(
-            config.contains(&format!("\"{f}\"")),
-            "{f} is not excluded in cbindgen.toml"
+            !h2.contains(&format!("{f}(")),
+            "{f} is in the FMI 2.0 header"
         );
     }
 }
@@ -627,7 +521,7 @@ fn attr<'a>(element: &'a str, name: &str) -> Option<&'a str> {
 
 #[test]
 fn fmi3_descriptions_declare_the_fmi2_variables_by_the_same_names_and_references() {
-    for entry in registry::MODELS {
+    for entry in fmus::MODELS {
         let d = (entry.description)();
         let md = xml::fmi3_model_description(d);
         assert!(md.contains("fmiVersion=\"3.0\""));
@@ -710,7 +604,7 @@ fn fmi3_descriptions_declare_the_fmi2_variables_by_the_same_names_and_references
 #[test]
 fn packaging_writes_the_fmi3_layout_and_leaves_fmi2_as_it_was() {
     let dir = std::env::temp_dir().join(unique_name("flexjoint-fmu3"));
-    for entry in registry::MODELS {
+    for entry in fmus::MODELS {
         let d = (entry.description)();
         let path = flexjoint::fmi::package::write_fmu3(entry, &library_path(), &dir).unwrap();
         assert_eq!(path, dir.join(format!("{}.fmu", d.model_identifier)));
@@ -758,7 +652,7 @@ fn packaging_writes_the_fmi3_layout_and_leaves_fmi2_as_it_was() {
 
 #[test]
 fn every_registered_model_instantiates_by_its_token() {
-    for entry in registry::MODELS {
+    for entry in fmus::MODELS {
         let d = (entry.description)();
         let f = Fmu::with_token(&d.guid);
         // The independent variable reads the start time.
@@ -1163,28 +1057,6 @@ fn non_finite_inputs_get_an_error_and_never_a_non_finite_torque() {
 }
 
 #[test]
-fn a_panic_inside_is_caught_and_the_process_goes_on() {
-    let f = Fmu::ready(0.0);
-    // SAFETY: live instance; the hook panics inside the guard.
-    assert_eq!(unsafe { (api().test_panic)(f.c) }, FATAL);
-    assert!(
-        f.logs
-            .lock()
-            .unwrap()
-            .iter()
-            .any(|(s, _, m)| *s == FATAL && m.contains("caught panic")),
-        "{:?}",
-        f.logs.lock()
-    );
-    assert_eq!(f.step(0.0, 0.001).status, ERROR);
-    assert_eq!(f.get(&[ctl::U]).0, ERROR);
-    // SAFETY: live instance.
-    assert_eq!(unsafe { (api().reset)(f.c) }, ERROR);
-    drop(f);
-    assert!(Fmu::ready(0.0).u().iter().all(|u| u.is_finite()));
-}
-
-#[test]
 fn debug_logging_filters_categories_but_not_errors() {
     let f = Fmu::new();
     let cats = [CString::new("logCalls").unwrap()];
@@ -1482,7 +1354,7 @@ fn fmu_state_get_set_and_serialization_restore_exactly() {
 
 #[test]
 fn fmu_state_is_refused_where_the_capability_is_not_declared() {
-    let hil = registry::by_identifier("FlexibleJointArmHIL").unwrap();
+    let hil = fmus::by_identifier("FlexibleJointArmHIL").unwrap();
     let d = (hil.description)();
     assert!(!d.capabilities.can_get_and_set_fmu_state);
     let f = Fmu::with_token(&d.guid);
@@ -1607,7 +1479,7 @@ fn directional_derivatives_equal_finite_differences_and_the_declared_dependencie
         unsafe { (api().get_n_deps)(f.c, ctl::THETA, &mut n) },
         ERROR
     );
-    let plant = registry::by_identifier("FlexibleJointArm").unwrap();
+    let plant = fmus::by_identifier("FlexibleJointArm").unwrap();
     let g = Fmu::with_token(&(plant.description)().guid);
     assert_eq!(g.enter_init(0.0), OK);
     assert_eq!(

@@ -9,10 +9,12 @@
 use flexjoint::closed_loop::{self, LoopConfig, Push};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
 use flexjoint::hil::adapter::{AdapterCounters, PlantOutputs};
-use flexjoint::hil::driver::{self, try_realtime, DriverConfig, DriverHandle, SimRobot, Snapshot};
+use flexjoint::hil::driver::{self, DriverConfig, DriverHandle, Snapshot};
+use flexjoint::hil::os::try_realtime;
 use flexjoint::hil::protocol::{
     self, Body, Datagram, DriverState, Fault, Header, Limits, Measurement, MAX_DATAGRAM,
 };
+use flexjoint::hil::sim::SimRobot;
 use flexjoint::hil::{AdapterConfig, HilAdapter, HilError, StepStatus};
 use flexjoint::plant::{PlantParams, RapierPlant, ReferencePlant};
 use proptest::prelude::*;
@@ -1204,9 +1206,9 @@ fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() 
     try_realtime(40);
     let dir = std::env::temp_dir().join(format!("flexjoint-hil-fmu-{}", std::process::id()));
     let lib = package::built_library().expect("the cdylib beside the test binary");
-    let ctl_path = package::write_fmu(&flexjoint::fmi::controller::ENTRY, &lib, &dir).unwrap();
-    let hil_path = package::write_fmu(&flexjoint::hil::fmu::ENTRY, &lib, &dir).unwrap();
-    let plant_path = package::write_fmu(&flexjoint::plant::fmu::ENTRY, &lib, &dir).unwrap();
+    let ctl_path = package::write_fmu(&flexjoint::fmus::controller::ENTRY, &lib, &dir).unwrap();
+    let hil_path = package::write_fmu(&flexjoint::fmus::plant_hil::ENTRY, &lib, &dir).unwrap();
+    let plant_path = package::write_fmu(&flexjoint::fmus::plant::ENTRY, &lib, &dir).unwrap();
     let push = Push::paper();
     let duration = 5.0;
     let n = (duration / H).round() as usize;

@@ -2,10 +2,10 @@
 //! free arm, the wall and its force sensor, and snapshot/restore. Run in release:
 //! `cargo test --release --test plant`.
 
+use flexjoint::closed_loop::replay::{paper_experiment, paper_samples, replay, ReplayReport};
 use flexjoint::closed_loop::{self, LoopConfig, Sample};
 use flexjoint::control::{Controller, ControllerParams, CosineLine, Inputs};
 use flexjoint::model::{Mat2, Vec2};
-use flexjoint::plant::replay::{paper_experiment, paper_samples, replay, ReplayReport};
 use flexjoint::plant::{ArmState, PlantParams, RapierPlant, Wall};
 use std::sync::OnceLock;
 

@@ -1,13 +1,18 @@
-//! The FMI layer shared by every FMU of the project.
+//! The FMI layer shared by every FMU of the project: safe Rust that knows no model. It holds the
+//! variable table and what is generated from it ([`table`], [`xml`]), the contract a model
+//! implements ([`model`]), one Co-Simulation instance for both versions ([`instance`], with the
+//! version data in [`fmi2`] and [`fmi3`]), the log filter ([`log`]) and packaging ([`package`]).
+//! The project's FMUs are in `crate::fmus`; the exported C functions, which bind the two, in
+//! `crate::abi`.
 //!
 //! # One binary, several FMUs
 //!
 //! The crate's cdylib (`target/release/libflexjoint.so`) exports the FMI 2.0 functions once
-//! ([`fmi2`]) and the FMI 3.0 Co-Simulation functions beside them ([`fmi3`]; FMI 3.0 prefixes
-//! every name with `fmi3`, so the two sets never clash). Every FMU of the project ships a copy of
-//! that same library renamed to its model identifier (`binaries/linux64/ImpedanceController.so`,
+//! and the FMI 3.0 Co-Simulation functions beside them (FMI 3.0 prefixes every name with `fmi3`,
+//! so the two sets never clash). Every FMU of the project ships a copy of that same library
+//! renamed to its model identifier (`binaries/linux64/ImpedanceController.so`,
 //! `.../FlexibleJointArm.so`, …), and `fmi2Instantiate` picks the model whose GUID it is given
-//! ([`registry::by_guid`]). The GUID is a hash of the model's variable table
+//! ([`model::by_guid`] over `crate::fmus::MODELS`). The GUID is a hash of the model's variable table
 //! ([`table::ModelDescription::finish`]), so it is stable across builds and changes whenever the
 //! table does: an FMU whose binary and `modelDescription.xml` disagree is refused at
 //! instantiation, with a log line.
@@ -28,11 +33,11 @@
 //!
 //! # Writing a model
 //!
-//! A model is three things, in its own file (`src/fmi/controller.rs` is the worked example; the
-//! plant goes to `src/plant/fmu.rs`, the HIL adapter to `src/hil/fmu.rs`):
+//! A model is three things, in its own file under `src/fmus/` (`controller.rs` is the worked
+//! example; the arm plant is `plant.rs`, the HIL adapter `plant_hil.rs`):
 //!
 //! 1. **The variable table**, built once with [`table::TableBuilder`] and kept by
-//!    [`registry::cached`]. Value references are dense from [`table::FIRST_VR`] in table order;
+//!    [`model::cached`]. Value references are dense from [`table::FIRST_VR`] in table order;
 //!    declare them as constants and check them while building (see `controller.rs`). Give
 //!    every output its input dependencies (`Some(vec![])` for none), every variable a
 //!    description, every Real a unit from the table's `units`. The table is the one source of
@@ -46,15 +51,15 @@
 //!    do; a panic is caught and becomes `fmi2Fatal` for that call. Internal state that is not in
 //!    `Values` is saved and restored byte-exactly by `save_state`/`restore_state` (FMU state and
 //!    its serialization are then free).
-//! 3. **One line in [`registry::MODELS`]**, with a `ModelEntry { description, instantiate }`
+//! 3. **One line in `crate::fmus::MODELS`**, with a [`ModelEntry`] `{ description, instantiate }`
 //!    exported by the model's file.
 //!
 //! ```ignore
-//! // src/plant/fmu.rs
+//! // src/fmus/plant.rs
 //! pub const ENTRY: ModelEntry = ModelEntry { description, instantiate };
 //! pub fn description() -> &'static ModelDescription {
 //!     static CELL: OnceLock<ModelDescription> = OnceLock::new();
-//!     registry::cached(&CELL, build_description)
+//!     model::cached(&CELL, build_description)
 //! }
 //! fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
 //!     Ok(Box::new(PlantFmu::default()))
@@ -71,56 +76,29 @@
 //!
 //! Packaging ([`package::write_all`], `cargo run --release -- fmu`) then writes
 //! `fmu/<modelIdentifier>.fmu` and `fmu/fmi3/<modelIdentifier>.fmu` for every registered model,
-//! and the tests in `tests/fmi2.rs` and `tests/fmi3.rs` that iterate over the registry (model
+//! and the tests in `tests/fmi2.rs` and `tests/fmi3.rs` that iterate over `fmus::MODELS` (model
 //! description valid, GUID check, state round trip) cover it.
 //!
 //! # Rules the layer keeps
 //!
 //! - No global mutable state: every instance owns its values, model, logger and FMU states. The
 //!   only statics are the immutable model descriptions, built once.
-//! - `unsafe` only in the FFI functions, each block with its `SAFETY:` argument.
+//! - No `unsafe` here: pointers are `crate::abi`'s, and each of its blocks has a `SAFETY:`
+//!   argument.
 //! - Every entry point catches panics; every pointer argument is checked.
 //! - Communication steps may vary; a step must start at the current communication point.
 
-pub mod arm;
-pub mod controller;
 pub mod fmi2;
 pub mod fmi3;
+pub mod instance;
+pub mod log;
 pub mod model;
 pub mod package;
-pub mod registry;
 pub mod table;
 pub mod xml;
 
 pub use model::{
-    Context, InstanceArgs, Logger, Model, ModelError, NoLog, Reader, Status, StepOutcome, Values,
+    standard_log_categories, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, NoLog,
+    Reader, Status, StepOutcome, Values,
 };
-pub use registry::{ModelEntry, MODELS};
 pub use table::{ModelDescription, Variable, Vr};
-
-/// Log categories every model declares: the layer logs under them, models may too.
-pub fn standard_log_categories() -> Vec<table::LogCategory> {
-    use table::LogCategory as C;
-    vec![
-        C {
-            name: "logStatusWarning",
-            description: "calls that return fmi2Warning, and model warnings",
-        },
-        C {
-            name: "logStatusDiscard",
-            description: "calls that return fmi2Discard",
-        },
-        C {
-            name: "logStatusError",
-            description: "calls that return fmi2Error: what was wrong and what to do",
-        },
-        C {
-            name: "logStatusFatal",
-            description: "calls that return fmi2Fatal (a caught panic); free the instance",
-        },
-        C {
-            name: "logCalls",
-            description: "every FMI call with its arguments (verbose)",
-        },
-    ]
-}

@@ -1,9 +1,106 @@
-//! What a model implements to become an FMU of this project: [`Model`]. The FMI layer does
-//! everything else (state machine, argument and causality checks, value store, logging, panics,
-//! FMU state, serialization), for FMI 2.0 now and FMI 3.0 later, so nothing here names a version.
+//! What a model implements to become an FMU of this project: [`Model`], and the [`ModelEntry`]
+//! that lists it. The FMI layer does everything else (state machine, argument and causality
+//! checks, value store, logging, panics, FMU state, serialization) for FMI 2.0 and FMI 3.0 alike,
+//! so nothing here names a version.
 
-use super::table::{ModelDescription, Type, Value, Variable, Vr, FIRST_VR};
+use super::table::{LogCategory, ModelDescription, Type, Value, Variable, Vr, FIRST_VR};
 use std::fmt;
+use std::sync::OnceLock;
+
+/// The log categories every model declares (the layer logs under them; models may too).
+pub mod category {
+    use super::Status;
+    pub const WARNING: &str = "logStatusWarning";
+    pub const DISCARD: &str = "logStatusDiscard";
+    pub const ERROR: &str = "logStatusError";
+    pub const FATAL: &str = "logStatusFatal";
+    pub const CALLS: &str = "logCalls";
+
+    /// The category a message of this status is logged under by default.
+    pub fn of_status(status: Status) -> &'static str {
+        match status {
+            Status::Ok => CALLS,
+            Status::Warning => WARNING,
+            Status::Discard => DISCARD,
+            Status::Error => ERROR,
+            Status::Fatal => FATAL,
+        }
+    }
+}
+
+/// The standard categories with their descriptions, for a model's table.
+pub fn standard_log_categories() -> Vec<LogCategory> {
+    let c = |name, description| LogCategory { name, description };
+    vec![
+        c(
+            category::WARNING,
+            "calls that return fmi2Warning, and model warnings",
+        ),
+        c(category::DISCARD, "calls that return fmi2Discard"),
+        c(
+            category::ERROR,
+            "calls that return fmi2Error: what was wrong and what to do",
+        ),
+        c(
+            category::FATAL,
+            "calls that return fmi2Fatal (a caught panic); free the instance",
+        ),
+        c(
+            category::CALLS,
+            "every FMI call with its arguments (verbose)",
+        ),
+    ]
+}
+
+/// A refused call: `Error` status, logged under `logStatusError`.
+pub fn err(message: impl Into<String>) -> ModelError {
+    ModelError::error(category::ERROR, message)
+}
+
+/// Makes a new instance of a model, with every variable at its start value.
+pub type Instantiate = fn(&InstanceArgs<'_>, &dyn Logger) -> Result<Box<dyn Model>, ModelError>;
+
+/// One model, as the list of a library's FMUs holds it (`crate::fmus::MODELS` for this project).
+#[derive(Clone, Copy)]
+pub struct ModelEntry {
+    /// Its description, built once on first use (immutable afterwards, shared by instances).
+    pub description: fn() -> &'static ModelDescription,
+    pub instantiate: Instantiate,
+}
+
+impl fmt::Debug for ModelEntry {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ModelEntry")
+            .field("model_identifier", &(self.description)().model_identifier)
+            .finish()
+    }
+}
+
+/// The model of `models` whose GUID (FMI 2.0) or instantiation token (FMI 3.0) this is.
+pub fn by_guid<'a>(models: &'a [ModelEntry], guid: &str) -> Option<&'a ModelEntry> {
+    models.iter().find(|m| (m.description)().guid == guid)
+}
+
+/// Builds a model's description once and keeps it; for a model's `description` function:
+///
+/// ```ignore
+/// pub fn description() -> &'static ModelDescription {
+///     static CELL: OnceLock<ModelDescription> = OnceLock::new();
+///     fmi::model::cached(&CELL, build_description)
+/// }
+/// ```
+///
+/// A malformed table is a bug of the binding that every test run catches, hence the panic (which
+/// the call guard turns into a failed call, never an abort).
+pub fn cached(
+    cell: &'static OnceLock<ModelDescription>,
+    build: fn() -> ModelDescription,
+) -> &'static ModelDescription {
+    cell.get_or_init(|| match build().finish() {
+        Ok(d) => d,
+        Err(e) => panic!("{e}"),
+    })
+}
 
 /// Status of a call, in the vocabulary shared by FMI 2.0 and 3.0.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -329,10 +426,9 @@ pub trait Model: Send {
         value: f64,
     ) -> Result<(), ModelError> {
         let _ = (ctx, value);
-        Err(ModelError::error(
-            "logStatusError",
-            format!("this model takes no input derivatives (value reference {vr}, order {order})"),
-        ))
+        Err(err(format!(
+            "this model takes no input derivatives (value reference {vr}, order {order})"
+        )))
     }
 
     /// Directional derivative `dv_unknown = (∂unknowns/∂knowns) dv_known` at the current point.
@@ -346,10 +442,7 @@ pub trait Model: Send {
         dv_unknown: &mut [f64],
     ) -> Result<(), ModelError> {
         let _ = (ctx, unknowns, knowns, dv_known, dv_unknown);
-        Err(ModelError::error(
-            "logStatusError",
-            "this model provides no directional derivatives",
-        ))
+        Err(err("this model provides no directional derivatives"))
     }
 
     /// Appends the internal state that is not in [`Values`] (integrator state, counters), exactly.

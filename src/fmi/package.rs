@@ -1,9 +1,9 @@
 //! Packaging: `fmu/<modelIdentifier>.fmu` (FMI 2.0) and `fmu/fmi3/<modelIdentifier>.fmu`
-//! (FMI 3.0) for every model in the registry, each holding its `modelDescription.xml`, a copy of
+//! (FMI 3.0) for every model of a list (`crate::fmus::MODELS`), each holding its `modelDescription.xml`, a copy of
 //! the one shared library renamed to the model identifier (under the version's platform folder:
 //! `binaries/linux64/` or `binaries/x86_64-linux/`), and `documentation/index.html`.
 
-use super::registry::{self, ModelEntry};
+use super::model::ModelEntry;
 use super::xml;
 use std::fs;
 use std::io::Write as _;
@@ -189,16 +189,16 @@ fn write_fmu_version(
     Ok(path)
 }
 
-/// Every model of the registry into `out_dir` (`fmu/` for `cargo run --release -- fmu`): the
-/// FMI 2.0 FMUs there, the FMI 3.0 ones in `out_dir/fmi3/`.
-pub fn write_all(out_dir: &Path) -> Result<Vec<PathBuf>, PackageError> {
+/// Every model of `models` into `out_dir` (`fmu/` for `cargo run --release -- fmu`): the FMI 2.0
+/// FMUs there, the FMI 3.0 ones in `out_dir/fmi3/`.
+pub fn write_all(models: &[ModelEntry], out_dir: &Path) -> Result<Vec<PathBuf>, PackageError> {
     let lib = built_library()?;
     let fmi3_dir = out_dir.join("fmi3");
-    let mut written = Vec::with_capacity(2 * registry::MODELS.len());
-    for m in registry::MODELS {
+    let mut written = Vec::with_capacity(2 * models.len());
+    for m in models {
         written.push(write_fmu(m, &lib, out_dir)?);
     }
-    for m in registry::MODELS {
+    for m in models {
         written.push(write_fmu3(m, &lib, &fmi3_dir)?);
     }
     Ok(written)

@@ -1,5 +1,5 @@
-//! The variable table: the one source of truth from which every model description (FMI 2.0 now,
-//! FMI 3.0 later), the documentation page and the run-time checks are generated.
+//! The variable table: the one source of truth from which every model description (FMI 2.0 and
+//! FMI 3.0), the documentation pages and the run-time checks are generated.
 //!
 //! Nothing here is specific to one FMI version: the names of causality, variability and initial
 //! follow FMI 2.0, which FMI 3.0 keeps (FMI 3.0 adds `structuralParameter` and array dimensions,
@@ -69,11 +69,21 @@ impl Value {
 }
 
 impl Type {
-    /// The element name in FMI 2.0 (`Real`); FMI 3.0 names them `Float64`, `Int32`, … .
+    /// The element name in FMI 2.0 (`Real`, `Integer`, …).
     pub fn fmi2_name(self) -> &'static str {
         match self {
             Type::Real => "Real",
             Type::Integer => "Integer",
+            Type::Boolean => "Boolean",
+            Type::String => "String",
+        }
+    }
+
+    /// The element name in FMI 3.0 (`Float64`, `Int32`, …).
+    pub fn fmi3_name(self) -> &'static str {
+        match self {
+            Type::Real => "Float64",
+            Type::Integer => "Int32",
             Type::Boolean => "Boolean",
             Type::String => "String",
         }

@@ -245,15 +245,6 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
 }
 
 /// The FMI 3.0 element name of a table type.
-fn fmi3_type_name(ty: Type) -> &'static str {
-    match ty {
-        Type::Real => "Float64",
-        Type::Integer => "Int32",
-        Type::Boolean => "Boolean",
-        Type::String => "String",
-    }
-}
-
 /// A bound as the attribute text of its type (Integer/Int32 bounds are integers in both schemas).
 fn bound_text(ty: Type, x: f64) -> String {
     match ty {
@@ -387,7 +378,7 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
         super::fmi3::VR_TIME
     );
     for v in &desc.variables {
-        let ty = fmi3_type_name(v.ty());
+        let ty = v.ty().fmi3_name();
         let _ = write!(
             s,
             "    <{ty} name=\"{}\" valueReference=\"{}\" description=\"{}\" causality=\"{}\" \
@@ -450,12 +441,12 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
 
 /// `documentation/index.html`: what the model is, its variables and its equations.
 pub fn documentation_html(desc: &ModelDescription) -> String {
-    documentation(desc, "FMI 2.0", |t| t.fmi2_name(), str::to_owned)
+    documentation(desc, "FMI 2.0", Type::fmi2_name, str::to_owned)
 }
 
 /// `documentation/index.html` of the FMI 3.0 FMU: the same page, with FMI 3.0's type names.
 pub fn fmi3_documentation_html(desc: &ModelDescription) -> String {
-    documentation(desc, "FMI 3.0", fmi3_type_name, fmi3_text)
+    documentation(desc, "FMI 3.0", Type::fmi3_name, fmi3_text)
 }
 
 fn documentation(
@@ -549,7 +540,7 @@ pub fn interface_markdown(desc: &ModelDescription) -> String {
     };
     for v in &desc.variables {
         let start = if v.declares_start() {
-            format!("{}", start_text(v))
+            start_text(v)
         } else {
             String::new()
         };
@@ -579,7 +570,7 @@ pub fn interface_markdown(desc: &ModelDescription) -> String {
             causality_name(v.causality),
             variability_name(v.variability),
             v.ty().fmi2_name(),
-            fmi3_type_name(v.ty()),
+            v.ty().fmi3_name(),
             v.unit.unwrap_or(""),
             md_cell(&start),
             range,

@@ -2,6 +2,7 @@
 //! It holds the plant's inputs and outputs; each step sends `u` to the driver and waits, never
 //! longer than its timeout, for the measurement of the tick that ends the step.
 
+use super::os;
 use super::protocol::{
     self, capabilities, Body, DriverState, Fault, Header, Kind, Limits, Measurement, SeqClass,
     SeqWindow, MAX_DATAGRAM,
@@ -459,7 +460,7 @@ impl HilAdapter {
             // Absolute pacing against the arming instant, so that no error accumulates.
             let due = self.epoch_ns as f64 + (t + h - self.t_start) * 1e9;
             let due = (due.max(0.0) as u64).min(deadline);
-            sleep_until(due);
+            os::sleep_until(due);
         }
         if notes.is_empty() {
             StepStatus::Ok
@@ -560,7 +561,7 @@ impl HilAdapter {
             let n = match self.sock.recv(&mut buf) {
                 Ok(n) => n,
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
-                    if !wait_readable(self.sock.as_raw_fd(), deadline_ns)
+                    if !os::wait_readable(self.sock.as_raw_fd(), deadline_ns)
                         .map_err(|e| HilError::Io(e.to_string()))?
                     {
                         return Ok(Event::Timeout);
@@ -629,57 +630,4 @@ impl Drop for HilAdapter {
             self.send(Body::Disarm);
         }
     }
-}
-
-/// Waits until `fd` is readable or the monotonic clock reaches `deadline_ns`; true if readable.
-/// ppoll's nanosecond timeout (an hrtimer) keeps the wait within microseconds of the deadline,
-/// where SO_RCVTIMEO would round to scheduler ticks.
-pub fn wait_readable(fd: std::os::fd::RawFd, deadline_ns: u64) -> io::Result<bool> {
-    loop {
-        let now = protocol::monotonic_ns();
-        if now >= deadline_ns {
-            return Ok(false);
-        }
-        let left = deadline_ns - now;
-        let ts = libc::timespec {
-            tv_sec: (left / 1_000_000_000) as libc::time_t,
-            tv_nsec: (left % 1_000_000_000) as libc::c_long,
-        };
-        let mut pfd = libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        // SAFETY: one valid pollfd and a valid timespec, both outliving the call; no signal mask.
-        let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-        if r < 0 {
-            let e = io::Error::last_os_error();
-            if e.kind() == io::ErrorKind::Interrupted {
-                continue;
-            }
-            return Err(e);
-        }
-        if r > 0 {
-            return Ok(true);
-        }
-    }
-}
-
-/// Sleeps until the monotonic clock reaches `due_ns` (an absolute deadline).
-pub fn sleep_until(due_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (due_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (due_ns % 1_000_000_000) as libc::c_long,
-    };
-    // Restarted after a signal: the deadline is absolute, so a restart does not lengthen it.
-    // SAFETY: a valid timespec; no remaining-time output is needed with TIMER_ABSTIME.
-    while unsafe {
-        libc::clock_nanosleep(
-            libc::CLOCK_MONOTONIC,
-            libc::TIMER_ABSTIME,
-            &ts,
-            std::ptr::null_mut(),
-        )
-    } == libc::EINTR
-    {}
 }

@@ -7,16 +7,15 @@
 //! deadline. Commands are handled the moment they are read; the tick (integrate a simulated
 //! robot, read sensors, check safety, send the measurement) runs at each expiration.
 
+use super::os;
 use super::protocol::{
     self, capabilities, flags, Body, Counters, Datagram, DecodeError, DriverState, Fault, Header,
     Kind, Limits, Measurement, SeqClass, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
-use crate::plant::rapier::RapierPlant;
-use crate::plant::{ArmState, ReferencePlant};
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -98,104 +97,6 @@ pub struct RobotInfo {
     pub name: String,
     pub arm: ArmParams,
     pub virtual_push: bool,
-}
-
-/// A plant that a simulated robot can wrap: the reference plant, the Rapier plant.
-pub trait SimPlant: Send + 'static {
-    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64);
-    fn arm_state(&self) -> ArmState;
-    /// Force on the robot's end effector from its environment (a wall), without the push.
-    fn contact_force(&self) -> [f64; 2];
-    fn arm(&self) -> ArmParams;
-    fn name(&self) -> &'static str;
-}
-
-impl SimPlant for ReferencePlant {
-    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
-        ReferencePlant::step(self, u, f_ext, h)
-    }
-    fn arm_state(&self) -> ArmState {
-        *self.state()
-    }
-    fn contact_force(&self) -> [f64; 2] {
-        self.sensor_force([0.0; 2])
-    }
-    fn arm(&self) -> ArmParams {
-        self.params().arm
-    }
-    fn name(&self) -> &'static str {
-        "reference plant (RK4)"
-    }
-}
-
-impl SimPlant for RapierPlant {
-    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
-        RapierPlant::step(self, u, f_ext, h)
-    }
-    fn arm_state(&self) -> ArmState {
-        self.state()
-    }
-    fn contact_force(&self) -> [f64; 2] {
-        RapierPlant::contact_force(self)
-    }
-    fn arm(&self) -> ArmParams {
-        self.params().arm
-    }
-    fn name(&self) -> &'static str {
-        "Rapier plant"
-    }
-}
-
-/// A simulated robot: a plant integrated one driver period at a time with the torque written
-/// in that period, so that a session can be rehearsed without the arm.
-pub struct SimRobot<P: SimPlant> {
-    plant: P,
-    u: [f64; 2],
-    push: [f64; 2],
-}
-
-impl<P: SimPlant> SimRobot<P> {
-    pub fn new(plant: P) -> Self {
-        SimRobot {
-            plant,
-            u: [0.0; 2],
-            push: [0.0; 2],
-        }
-    }
-}
-
-impl<P: SimPlant> RobotDriver for SimRobot<P> {
-    fn info(&self) -> RobotInfo {
-        RobotInfo {
-            name: format!("simulated robot: {}", self.plant.name()),
-            arm: self.plant.arm(),
-            virtual_push: true,
-        }
-    }
-    fn read(&mut self) -> Result<Sensors, RobotError> {
-        let s = self.plant.arm_state();
-        Ok(Sensors {
-            q: s.q,
-            qd: s.qd,
-            theta_m: s.theta_m,
-            dtheta_m: s.dtheta_m,
-            force: self.plant.contact_force(),
-        })
-    }
-    fn write_torque(&mut self, u: [f64; 2]) -> Result<(), RobotError> {
-        self.u = u;
-        Ok(())
-    }
-    fn disable(&mut self) {
-        self.u = [0.0; 2];
-        self.push = [0.0; 2];
-    }
-    fn set_push(&mut self, f: [f64; 2]) {
-        self.push = f;
-    }
-    fn advance(&mut self, h: f64) {
-        self.plant.step(self.u, self.push, h);
-    }
 }
 
 /// How the driver runs.
@@ -351,76 +252,6 @@ pub fn run_blocking<R: RobotDriver>(
     lp.run(stop, shared, &AtomicBool::new(false))
 }
 
-/// Tries SCHED_FIFO for the calling thread; false when the system refuses (no privilege,
-/// container limits), in which case the thread keeps its normal policy.
-pub fn try_realtime(priority: i32) -> bool {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param that outlives the call.
-    let ok = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
-    // A 1 ns timer slack keeps the kernel from coalescing our wake-ups (SCHED_FIFO threads
-    // already get none, normal threads 50 µs by default).
-    // SAFETY: PR_SET_TIMERSLACK takes one integer argument and affects only this thread.
-    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
-    ok
-}
-
-/// A periodic CLOCK_MONOTONIC timerfd with absolute expirations.
-struct Timer {
-    fd: OwnedFd,
-}
-
-impl Timer {
-    fn new(first_ns: u64, period_ns: u64) -> io::Result<Timer> {
-        // SAFETY: timerfd_create takes no pointers; the result is checked before use.
-        let raw = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_CLOEXEC) };
-        if raw < 0 {
-            return Err(io::Error::last_os_error());
-        }
-        // SAFETY: `raw` is a fresh descriptor that nothing else owns.
-        let fd = unsafe { OwnedFd::from_raw_fd(raw) };
-        let ts = |ns: u64| libc::timespec {
-            tv_sec: (ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-        };
-        let spec = libc::itimerspec {
-            it_interval: ts(period_ns),
-            it_value: ts(first_ns),
-        };
-        // SAFETY: the descriptor is valid, `spec` outlives the call, the old value is not asked.
-        let r = unsafe {
-            libc::timerfd_settime(
-                fd.as_raw_fd(),
-                libc::TFD_TIMER_ABSTIME,
-                &spec,
-                std::ptr::null_mut(),
-            )
-        };
-        if r < 0 {
-            return Err(io::Error::last_os_error());
-        }
-        Ok(Timer { fd })
-    }
-
-    /// Expirations since the last read (≥ 1 once readable).
-    fn expirations(&self) -> io::Result<u64> {
-        let mut n = 0u64;
-        // SAFETY: reads exactly 8 bytes into the u64, as timerfd requires.
-        let r = unsafe {
-            libc::read(
-                self.fd.as_raw_fd(),
-                (&mut n as *mut u64).cast(),
-                std::mem::size_of::<u64>(),
-            )
-        };
-        if r != 8 {
-            return Err(io::Error::last_os_error());
-        }
-        Ok(n)
-    }
-}
-
 /// The client of the current session.
 struct Session {
     id: u32,
@@ -523,43 +354,27 @@ impl<R: RobotDriver> DriverLoop<R> {
         capture: &AtomicBool,
     ) -> io::Result<()> {
         if self.cfg.realtime {
-            self.realtime = try_realtime(50);
+            self.realtime = os::try_realtime(50);
         }
         self.zero_torque();
         let start = protocol::monotonic_ns();
-        let timer = Timer::new(start + self.period_ns, self.period_ns)?;
+        let timer = os::Timer::new(start + self.period_ns, self.period_ns)?;
         let mut lateness = Vec::new();
         let result = loop {
             if stop.load(Ordering::Relaxed) {
                 break Ok(());
             }
-            let mut fds = [
-                libc::pollfd {
-                    fd: self.socket.as_raw_fd(),
-                    events: libc::POLLIN,
-                    revents: 0,
-                },
-                libc::pollfd {
-                    fd: timer.fd.as_raw_fd(),
-                    events: libc::POLLIN,
-                    revents: 0,
-                },
-            ];
             // The timer fires every period, so the 100 ms bound only matters if it broke.
-            // SAFETY: `fds` is a valid array of two pollfd for the duration of the call.
-            let r = unsafe { libc::poll(fds.as_mut_ptr(), 2, 100) };
-            if r < 0 {
-                let e = io::Error::last_os_error();
-                if e.kind() == io::ErrorKind::Interrupted {
-                    continue;
-                }
-                break Err(e);
-            }
+            let [datagrams, expired] =
+                match os::poll_two(self.socket.as_raw_fd(), timer.as_raw_fd(), 100) {
+                    Ok(r) => r,
+                    Err(e) => break Err(e),
+                };
             // Datagrams first: those read before the tick belong to the period that is ending.
-            if fds[0].revents != 0 {
+            if datagrams {
                 self.drain_socket();
             }
-            if fds[1].revents != 0 {
+            if expired {
                 let n = match timer.expirations() {
                     Ok(n) => n,
                     Err(e) => break Err(e),

@@ -1,149 +1,21 @@
 //! Hardware in the loop: the wire protocol (docs/hil-protocol.md), the robot-side driver with its
-//! safety logic and a simulated robot, and the adapter behind the FlexibleJointArmHIL FMU.
+//! safety logic and a simulated robot, and the adapter that the FlexibleJointArmHIL FMU drives.
+//!
+//! - [`protocol`]: the datagrams, their encoding and checks, shared by both ends;
+//! - [`adapter`]: the co-simulation end, one command and one measurement per step;
+//! - [`driver`]: the robot end, its 1 kHz loop and every safety rule;
+//! - [`sim`]: the simulated robot the driver runs without hardware;
+//! - [`os`]: clocks, timers, waits and scheduling, hil's only `unsafe`;
+//! - [`cli`]: the `driver` subcommand.
 
 pub mod adapter;
+pub mod cli;
 pub mod driver;
-pub mod fmu;
+pub mod os;
 pub mod protocol;
+pub mod sim;
 
 pub use adapter::{AdapterConfig, HilAdapter, HilError, PlantOutputs, StepStatus};
-pub use driver::{DriverConfig, DriverHandle, RobotDriver, SimPlant, SimRobot};
-
-use crate::plant::rapier::RapierPlant;
-use crate::plant::{PlantParams, ReferencePlant, Wall};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
-
-/// Which plant the simulated robot runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum SimPlantKind {
-    /// The FlexibleJointArm plant: link and rotor bodies in Rapier.
-    Rapier,
-    /// Spong's reduced model integrated by RK4 (the project's oracle).
-    Reference,
-}
-
-/// `flexjoint driver`: the robot-side driver of an HIL session.
-#[derive(Debug, Clone, clap::Args)]
-pub struct DriverArgs {
-    /// Run the simulated robot (the only backend of this build; a physical arm needs a
-    /// `RobotDriver` implementation for its I/O boards).
-    #[arg(long)]
-    pub sim: bool,
-    /// UDP port to listen on.
-    #[arg(long, default_value_t = 47_000)]
-    pub port: u16,
-    /// Address to listen on; 0.0.0.0 to accept clients from other machines.
-    #[arg(long, default_value = "127.0.0.1")]
-    pub host: String,
-    #[arg(long, value_enum, default_value_t = SimPlantKind::Rapier)]
-    pub plant: SimPlantKind,
-    /// Loop period (µs).
-    #[arg(long, default_value_t = 1000)]
-    pub period_us: u64,
-    /// Watchdog period (ms): no valid command for this long while armed → zero torque, latched.
-    #[arg(long, default_value_t = 50)]
-    pub watchdog_ms: u64,
-    /// Torque limits (N·m), joint 1 and 2.
-    #[arg(long, num_args = 2, value_names = ["U1", "U2"], default_values_t = [8.4, 0.82])]
-    pub u_max: Vec<f64>,
-    /// Torque-rate limits (N·m/s).
-    #[arg(long, num_args = 2, value_names = ["R1", "R2"], default_values_t = [400.0, 400.0])]
-    pub du_max: Vec<f64>,
-    /// Spring-deflection limits |θ_M − q| (rad).
-    #[arg(long, num_args = 2, value_names = ["D1", "D2"], default_values_t = [0.6, 0.6])]
-    pub deflection_max: Vec<f64>,
-    /// Put the default wall (x = 0.25 m, facing +x) in the simulated robot's workspace.
-    #[arg(long)]
-    pub wall: bool,
-    /// Stop after this many seconds (default: run until SIGINT or SIGTERM).
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Do not ask for SCHED_FIFO.
-    #[arg(long)]
-    pub no_realtime: bool,
-    /// Print a status line every this many seconds (0: never).
-    #[arg(long, default_value_t = 1.0)]
-    pub status_every: f64,
-}
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// The `driver` subcommand.
-pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>> {
-    if !args.sim {
-        return Err("no hardware backend in this build: run the simulated robot with --sim".into());
-    }
-    let pair = |v: &[f64], name: &str| -> Result<[f64; 2], String> {
-        match v {
-            [a, b] => Ok([*a, *b]),
-            _ => Err(format!("--{name} takes two values")),
-        }
-    };
-    let limits = protocol::Limits {
-        u_max: pair(&args.u_max, "u-max")?,
-        du_max: pair(&args.du_max, "du-max")?,
-        deflection_max: pair(&args.deflection_max, "deflection-max")?,
-    };
-    let bind = std::net::ToSocketAddrs::to_socket_addrs(&(args.host.as_str(), args.port))?
-        .next()
-        .ok_or("--host resolves to nothing")?;
-    let cfg = DriverConfig {
-        bind,
-        period: Duration::from_micros(args.period_us),
-        watchdog: Duration::from_millis(args.watchdog_ms),
-        limits,
-        realtime: !args.no_realtime,
-        record_applied: 0,
-    };
-    let plant = PlantParams {
-        wall: args.wall.then(Wall::default),
-        ..PlantParams::default()
-    };
-    let handle = match args.plant {
-        SimPlantKind::Rapier => driver::spawn(cfg, SimRobot::new(RapierPlant::new(plant)?))?,
-        SimPlantKind::Reference => driver::spawn(cfg, SimRobot::new(ReferencePlant::new(plant)?))?,
-    };
-    // SAFETY: `on_signal` only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
-    println!(
-        "flexjoint driver: simulated robot ({:?} plant) on udp://{}, period {} µs, watchdog {} ms",
-        args.plant,
-        handle.addr(),
-        args.period_us,
-        args.watchdog_ms
-    );
-    let started = Instant::now();
-    let mut next_status = args.status_every;
-    while !STOP.load(Ordering::SeqCst) && handle.is_running() {
-        std::thread::sleep(Duration::from_millis(20));
-        let t = started.elapsed().as_secs_f64();
-        if args.duration.is_some_and(|d| t >= d) {
-            break;
-        }
-        if args.status_every > 0.0 && t >= next_status {
-            next_status += args.status_every;
-            let s = handle.snapshot();
-            let c = s.counters;
-            println!(
-                "t={t:.0}s {:?} {} realtime={} ticks={} missed={} applied={} late={} dup={} reord={} corrupt={} foreign={} faults={} u=[{:.3}, {:.3}]",
-                s.state, s.fault, s.realtime, c.ticks, c.missed_deadlines, c.applied, c.late,
-                c.duplicate, c.reordered, c.corrupt, c.foreign, c.faults, s.torque[0], s.torque[1]
-            );
-        }
-    }
-    let s = handle.stop();
-    if let Some(e) = s.error {
-        return Err(format!("driver loop failed: {e}").into());
-    }
-    println!("flexjoint driver: stopped, torque zero");
-    Ok(())
-}
+pub use cli::{run_driver_cli, DriverArgs, SimPlantKind};
+pub use driver::{DriverConfig, DriverHandle, RobotDriver};
+pub use sim::{SimPlant, SimRobot};

@@ -760,17 +760,7 @@ impl SeqWindow {
     }
 }
 
-/// The monotonic clock both ends stamp datagrams with (ns), `CLOCK_MONOTONIC` as the driver's
-/// timer uses it.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes one timespec into the valid, exclusively borrowed `ts`.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+pub use super::os::monotonic_ns;
 
 #[cfg(test)]
 mod tests {

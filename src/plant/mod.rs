@@ -1,10 +1,8 @@
 //! Plants of the flexible-joint arm: the exact reference (Spong's model integrated by RK4), which
 //! is the oracle of every other plant, FMU and HIL test; and the Rapier arm.
 
-pub mod fmu;
 pub mod rapier;
 pub mod reference;
-pub mod replay;
 
 pub use rapier::RapierPlant;
 pub use reference::ReferencePlant;

@@ -149,10 +149,10 @@ pub fn run_and_report(
 /// Packages every FMU of the project into `dir` that is missing or older than the shared
 /// library this executable was built with.
 pub fn ensure_fmus(dir: &Path) -> Result<(), Box<dyn std::error::Error>> {
-    use crate::fmi::{package, registry};
+    use crate::fmi::package;
     let lib = package::built_library()?;
     let lib_time = std::fs::metadata(&lib)?.modified()?;
-    for entry in registry::MODELS {
+    for entry in crate::fmus::MODELS {
         let id = &(entry.description)().model_identifier;
         let fmu = dir.join(format!("{id}.fmu"));
         let fresh = std::fs::metadata(&fmu)

@@ -1,9 +1,9 @@
 //! Replaying a closed loop's torques into a plant: the accuracy measure of the Rapier plant
 //! against the exact reference (issue 4), shared by its tests, its bench and `examples/replay.rs`.
 
-use super::{PlantParams, RapierPlant};
 use crate::closed_loop::{self, LoopConfig, LoopError, Push, Sample};
 use crate::model::ParamError;
+use crate::plant::{PlantParams, RapierPlant};
 
 /// The paper's experiment (section V) on the reference loop at 1 ms for 5 s, with a push in x and
 /// then one in y on the end effector, so that the replay exercises F_ext too.

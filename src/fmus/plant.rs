@@ -5,14 +5,15 @@
 //! F_ext applied at t (declared); u acts over the step that follows, never within the same
 //! communication point. The FMU state is the whole Rapier world plus the plant's own state.
 
-use super::{PlantParams, RapierPlant, Wall};
-use crate::fmi::model::{Context, InstanceArgs, Logger, Model, ModelError, Reader, StepOutcome};
-use crate::fmi::registry::{self, ModelEntry};
+use crate::fmi::model::{
+    self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
+};
 use crate::fmi::table::{
     expect, pair, Capabilities, Causality, DefaultExperiment, ModelDescription, TableBuilder, Unit,
     Value, Variability, Variable, Vr,
 };
 use crate::model::ArmParams;
+use crate::plant::{PlantParams, RapierPlant, Wall};
 use std::sync::OnceLock;
 
 pub const ENTRY: ModelEntry = ModelEntry {
@@ -51,7 +52,7 @@ pub const ROTOR2_ON_LINK1: Vr = 44;
 
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
-    registry::cached(&CELL, build_description)
+    model::cached(&CELL, build_description)
 }
 
 /// An Integer or Boolean parameter (the table's helpers make Reals).
@@ -119,7 +120,7 @@ fn build_description() -> ModelDescription {
     });
 
     let fixed = Variability::Fixed;
-    crate::fmi::arm::declare(&mut b, L, &arm, &joint);
+    super::arm::declare(&mut b, L, &arm, &joint);
     let one = |b: &mut TableBuilder, want: Vr, n: &str, unit, x: f64, d: &str| {
         expect(b.real_parameter(n, unit, x, fixed, d), want, n);
     };
@@ -220,7 +221,7 @@ fn build_description() -> ModelDescription {
                       and a force sensor",
         guid: String::new(),
         units: units.to_vec(),
-        log_categories: crate::fmi::standard_log_categories(),
+        log_categories: model::standard_log_categories(),
         default_experiment: DefaultExperiment {
             start_time: 0.0,
             stop_time: 5.0,
@@ -278,7 +279,7 @@ fn params_from(ctx: &Context<'_>) -> Result<PlantParams, ModelError> {
         )
     })?;
     Ok(PlantParams {
-        arm: crate::fmi::arm::read(v, L),
+        arm: super::arm::read(v, L),
         theta_0: v.real2(THETA_0),
         b_m: v.real2(B_M),
         wall: v.boolean(WALL).then(|| Wall {

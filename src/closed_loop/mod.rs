@@ -2,6 +2,8 @@
 //! against the exact reference plant, with direct feedthrough or a one-step delay. This is the
 //! oracle for the Rapier plant, the FMUs and the HIL link.
 
+pub mod replay;
+
 use crate::control::{ControlError, Controller, ControllerParams, Inputs, Outputs};
 use crate::model::{positive, ParamError};
 use crate::plant::{ArmState, PlantParams, ReferencePlant};

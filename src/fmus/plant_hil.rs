@@ -7,15 +7,14 @@
 //! [`ProcessSlot`]), and
 //! it cannot roll back: the robot does not go back in time.
 
-use super::adapter::{AdapterConfig, HilAdapter, StepStatus};
 use crate::fmi::model::{
-    Context, InstanceArgs, Logger, Model, ModelError, Reader, Status, StepOutcome,
+    self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
-use crate::fmi::registry::{self, ModelEntry};
 use crate::fmi::table::{
     expect, pair, Capabilities, Causality, DefaultExperiment, LogCategory, ModelDescription,
     TableBuilder, Unit, Value, Variability, Variable, Vr,
 };
+use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
 use std::sync::OnceLock;
 use std::time::Duration;
 
@@ -43,7 +42,7 @@ pub const LOG_HIL: &str = "logHil";
 
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
-    registry::cached(&CELL, build_description)
+    model::cached(&CELL, build_description)
 }
 
 fn parameter(name: &str, start: Value, unit: Option<&'static str>, desc: &str) -> Variable {
@@ -182,7 +181,7 @@ fn build_description() -> ModelDescription {
     ]
     .map(|(name, (kg, m, s, rad))| Unit::si(name, kg, m, s, rad));
 
-    let mut log_categories = crate::fmi::standard_log_categories();
+    let mut log_categories = model::standard_log_categories();
     log_categories.push(LogCategory {
         name: LOG_HIL,
         description: "HIL link events that do not fail a step: a command the driver did not \

@@ -6,13 +6,14 @@
 //! numerical"), so the outputs are recomputed whenever an input, a parameter or t
 //! changed, and `do_step` only advances t.
 
-use super::model::{Context, InstanceArgs, Logger, Model, ModelError, Reader, StepOutcome};
-use super::registry::{self, ModelEntry};
-use super::table::{
+use crate::control::{Controller, ControllerParams, CosineLine, Gains, Inputs, Path};
+use crate::fmi::model::{
+    self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
+};
+use crate::fmi::table::{
     expect, pair, Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder,
     Unit, Variability, Vr,
 };
-use crate::control::{Controller, ControllerParams, CosineLine, Gains, Inputs, Path};
 use crate::model::ArmParams;
 use num_dual::Dual64;
 use std::sync::OnceLock;
@@ -64,7 +65,7 @@ pub const LOG_SATURATION: &str = "logSaturation";
 
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
-    registry::cached(&CELL, build_description)
+    model::cached(&CELL, build_description)
 }
 
 fn build_description() -> ModelDescription {
@@ -242,7 +243,7 @@ fn build_description() -> ModelDescription {
     ]
     .map(|(name, (kg, m, s, rad))| Unit::si(name, kg, m, s, rad));
 
-    let mut log_categories = super::standard_log_categories();
+    let mut log_categories = model::standard_log_categories();
     log_categories.push(LogCategory {
         name: LOG_SAMPLING,
         description: "sampled-data caution: K_theta*h/I_M too large for the step size",
@@ -395,7 +396,7 @@ impl Model for ControllerFmu {
             } else {
                 format!("t = {}: torque limit released", ctx.time)
             };
-            ctx.log.log(super::model::Status::Ok, LOG_SATURATION, &msg);
+            ctx.log.log(model::Status::Ok, LOG_SATURATION, &msg);
         }
         self.was_saturated = out.saturated;
         Ok(())
@@ -405,7 +406,7 @@ impl Model for ControllerFmu {
         if self.checked_h != Some(h) {
             for w in self.controller()?.sampling_check(h) {
                 ctx.log.log(
-                    super::model::Status::Warning,
+                    model::Status::Warning,
                     LOG_SAMPLING,
                     &format!("step h = {h} s: {w}"),
                 );

@@ -2,8 +2,8 @@
 //! `K`, `I_M`), which the controller and the plant declare with the same names, units, defaults
 //! and descriptions: declared and read back here once, at consecutive value references.
 
-use super::model::Values;
-use super::table::{expect, pair, TableBuilder, Variability, Vr};
+use crate::fmi::model::Values;
+use crate::fmi::table::{expect, pair, TableBuilder, Variability, Vr};
 use crate::model::ArmParams;
 
 /// Offsets from the first value reference: `l[1..2]`, `m`, `lc`, `I`, `m_elbow`, `m_tip`, `g`,

@@ -1,232 +1,96 @@
-//! FMI 2.0 Co-Simulation: the instance state machine and every check of the standard, in safe
-//! Rust. [`ffi`] converts the C arguments and calls into here; nothing below touches a raw
-//! pointer except the logger callback.
+//! One Co-Simulation instance, for FMI 2.0 and FMI 3.0 alike: the state machine, every check the
+//! standard asks for (value references, types, causality, variability, finite values, step
+//! points), the value store with its lazy outputs, tunable parameters that roll back when
+//! refused, and the exact FMU-state image. Safe Rust only; `crate::abi` converts the C arguments
+//! and calls in here.
 //!
-//! The allowed states of each function follow the Reference FMUs' per-function masks (FMI 2.0
-//! section 4.2.4, Co-Simulation only). Departures, each deliberate:
-//! - argument errors (bad value reference, wrong causality, null pointer, step at the wrong point)
-//!   return `fmi2Error` but leave the instance in its state, so a master that logs and goes on
-//!   can; a model's `Fatal` or a caught panic moves it to the fatal state, where only
-//!   `fmi2FreeInstance` is accepted;
-//! - `fmi2DoStep` never returns `fmi2Pending` (steps are synchronous), so `fmi2CancelStep` and
-//!   the pending-status queries always report that there is nothing pending.
+//! What differs between the versions is data on [`Version`] ([`super::fmi2::Fmi2`],
+//! [`super::fmi3::Fmi3`]): the states and their masks, the words of the messages, the magic of the
+//! state image, the `time` variable of FMI 3.0, and how a step that ends the simulation is
+//! reported.
 
-pub mod ffi;
+use super::log::Log;
+use super::model::{err, Context, Model, ModelError, Reader, Status, StepOutcome, Values};
+use super::table::{Causality, ModelDescription, Type, Variability, Variable, Vr, FIRST_VR};
+use std::ffi::{c_char, CString};
+use std::fmt;
 
-use super::model::{Context, Logger, Model, ModelError, Reader, Status, StepOutcome, Values};
-use super::table::{Causality, ModelDescription, Type, Variability, Vr};
-use std::cell::Cell;
-use std::ffi::{c_void, CString};
+/// An FMI version, as data and small hooks for [`Instance`].
+pub trait Version: 'static {
+    /// The Co-Simulation states, each a distinct bit (so that a function's allowed states are a
+    /// mask).
+    type State: Copy + Eq + fmt::Debug;
+    /// "FMI 2.0", for messages.
+    const NAME: &'static str;
+    /// The prefix of the standard's function names ("fmi2").
+    const PREFIX: &'static str;
+    /// Where the standard lists the allowed states, for messages.
+    const STATES_SECTION: &'static str;
+    /// What the standard calls the model's token: GUID or instantiation token.
+    const TOKEN: &'static str;
+    /// The function that gives the experiment's start and stop time.
+    const SETUP: &'static str;
+    /// How the standard spells "FMU state" in its capability flags.
+    const FMU_STATE_WORD: &'static str;
+    /// The name of a directional derivative's seed, for messages.
+    const SEED: &'static str;
+    /// The names of the value-reference and value arrays of gets and sets, for messages.
+    const VR_ARRAY: &'static str;
+    const VALUE_ARRAY: &'static str;
+    const INSTANTIATED: Self::State;
+    const INITIALIZATION_MODE: Self::State;
+    /// Where the instance is between steps.
+    const STEP_MODE: Self::State;
+    /// Where a step that did not complete leaves the instance (FMI 2.0); None: it stays in
+    /// [`Self::STEP_MODE`] at the last successful time (FMI 3.0).
+    const STEP_FAILED: Option<Self::State>;
+    const TERMINATED: Self::State;
+    const FATAL: Self::State;
+    /// Magic and format version at the head of a serialized state; distinct per version, so
+    /// that one version's state is refused by the other's FMU with a clear message.
+    const STATE_MAGIC: &'static [u8; 8];
+    /// Whether the state image carries the last successful time (FMI 2.0's does).
+    const IMAGE_HAS_LAST_SUCCESSFUL_TIME: bool;
+    /// The value reference of the independent variable `time`, if the version has one.
+    const TIME_VR: Option<Vr>;
+    /// What a step that ends the simulation returns (FMI 2.0: Discard; FMI 3.0: OK with
+    /// `terminateSimulation`), and what the log line adds.
+    const TERMINATE_STATUS: Status;
+    const TERMINATE_NOTE: &'static str;
 
-/// The FMI 2.0 states a Co-Simulation slave can be in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum State {
-    Instantiated = 1 << 0,
-    InitializationMode = 1 << 1,
-    StepComplete = 1 << 2,
-    StepFailed = 1 << 3,
-    StepCanceled = 1 << 4,
-    Terminated = 1 << 5,
-    Error = 1 << 6,
-    Fatal = 1 << 7,
+    fn bits(s: Self::State) -> u8;
+    fn from_bits(b: u8) -> Option<Self::State>;
+    /// The version's name of a table type (`Real` / `Float64`), for messages.
+    fn type_name(t: Type) -> &'static str;
 }
 
-impl State {
-    fn from_bits(b: u8) -> Option<State> {
-        [
-            State::Instantiated,
-            State::InitializationMode,
-            State::StepComplete,
-            State::StepFailed,
-            State::StepCanceled,
-            State::Terminated,
-            State::Error,
-            State::Fatal,
-        ]
-        .into_iter()
-        .find(|s| *s as u8 == b)
+/// The union of state bits, for the masks of [`Version`]s.
+pub const fn mask_of(states: &[u8]) -> u8 {
+    let mut bits = 0;
+    let mut i = 0;
+    while i < states.len() {
+        bits |= states[i];
+        i += 1;
     }
-}
-
-/// Sets of states in which a function may be called.
-pub mod mask {
-    use super::State as S;
-    const fn m(states: &[S]) -> u8 {
-        let mut bits = 0;
-        let mut i = 0;
-        while i < states.len() {
-            bits |= states[i] as u8;
-            i += 1;
-        }
-        bits
-    }
-    pub const SET_DEBUG_LOGGING: u8 = m(&[
-        S::Instantiated,
-        S::InitializationMode,
-        S::StepComplete,
-        S::StepFailed,
-        S::StepCanceled,
-        S::Terminated,
-        S::Error,
-    ]);
-    pub const SETUP_EXPERIMENT: u8 = m(&[S::Instantiated]);
-    pub const ENTER_INITIALIZATION_MODE: u8 = m(&[S::Instantiated]);
-    pub const EXIT_INITIALIZATION_MODE: u8 = m(&[S::InitializationMode]);
-    pub const TERMINATE: u8 = m(&[S::StepComplete, S::StepFailed]);
-    pub const RESET: u8 = m(&[
-        S::Instantiated,
-        S::InitializationMode,
-        S::StepComplete,
-        S::StepFailed,
-        S::StepCanceled,
-        S::Terminated,
-        S::Error,
-    ]);
-    pub const GET: u8 = m(&[
-        S::InitializationMode,
-        S::StepComplete,
-        S::StepFailed,
-        S::StepCanceled,
-        S::Terminated,
-        S::Error,
-    ]);
-    pub const SET_REAL: u8 = m(&[S::Instantiated, S::InitializationMode, S::StepComplete]);
-    pub const SET_OTHER: u8 = SET_REAL;
-    pub const FMU_STATE: u8 = RESET;
-    pub const DIRECTIONAL_DERIVATIVE: u8 = GET;
-    pub const SET_REAL_INPUT_DERIVATIVES: u8 =
-        m(&[S::Instantiated, S::InitializationMode, S::StepComplete]);
-    pub const GET_REAL_OUTPUT_DERIVATIVES: u8 = m(&[
-        S::StepComplete,
-        S::StepFailed,
-        S::StepCanceled,
-        S::Terminated,
-        S::Error,
-    ]);
-    pub const DO_STEP: u8 = m(&[S::StepComplete]);
-    pub const CANCEL_STEP: u8 = 0;
-    pub const GET_STATUS: u8 = m(&[S::StepComplete, S::StepFailed, S::Terminated]);
+    bits
 }
 
 /// The relative tolerance on a communication point: masters that compute t as `t0 + n h` instead
 /// of summing `t += h` land within a few ulps of the FMU's own sum.
 const TIME_TOLERANCE: f64 = 1e-9;
 
-/// The logger of one instance: the master's callback, filtered by its debug-logging settings.
-pub struct Fmi2Logger {
-    callback: fmi_sys::fmi2::fmi2CallbackLogger,
-    env: *mut c_void,
-    name: CString,
-    logging_on: bool,
-    /// Categories enabled by fmi2SetDebugLogging, as indices into the model's categories.
-    enabled: Vec<bool>,
-    categories: Vec<CString>,
-    /// The worst status logged during the current call (a warning makes the call return
-    /// fmi2Warning).
-    worst: Cell<Status>,
-}
-
-// SAFETY: `env` is the master's opaque environment pointer, only passed back to the master's own
-// callback; FMI 2.0 lets a master call an instance from any thread as long as calls to one
-// instance do not overlap, and the instance (with its logger) moves with those calls.
-unsafe impl Send for Fmi2Logger {}
-
-fn c_string(s: &str) -> CString {
-    CString::new(s.replace('\0', "\u{fffd}")).expect("NULs were replaced")
-}
-
-impl Fmi2Logger {
-    pub fn new(
-        callback: fmi_sys::fmi2::fmi2CallbackLogger,
-        env: *mut c_void,
-        instance_name: &str,
-        logging_on: bool,
-        desc: Option<&ModelDescription>,
-    ) -> Self {
-        let categories: Vec<CString> = match desc {
-            Some(d) => d.log_categories.iter().map(|c| c_string(c.name)).collect(),
-            None => Vec::new(),
-        };
-        Fmi2Logger {
-            callback,
-            env,
-            name: c_string(instance_name),
-            logging_on,
-            enabled: vec![true; categories.len()],
-            categories,
-            worst: Cell::new(Status::Ok),
-        }
-    }
-
-    fn category_index(&self, category: &str) -> Option<usize> {
-        self.categories
-            .iter()
-            .position(|c| c.as_bytes() == category.as_bytes())
-    }
-
-    fn status_category(status: Status) -> &'static str {
-        match status {
-            Status::Ok => "logCalls",
-            Status::Warning => "logStatusWarning",
-            Status::Discard => "logStatusDiscard",
-            Status::Error => "logStatusError",
-            Status::Fatal => "logStatusFatal",
-        }
-    }
-
-    /// Logs under the standard category of `status`.
-    pub fn status(&self, status: Status, message: &str) {
-        self.log(status, Self::status_category(status), message);
-    }
-
-    fn emit(&self, status: Status, category: &str, message: &str) {
-        let Some(cb) = self.callback else { return };
-        let cat = c_string(category);
-        let msg = c_string(message);
-        let st = ffi::status(status);
-        // SAFETY: the master gave this callback for this instance at instantiation; every
-        // pointer passed is a NUL-terminated string alive for the duration of the call, and the
-        // message goes through "%s" so that a '%' in it is not read as a conversion.
-        unsafe {
-            cb(
-                self.env,
-                self.name.as_ptr(),
-                st,
-                cat.as_ptr(),
-                c"%s".as_ptr(),
-                msg.as_ptr(),
-            );
-        }
-    }
-}
-
-impl Logger for Fmi2Logger {
-    fn enabled(&self, category: &str) -> bool {
-        self.callback.is_some()
-            && self.logging_on
-            && self
-                .category_index(category)
-                .is_none_or(|i| self.enabled[i])
-    }
-
-    /// Warnings and worse always reach the master (a master that turned debug logging off still
-    /// needs to know why a call failed); other messages only when their category is enabled.
-    fn log(&self, status: Status, category: &str, message: &str) {
-        if status > self.worst.get() {
-            self.worst.set(status);
-        }
-        if status >= Status::Warning || self.enabled(category) {
-            self.emit(status, category, message);
-        }
-    }
-}
-
 /// The result of a call: the status and, on failure, what to log.
 pub type CallResult = Result<Status, ModelError>;
 
-fn err(message: impl Into<String>) -> ModelError {
-    ModelError::error("logStatusError", message)
+/// Checks FMI 3.0's `nValues` against the number of scalar value references.
+pub fn check_count(n_vrs: usize, n_values: usize) -> Result<(), ModelError> {
+    if n_vrs != n_values {
+        return Err(err(format!(
+            "nValues = {n_values}, but {n_vrs} value references were given; every variable of \
+             this FMU is a scalar, so they must be equal"
+        )));
+    }
+    Ok(())
 }
 
 /// A saved FMU state: an exact image of the instance (see [`Instance::serialize`]).
@@ -235,33 +99,42 @@ pub struct SavedState {
     pub bytes: Vec<u8>,
 }
 
-/// Magic and format version at the head of a serialized state.
-const STATE_MAGIC: &[u8; 8] = b"FJFMU2S1";
+/// What a step reports besides its status (FMI 3.0's `fmi3DoStep` out-arguments; FMI 2.0 asks
+/// for them with `fmi2GetRealStatus` and `fmi2GetBooleanStatus`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepReport {
+    pub terminate_simulation: bool,
+    pub last_successful_time: f64,
+}
 
-/// One FMI 2.0 Co-Simulation instance.
-pub struct Instance {
+fn c_string(s: &str) -> CString {
+    CString::new(s.replace('\0', "\u{fffd}")).expect("NULs were replaced")
+}
+
+/// One Co-Simulation instance of version `V`.
+pub struct Instance<V: Version> {
     pub desc: &'static ModelDescription,
     model: Box<dyn Model>,
     values: Values,
-    pub state: State,
+    pub state: V::State,
     time: f64,
     stop_time: Option<f64>,
     last_successful_time: f64,
     terminate_requested: bool,
-    pub log: Fmi2Logger,
+    pub log: Log,
     outputs_dirty: bool,
     params_dirty: bool,
-    /// Strings returned by fmi2GetString stay valid until the next call on this instance.
+    /// Strings returned by fmiXGetString stay valid until the next call on this instance.
     string_buffer: Vec<CString>,
 }
 
-impl Instance {
-    pub fn new(desc: &'static ModelDescription, model: Box<dyn Model>, log: Fmi2Logger) -> Self {
+impl<V: Version> Instance<V> {
+    pub fn new(desc: &'static ModelDescription, model: Box<dyn Model>, log: Log) -> Self {
         Instance {
             desc,
             model,
             values: Values::new(desc),
-            state: State::Instantiated,
+            state: V::INSTANTIATED,
             time: desc.default_experiment.start_time,
             stop_time: None,
             last_successful_time: desc.default_experiment.start_time,
@@ -275,12 +148,14 @@ impl Instance {
 
     /// Refuses a call outside its allowed states.
     pub fn check_state(&self, function: &str, allowed: u8) -> Result<(), ModelError> {
-        if self.state as u8 & allowed != 0 {
+        if V::bits(self.state) & allowed != 0 {
             return Ok(());
         }
         Err(err(format!(
-            "{function} is not allowed in state {:?} (FMI 2.0, section 4.2.4)",
-            self.state
+            "{function} is not allowed in state {:?} ({}, {})",
+            self.state,
+            V::NAME,
+            V::STATES_SECTION
         )))
     }
 
@@ -315,28 +190,85 @@ impl Instance {
         Ok(())
     }
 
+    fn unknown(&self, vr: Vr) -> ModelError {
+        let time = V::TIME_VR.map_or(String::new(), |t| format!("{t} = time, "));
+        err(format!(
+            "value reference {vr} is unknown to {} (valid: {time}{FIRST_VR}..={})",
+            self.desc.model_name,
+            self.desc.variables.len() as Vr + FIRST_VR - 1
+        ))
+    }
+
+    fn wrong_type(v: &Variable) -> ModelError {
+        err(format!(
+            "`{}` (value reference {}) is a {}; use {3}Get{2}/{3}Set{2}",
+            v.name,
+            v.vr,
+            V::type_name(v.ty()),
+            V::PREFIX
+        ))
+    }
+
     /// The variable behind `vr`, if it exists and has type `ty`.
-    fn variable(&self, vr: Vr, ty: Type) -> Result<&'static super::table::Variable, ModelError> {
+    fn variable(&self, vr: Vr, ty: Type) -> Result<&'static Variable, ModelError> {
         let desc = self.desc;
-        let v = desc.variable(vr).ok_or_else(|| {
-            err(format!(
-                "value reference {vr} is unknown to {} (valid: {}..={})",
-                desc.model_name,
-                super::table::FIRST_VR,
-                desc.variables.len() as Vr + super::table::FIRST_VR - 1
-            ))
-        })?;
+        let v = desc.variable(vr).ok_or_else(|| self.unknown(vr))?;
         if v.ty() != ty {
-            return Err(err(format!(
-                "`{}` (value reference {vr}) is a {}; use fmi2Get{1}/fmi2Set{1}",
-                v.name,
-                v.ty().fmi2_name()
-            )));
+            return Err(Self::wrong_type(v));
         }
         Ok(v)
     }
 
-    /// Reads `vrs` of type `ty` through `read`, computing outputs first when needed.
+    /// Refuses a value reference for a type no variable of the model has (FMI 3.0's Float32,
+    /// Int8, …, Binary, Clock): every one is unknown for that type.
+    pub fn no_such_type(&self, vrs: &[Vr], ty: &str) -> CallResult {
+        let Some(&vr) = vrs.first() else {
+            return Ok(Status::Ok);
+        };
+        let what = match self.desc.variable(vr) {
+            Some(v) => Self::wrong_type(v).message,
+            None if Some(vr) == V::TIME_VR => format!(
+                "value reference {vr} is `time`, a Float64; use {}GetFloat64",
+                V::PREFIX
+            ),
+            None => self.unknown(vr).message,
+        };
+        Err(err(format!(
+            "{} has no {ty} variables: {what}",
+            self.desc.model_name
+        )))
+    }
+
+    /// Computes the outputs first when any of `vrs` is computed: parameters and inputs read back
+    /// as set, anything computed needs valid parameters.
+    fn prepare_read(&mut self, vrs: &[Vr], ty: Type) -> Result<(), ModelError> {
+        let mut computed = false;
+        for &vr in vrs {
+            if ty == Type::Real && Some(vr) == V::TIME_VR {
+                continue;
+            }
+            computed |= self.variable(vr, ty)?.is_computed();
+        }
+        if computed {
+            self.ensure_outputs()?;
+        }
+        Ok(())
+    }
+
+    /// Reads Reals (FMI 3.0: Float64s, with `time`).
+    pub fn get_reals(&mut self, vrs: &[Vr], out: &mut [f64]) -> CallResult {
+        self.prepare_read(vrs, Type::Real)?;
+        for (o, &vr) in out.iter_mut().zip(vrs) {
+            *o = if Some(vr) == V::TIME_VR {
+                self.time
+            } else {
+                self.values.real(vr)
+            };
+        }
+        Ok(Status::Ok)
+    }
+
+    /// Reads `vrs` of type `ty` (not Real) through `read`.
     pub fn get<T>(
         &mut self,
         vrs: &[Vr],
@@ -344,28 +276,16 @@ impl Instance {
         out: &mut [T],
         read: impl Fn(&Values, Vr) -> T,
     ) -> CallResult {
-        let mut computed = false;
-        for &vr in vrs {
-            computed |= self.variable(vr, ty)?.is_computed();
-        }
-        // Parameters and inputs read back as set; anything computed needs valid parameters.
-        if computed {
-            self.ensure_outputs()?;
-        }
+        self.prepare_read(vrs, ty)?;
         for (o, &vr) in out.iter_mut().zip(vrs) {
             *o = read(&self.values, vr);
         }
         Ok(Status::Ok)
     }
 
-    pub fn get_strings(&mut self, vrs: &[Vr]) -> Result<Vec<*const std::ffi::c_char>, ModelError> {
-        let mut computed = false;
-        for &vr in vrs {
-            computed |= self.variable(vr, Type::String)?.is_computed();
-        }
-        if computed {
-            self.ensure_outputs()?;
-        }
+    /// Reads Strings; the pointers stay valid until the next call on this instance.
+    pub fn get_strings(&mut self, vrs: &[Vr]) -> Result<Vec<*const c_char>, ModelError> {
+        self.prepare_read(vrs, Type::String)?;
         self.string_buffer = vrs
             .iter()
             .map(|&vr| c_string(self.values.string(vr)))
@@ -380,12 +300,18 @@ impl Instance {
         vrs: &[Vr],
         ty: Type,
         write: &dyn Fn(&mut Values, usize, Vr),
-    ) -> CallResult
-where {
-        let initialized = !matches!(self.state, State::Instantiated | State::InitializationMode);
+    ) -> CallResult {
+        let initialized = self.state != V::INSTANTIATED && self.state != V::INITIALIZATION_MODE;
         let mut params = false;
         let mut inputs = false;
         for &vr in vrs {
+            if Some(vr) == V::TIME_VR {
+                return Err(err(format!(
+                    "value reference {vr} is the independent variable `time`: the master sets it \
+                     with {}EnterInitializationMode and {0}DoStep, never directly",
+                    V::PREFIX
+                )));
+            }
             let v = self.variable(vr, ty)?;
             let allowed = if initialized {
                 v.settable_after_init()
@@ -398,9 +324,10 @@ where {
                         "it is computed by the FMU (read it, do not write it)".to_owned()
                     }
                     (_, Variability::Fixed | Variability::Constant) => format!(
-                        "it is a {} parameter: set it before fmi2ExitInitializationMode, or \
-                         fmi2Reset the instance",
-                        super::xml::variability_name(v.variability)
+                        "it is a {} parameter: set it before {1}ExitInitializationMode, or \
+                         {1}Reset the instance",
+                        super::xml::variability_name(v.variability),
+                        V::PREFIX
                     ),
                     _ => "the standard does not allow it in this state".to_owned(),
                 };
@@ -452,6 +379,8 @@ where {
         self.set(vrs, Type::Real, &|v, i, vr| v.set_real(vr, values[i]))
     }
 
+    /// The experiment's start and optional stop time (FMI 2.0's fmi2SetupExperiment; FMI 3.0
+    /// passes them to fmi3EnterInitializationMode).
     pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> CallResult {
         if !start.is_finite() {
             return Err(err(format!("startTime = {start} is not finite")));
@@ -471,17 +400,18 @@ where {
     }
 
     pub fn enter_initialization_mode(&mut self) -> CallResult {
-        self.state = State::InitializationMode;
+        self.state = V::INITIALIZATION_MODE;
         Ok(Status::Ok)
     }
 
+    /// Leaves initialization for stepping (Co-Simulation without event mode).
     pub fn exit_initialization_mode(&mut self) -> CallResult {
         self.params_dirty = true;
         self.ensure_parameters()?;
         let (mut ctx, model) = self.ctx();
         model.exit_initialization(&mut ctx)?;
         self.outputs_dirty = true;
-        self.state = State::StepComplete;
+        self.state = V::STEP_MODE;
         Ok(Status::Ok)
     }
 
@@ -503,7 +433,8 @@ where {
         if let Some(stop) = self.stop_time {
             if end > stop + TIME_TOLERANCE * stop.abs().max(1.0) {
                 return Err(err(format!(
-                    "a step to t = {end} passes stopTime = {stop} given in fmi2SetupExperiment"
+                    "a step to t = {end} passes stopTime = {stop} given in {}",
+                    V::SETUP
                 )));
             }
         }
@@ -517,26 +448,42 @@ where {
                 if outcome == StepOutcome::Terminate {
                     self.terminate_requested = true;
                     self.log.status(
-                        Status::Discard,
-                        &format!("t = {end}: the model asks to end the simulation"),
+                        V::TERMINATE_STATUS,
+                        &format!(
+                            "t = {end}: the model asks to end the simulation{}",
+                            V::TERMINATE_NOTE
+                        ),
                     );
-                    self.state = State::StepFailed;
-                    return Ok(Status::Discard);
+                    if let Some(failed) = V::STEP_FAILED {
+                        self.state = failed;
+                    }
+                    return Ok(V::TERMINATE_STATUS);
                 }
                 Ok(Status::Ok)
             }
-            Err(e) if e.status == Status::Discard => {
-                self.state = State::StepFailed;
+            Err(e) => {
+                if e.status == Status::Discard {
+                    if let Some(failed) = V::STEP_FAILED {
+                        self.state = failed;
+                    }
+                }
                 Err(e)
             }
-            Err(e) => Err(e),
+        }
+    }
+
+    /// The step report as of now (after a step: of that step).
+    pub fn step_report(&self) -> StepReport {
+        StepReport {
+            terminate_simulation: self.terminate_requested,
+            last_successful_time: self.last_successful_time,
         }
     }
 
     pub fn terminate(&mut self) -> CallResult {
         let (mut ctx, model) = self.ctx();
         let r = model.terminate(&mut ctx);
-        self.state = State::Terminated;
+        self.state = V::TERMINATED;
         r.map(|_| Status::Ok)
     }
 
@@ -550,30 +497,16 @@ where {
         self.params_dirty = true;
         let (mut ctx, model) = self.ctx();
         model.reset(&mut ctx)?;
-        self.state = State::Instantiated;
+        self.state = V::INSTANTIATED;
         Ok(Status::Ok)
     }
 
     pub fn set_debug_logging(&mut self, on: bool, categories: &[&str]) -> CallResult {
-        let mut enabled = vec![categories.is_empty(); self.log.categories.len()];
-        for c in categories {
-            match self.log.category_index(c) {
-                Some(i) => enabled[i] = true,
-                None => {
-                    let known: Vec<&str> =
-                        self.desc.log_categories.iter().map(|c| c.name).collect();
-                    return Err(err(format!(
-                        "log category `{c}` is not declared; declared: {}",
-                        known.join(", ")
-                    )));
-                }
-            }
-        }
-        self.log.logging_on = on;
-        self.log.enabled = enabled;
+        self.log.set_debug_logging(on, categories)?;
         Ok(Status::Ok)
     }
 
+    /// FMI 2.0's fmi2SetRealInputDerivatives.
     pub fn set_real_input_derivatives(
         &mut self,
         vrs: &[Vr],
@@ -613,28 +546,56 @@ where {
         Ok(Status::Ok)
     }
 
-    pub fn get_real_output_derivatives(&mut self, vrs: &[Vr], orders: &[i32]) -> CallResult {
+    /// Output derivatives: none are provided (`maxOutputDerivativeOrder` is 0), so every request
+    /// is refused with what to use instead.
+    pub fn get_output_derivatives(&mut self, vrs: &[Vr], orders: &[i32]) -> CallResult {
+        let max = self.desc.capabilities.max_output_derivative_order;
         for (&vr, &order) in vrs.iter().zip(orders) {
             let v = self.variable(vr, Type::Real)?;
-            let max = self.desc.capabilities.max_output_derivative_order;
             if v.causality != Causality::Output || order < 1 || order as u32 > max {
                 return Err(err(format!(
                     "derivative of order {order} of `{}` is not provided \
-                     (maxOutputDerivativeOrder = {max}; use fmi2GetDirectionalDerivative for \
+                     (maxOutputDerivativeOrder = {max}; use {}GetDirectionalDerivative for \
                      input sensitivities)",
-                    v.name
+                    v.name,
+                    V::PREFIX
                 )));
             }
         }
+        if vrs.is_empty() {
+            return Ok(Status::Ok);
+        }
         Err(err("no output derivatives are provided"))
+    }
+
+    /// The inputs an output depends on at the same communication point (`ModelStructure`), for
+    /// fmi3GetNumberOfVariableDependencies / fmi3GetVariableDependencies.
+    pub fn dependencies(&self, vr: Vr) -> Result<Vec<Vr>, ModelError> {
+        let v = self.desc.variable(vr).ok_or_else(|| self.unknown(vr))?;
+        if v.causality != Causality::Output {
+            return Err(err(format!(
+                "`{}` (value reference {vr}) is no output: dependencies are declared for outputs",
+                v.name
+            )));
+        }
+        Ok(match &v.depends_on {
+            Some(d) => d.clone(),
+            None => self
+                .desc
+                .variables
+                .iter()
+                .filter(|w| w.causality == Causality::Input)
+                .map(|w| w.vr)
+                .collect(),
+        })
     }
 
     pub fn directional_derivative(
         &mut self,
         unknowns: &[Vr],
         knowns: &[Vr],
-        dv_known: &[f64],
-        dv_unknown: &mut [f64],
+        seed: &[f64],
+        sensitivity: &mut [f64],
     ) -> CallResult {
         if !self.desc.capabilities.provides_directional_derivative {
             return Err(err(
@@ -660,12 +621,12 @@ where {
                 )));
             }
         }
-        if let Some(x) = dv_known.iter().find(|x| !x.is_finite()) {
-            return Err(err(format!("seed dvKnown = {x} is not finite")));
+        if let Some(x) = seed.iter().find(|x| !x.is_finite()) {
+            return Err(err(format!("{} = {x} is not finite", V::SEED)));
         }
         self.ensure_parameters()?;
         let (mut ctx, model) = self.ctx();
-        model.directional_derivative(&mut ctx, unknowns, knowns, dv_known, dv_unknown)?;
+        model.directional_derivative(&mut ctx, unknowns, knowns, seed, sensitivity)?;
         Ok(Status::Ok)
     }
 
@@ -677,16 +638,40 @@ where {
         self.terminate_requested
     }
 
+    /// Refuses the FMU-state functions of a model that cannot save its state.
+    pub fn check_state_capability(
+        &self,
+        function: &str,
+        serialize: bool,
+    ) -> Result<(), ModelError> {
+        let c = &self.desc.capabilities;
+        let ok = if serialize {
+            c.can_serialize_fmu_state
+        } else {
+            c.can_get_and_set_fmu_state
+        };
+        if ok {
+            return Ok(());
+        }
+        Err(err(format!(
+            "{function}: {} cannot save its state (canGetAndSet{1} or canSerialize{1} is false)",
+            self.desc.model_name,
+            V::FMU_STATE_WORD
+        )))
+    }
+
     /// An exact image: state machine, time, every value and the model's own state.
     pub fn serialize(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(1024);
-        out.extend_from_slice(STATE_MAGIC);
+        out.extend_from_slice(V::STATE_MAGIC);
         let guid = self.desc.guid.as_bytes();
         out.extend_from_slice(&(guid.len() as u32).to_le_bytes());
         out.extend_from_slice(guid);
-        out.push(self.state as u8);
+        out.push(V::bits(self.state));
         out.extend_from_slice(&self.time.to_bits().to_le_bytes());
-        out.extend_from_slice(&self.last_successful_time.to_bits().to_le_bytes());
+        if V::IMAGE_HAS_LAST_SUCCESSFUL_TIME {
+            out.extend_from_slice(&self.last_successful_time.to_bits().to_le_bytes());
+        }
         out.push(self.stop_time.is_some() as u8);
         out.extend_from_slice(&self.stop_time.unwrap_or(0.0).to_bits().to_le_bytes());
         out.push(self.terminate_requested as u8);
@@ -703,35 +688,37 @@ where {
         self.parse(bytes).map(|_| ())
     }
 
-    #[allow(clippy::type_complexity)]
-    fn parse<'a>(
-        &self,
-        bytes: &'a [u8],
-    ) -> Result<(State, f64, f64, Option<f64>, bool, Values, &'a [u8]), ModelError> {
+    fn parse<'a>(&self, bytes: &'a [u8]) -> Result<Parsed<'a, V>, ModelError> {
         let bad = |why: String| err(format!("this FMU state cannot be restored: {why}"));
         let mut r = Reader::new(bytes);
-        if r.bytes(8).map_err(bad)? != STATE_MAGIC {
-            return Err(bad(
-                "it was not serialized by this library's FMI 2.0 layer".into()
-            ));
+        if r.bytes(8).map_err(bad)? != V::STATE_MAGIC {
+            return Err(bad(format!(
+                "it was not serialized by this library's {} layer",
+                V::NAME
+            )));
         }
         let n = r.u32().map_err(bad)? as usize;
         let guid = r.bytes(n).map_err(bad)?;
         if guid != self.desc.guid.as_bytes() {
             return Err(bad(format!(
-                "it belongs to a model with GUID {}, this is {} ({})",
+                "it belongs to a model with {} {}, this is {} ({})",
+                V::TOKEN,
                 String::from_utf8_lossy(guid),
                 self.desc.model_name,
                 self.desc.guid
             )));
         }
-        let state = State::from_bits(r.bytes(1).map_err(bad)?[0])
-            .ok_or_else(|| bad("unknown state".into()))?;
+        let state =
+            V::from_bits(r.bytes(1).map_err(bad)?[0]).ok_or_else(|| bad("unknown state".into()))?;
         let time = r.f64().map_err(bad)?;
-        let last = r.f64().map_err(bad)?;
+        let last_successful_time = if V::IMAGE_HAS_LAST_SUCCESSFUL_TIME {
+            r.f64().map_err(bad)?
+        } else {
+            time
+        };
         let has_stop = r.bytes(1).map_err(bad)?[0] != 0;
         let stop = r.f64().map_err(bad)?;
-        let term = r.bytes(1).map_err(bad)?[0] != 0;
+        let terminate_requested = r.bytes(1).map_err(bad)?[0] != 0;
         let mut values = Values::new(self.desc);
         values.deserialize(&mut r).map_err(bad)?;
         let n = r.u32().map_err(bad)? as usize;
@@ -739,45 +726,48 @@ where {
         if !r.is_empty() {
             return Err(bad(format!("{} trailing bytes", r.remaining().len())));
         }
-        Ok((
+        Ok(Parsed {
             state,
             time,
-            last,
-            has_stop.then_some(stop),
-            term,
+            last_successful_time,
+            stop_time: has_stop.then_some(stop),
+            terminate_requested,
             values,
             model,
-        ))
+        })
     }
 
     /// Restores an image written by [`Self::serialize`] (of this model).
     pub fn restore(&mut self, bytes: &[u8]) -> CallResult {
-        let (state, time, last, stop, term, values, model_bytes) = self.parse(bytes)?;
+        let p = self.parse(bytes)?;
         let backup = (self.values.clone(), self.time);
-        self.values = values;
-        self.time = time;
+        self.values = p.values;
+        self.time = p.time;
         let restored = {
             let (mut ctx, model) = self.ctx();
-            model.restore_state(&mut ctx, &mut Reader::new(model_bytes))
+            model.restore_state(&mut ctx, &mut Reader::new(p.model))
         };
         if let Err(e) = restored {
             (self.values, self.time) = backup;
             return Err(e);
         }
-        self.state = state;
-        self.last_successful_time = last;
-        self.stop_time = stop;
-        self.terminate_requested = term;
+        self.state = p.state;
+        self.last_successful_time = p.last_successful_time;
+        self.stop_time = p.stop_time;
+        self.terminate_requested = p.terminate_requested;
         self.params_dirty = false;
         self.outputs_dirty = true;
         Ok(Status::Ok)
     }
+}
 
-    /// Test hook: a panic inside a guarded entry point (see `ffi::flexjoint_fmi2_test_panic`).
-    pub fn panic_for_test(&mut self) -> CallResult {
-        panic!(
-            "test hook: a deliberate panic inside {}",
-            self.desc.model_name
-        )
-    }
+/// A parsed serialized state.
+struct Parsed<'a, V: Version> {
+    state: V::State,
+    time: f64,
+    last_successful_time: f64,
+    stop_time: Option<f64>,
+    terminate_requested: bool,
+    values: Values,
+    model: &'a [u8],
 }

@@ -1,0 +1,830 @@
+//! The FMI 3.0 functions of what these FMUs do not provide: Model Exchange and Scheduled
+//! Execution, Event and Configuration Mode, clocks, adjoint derivatives, and the getters and
+//! setters of the types no variable has. The model descriptions declare only `<CoSimulation>`
+//! without those capabilities, so a master that follows them never calls these; one that does
+//! gets `fmi3Error` (or NULL from an instantiation) with a log line that says why, and the
+//! instance stays usable.
+#![allow(non_snake_case)]
+#![allow(clippy::too_many_arguments)] // the signatures are the standard's
+
+use super::fmi3::status;
+use super::guard;
+use super::log::Fmi3Sink;
+use crate::fmi::fmi3::{mask, Fmi3};
+use crate::fmi::log::Log;
+use crate::fmi::model::{err, Status};
+use fmi_sys::fmi3::*;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+/// A function of a capability these FMUs do not declare: `fmi3Error` and a log line saying why.
+fn unsupported(c: fmi3Instance, function: &str, why: &str) -> fmi3Status {
+    status(guard::<Fmi3>(c, function, mask::UNSUPPORTED, |inst| {
+        Err(err(format!(
+            "{} does not support this: {why}",
+            inst.desc.model_name
+        )))
+    }))
+}
+
+/// The getters and setters of the types no variable of these models has: the value references
+/// are checked (an empty list is fine, any reference is an error with a log line).
+fn other_type(
+    c: fmi3Instance,
+    function: &str,
+    allowed: u8,
+    ty: &str,
+    valueReferences: *const fmi3ValueReference,
+    n: usize,
+) -> fmi3Status {
+    status(guard::<Fmi3>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract: `valueReferences` holds n elements.
+        let vrs = unsafe { super::slice(valueReferences, n, "valueReferences[]") }?;
+        inst.no_such_type(vrs, ty)
+    }))
+}
+
+/// Logs a refused instantiation through the master's callback (there is no instance yet).
+fn refuse(log: fmi3LogMessageCallback, env: fmi3InstanceEnvironment, function: &str, msg: &str) {
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        Log::new(Fmi3Sink::boxed(log, env), true, None)
+            .status(Status::Error, &format!("{function}: {msg}"))
+    }));
+}
+
+const NO_MODEL_EXCHANGE: &str =
+    "it is a Co-Simulation FMU only (no <ModelExchange> in its modelDescription.xml)";
+const NO_EVENTS: &str = "it has no events and no clocks (hasEventMode is false, no Clock \
+                         variables), so Event Mode is never entered";
+const NO_CLOCKS: &str = "it has no Clock variables";
+
+#[no_mangle]
+pub extern "C" fn fmi3InstantiateModelExchange(
+    instanceName: fmi3String,
+    instantiationToken: fmi3String,
+    resourcePath: fmi3String,
+    visible: fmi3Boolean,
+    loggingOn: fmi3Boolean,
+    instanceEnvironment: fmi3InstanceEnvironment,
+    logMessage: fmi3LogMessageCallback,
+) -> fmi3Instance {
+    let _ = (
+        instanceName,
+        instantiationToken,
+        resourcePath,
+        visible,
+        loggingOn,
+    );
+    refuse(
+        logMessage,
+        instanceEnvironment,
+        "fmi3InstantiateModelExchange",
+        NO_MODEL_EXCHANGE,
+    );
+    std::ptr::null_mut()
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3InstantiateScheduledExecution(
+    instanceName: fmi3String,
+    instantiationToken: fmi3String,
+    resourcePath: fmi3String,
+    visible: fmi3Boolean,
+    loggingOn: fmi3Boolean,
+    instanceEnvironment: fmi3InstanceEnvironment,
+    logMessage: fmi3LogMessageCallback,
+    clockUpdate: fmi3ClockUpdateCallback,
+    lockPreemption: fmi3LockPreemptionCallback,
+    unlockPreemption: fmi3UnlockPreemptionCallback,
+) -> fmi3Instance {
+    let _ = (
+        instanceName,
+        instantiationToken,
+        resourcePath,
+        visible,
+        loggingOn,
+        clockUpdate,
+        lockPreemption,
+        unlockPreemption,
+    );
+    refuse(
+        logMessage,
+        instanceEnvironment,
+        "fmi3InstantiateScheduledExecution",
+        "it is a Co-Simulation FMU only (no <ScheduledExecution> in its modelDescription.xml)",
+    );
+    std::ptr::null_mut()
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3EnterEventMode(instance: fmi3Instance) -> fmi3Status {
+    unsupported(instance, "fmi3EnterEventMode", NO_EVENTS)
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetFloat32(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3Float32,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetFloat32",
+        mask::GET,
+        "Float32",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetInt8(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3Int8,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetInt8",
+        mask::GET,
+        "Int8",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetUInt8(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3UInt8,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetUInt8",
+        mask::GET,
+        "UInt8",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetInt16(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3Int16,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetInt16",
+        mask::GET,
+        "Int16",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetUInt16(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3UInt16,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetUInt16",
+        mask::GET,
+        "UInt16",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetUInt32(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3UInt32,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetUInt32",
+        mask::GET,
+        "UInt32",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetInt64(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3Int64,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetInt64",
+        mask::GET,
+        "Int64",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetUInt64(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3UInt64,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3GetUInt64",
+        mask::GET,
+        "UInt64",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetBinary(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    valueSizes: *mut usize,
+    values: *mut fmi3Binary,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (valueSizes, values, nValues);
+    other_type(
+        instance,
+        "fmi3GetBinary",
+        mask::GET,
+        "Binary",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3GetClock(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *mut fmi3Clock,
+) -> fmi3Status {
+    let _ = values;
+    other_type(
+        instance,
+        "fmi3GetClock",
+        mask::GET,
+        "Clock",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetFloat32(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3Float32,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetFloat32",
+        mask::SET,
+        "Float32",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetInt8(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3Int8,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetInt8",
+        mask::SET,
+        "Int8",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetUInt8(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3UInt8,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetUInt8",
+        mask::SET,
+        "UInt8",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetInt16(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3Int16,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetInt16",
+        mask::SET,
+        "Int16",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetUInt16(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3UInt16,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetUInt16",
+        mask::SET,
+        "UInt16",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetUInt32(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3UInt32,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetUInt32",
+        mask::SET,
+        "UInt32",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetInt64(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3Int64,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetInt64",
+        mask::SET,
+        "Int64",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetUInt64(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3UInt64,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (values, nValues);
+    other_type(
+        instance,
+        "fmi3SetUInt64",
+        mask::SET,
+        "UInt64",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetBinary(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    valueSizes: *const usize,
+    values: *const fmi3Binary,
+    nValues: usize,
+) -> fmi3Status {
+    let _ = (valueSizes, values, nValues);
+    other_type(
+        instance,
+        "fmi3SetBinary",
+        mask::SET,
+        "Binary",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+/// A type that no variable of these models has: every value reference is refused.
+#[no_mangle]
+pub extern "C" fn fmi3SetClock(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    values: *const fmi3Clock,
+) -> fmi3Status {
+    let _ = values;
+    other_type(
+        instance,
+        "fmi3SetClock",
+        mask::SET,
+        "Clock",
+        valueReferences,
+        nValueReferences,
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetAdjointDerivative(
+    instance: fmi3Instance,
+    unknowns: *const fmi3ValueReference,
+    nUnknowns: usize,
+    knowns: *const fmi3ValueReference,
+    nKnowns: usize,
+    seed: *const fmi3Float64,
+    nSeed: usize,
+    sensitivity: *mut fmi3Float64,
+    nSensitivity: usize,
+) -> fmi3Status {
+    let _ = (
+        unknowns,
+        nUnknowns,
+        knowns,
+        nKnowns,
+        seed,
+        nSeed,
+        sensitivity,
+        nSensitivity,
+    );
+    unsupported(
+        instance,
+        "fmi3GetAdjointDerivative",
+        "providesAdjointDerivatives is false; use fmi3GetDirectionalDerivative (the \
+         controller's Jacobian is 13 x 12, so forward mode costs as much as adjoint)",
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3EnterConfigurationMode(instance: fmi3Instance) -> fmi3Status {
+    unsupported(
+        instance,
+        "fmi3EnterConfigurationMode",
+        "it has no structural parameters, so there is nothing to configure",
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3ExitConfigurationMode(instance: fmi3Instance) -> fmi3Status {
+    unsupported(
+        instance,
+        "fmi3ExitConfigurationMode",
+        "it has no structural parameters, so Configuration Mode is never entered",
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetIntervalDecimal(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    intervals: *mut fmi3Float64,
+    qualifiers: *mut fmi3IntervalQualifier,
+) -> fmi3Status {
+    let _ = (valueReferences, nValueReferences, intervals, qualifiers);
+    unsupported(instance, "fmi3GetIntervalDecimal", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetIntervalFraction(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    counters: *mut fmi3UInt64,
+    resolutions: *mut fmi3UInt64,
+    qualifiers: *mut fmi3IntervalQualifier,
+) -> fmi3Status {
+    let _ = (
+        valueReferences,
+        nValueReferences,
+        counters,
+        resolutions,
+        qualifiers,
+    );
+    unsupported(instance, "fmi3GetIntervalFraction", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetShiftDecimal(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    shifts: *mut fmi3Float64,
+) -> fmi3Status {
+    let _ = (valueReferences, nValueReferences, shifts);
+    unsupported(instance, "fmi3GetShiftDecimal", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetShiftFraction(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    counters: *mut fmi3UInt64,
+    resolutions: *mut fmi3UInt64,
+) -> fmi3Status {
+    let _ = (valueReferences, nValueReferences, counters, resolutions);
+    unsupported(instance, "fmi3GetShiftFraction", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3SetIntervalDecimal(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    intervals: *const fmi3Float64,
+) -> fmi3Status {
+    let _ = (valueReferences, nValueReferences, intervals);
+    unsupported(instance, "fmi3SetIntervalDecimal", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3SetIntervalFraction(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    counters: *const fmi3UInt64,
+    resolutions: *const fmi3UInt64,
+) -> fmi3Status {
+    let _ = (valueReferences, nValueReferences, counters, resolutions);
+    unsupported(instance, "fmi3SetIntervalFraction", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3SetShiftDecimal(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    shifts: *const fmi3Float64,
+) -> fmi3Status {
+    let _ = (valueReferences, nValueReferences, shifts);
+    unsupported(instance, "fmi3SetShiftDecimal", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3SetShiftFraction(
+    instance: fmi3Instance,
+    valueReferences: *const fmi3ValueReference,
+    nValueReferences: usize,
+    counters: *const fmi3UInt64,
+    resolutions: *const fmi3UInt64,
+) -> fmi3Status {
+    let _ = (valueReferences, nValueReferences, counters, resolutions);
+    unsupported(instance, "fmi3SetShiftFraction", NO_CLOCKS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3EvaluateDiscreteStates(instance: fmi3Instance) -> fmi3Status {
+    unsupported(
+        instance,
+        "fmi3EvaluateDiscreteStates",
+        "providesEvaluateDiscreteStates is false",
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3UpdateDiscreteStates(
+    instance: fmi3Instance,
+    discreteStatesNeedUpdate: *mut fmi3Boolean,
+    terminateSimulation: *mut fmi3Boolean,
+    nominalsOfContinuousStatesChanged: *mut fmi3Boolean,
+    valuesOfContinuousStatesChanged: *mut fmi3Boolean,
+    nextEventTimeDefined: *mut fmi3Boolean,
+    nextEventTime: *mut fmi3Float64,
+) -> fmi3Status {
+    let _ = (
+        discreteStatesNeedUpdate,
+        terminateSimulation,
+        nominalsOfContinuousStatesChanged,
+        valuesOfContinuousStatesChanged,
+        nextEventTimeDefined,
+        nextEventTime,
+    );
+    unsupported(instance, "fmi3UpdateDiscreteStates", NO_EVENTS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3EnterContinuousTimeMode(instance: fmi3Instance) -> fmi3Status {
+    unsupported(instance, "fmi3EnterContinuousTimeMode", NO_MODEL_EXCHANGE)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3CompletedIntegratorStep(
+    instance: fmi3Instance,
+    noSetFMUStatePriorToCurrentPoint: fmi3Boolean,
+    enterEventMode: *mut fmi3Boolean,
+    terminateSimulation: *mut fmi3Boolean,
+) -> fmi3Status {
+    let _ = (
+        noSetFMUStatePriorToCurrentPoint,
+        enterEventMode,
+        terminateSimulation,
+    );
+    unsupported(instance, "fmi3CompletedIntegratorStep", NO_MODEL_EXCHANGE)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3SetTime(instance: fmi3Instance, time: fmi3Float64) -> fmi3Status {
+    let _ = time;
+    unsupported(instance, "fmi3SetTime", NO_MODEL_EXCHANGE)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3SetContinuousStates(
+    instance: fmi3Instance,
+    continuousStates: *const fmi3Float64,
+    nContinuousStates: usize,
+) -> fmi3Status {
+    let _ = (continuousStates, nContinuousStates);
+    unsupported(instance, "fmi3SetContinuousStates", NO_MODEL_EXCHANGE)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetContinuousStateDerivatives(
+    instance: fmi3Instance,
+    derivatives: *mut fmi3Float64,
+    nContinuousStates: usize,
+) -> fmi3Status {
+    let _ = (derivatives, nContinuousStates);
+    unsupported(
+        instance,
+        "fmi3GetContinuousStateDerivatives",
+        NO_MODEL_EXCHANGE,
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetEventIndicators(
+    instance: fmi3Instance,
+    eventIndicators: *mut fmi3Float64,
+    nEventIndicators: usize,
+) -> fmi3Status {
+    let _ = (eventIndicators, nEventIndicators);
+    unsupported(instance, "fmi3GetEventIndicators", NO_MODEL_EXCHANGE)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetContinuousStates(
+    instance: fmi3Instance,
+    continuousStates: *mut fmi3Float64,
+    nContinuousStates: usize,
+) -> fmi3Status {
+    let _ = (continuousStates, nContinuousStates);
+    unsupported(instance, "fmi3GetContinuousStates", NO_MODEL_EXCHANGE)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetNominalsOfContinuousStates(
+    instance: fmi3Instance,
+    nominals: *mut fmi3Float64,
+    nContinuousStates: usize,
+) -> fmi3Status {
+    let _ = (nominals, nContinuousStates);
+    unsupported(
+        instance,
+        "fmi3GetNominalsOfContinuousStates",
+        NO_MODEL_EXCHANGE,
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetNumberOfEventIndicators(
+    instance: fmi3Instance,
+    nEventIndicators: *mut usize,
+) -> fmi3Status {
+    let _ = nEventIndicators;
+    unsupported(
+        instance,
+        "fmi3GetNumberOfEventIndicators",
+        NO_MODEL_EXCHANGE,
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3GetNumberOfContinuousStates(
+    instance: fmi3Instance,
+    nContinuousStates: *mut usize,
+) -> fmi3Status {
+    let _ = nContinuousStates;
+    unsupported(
+        instance,
+        "fmi3GetNumberOfContinuousStates",
+        NO_MODEL_EXCHANGE,
+    )
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3EnterStepMode(instance: fmi3Instance) -> fmi3Status {
+    // Only reachable from Event Mode, which these FMUs never enter: exiting initialization goes
+    // straight to Step Mode.
+    unsupported(instance, "fmi3EnterStepMode", NO_EVENTS)
+}
+
+#[no_mangle]
+pub extern "C" fn fmi3ActivateModelPartition(
+    instance: fmi3Instance,
+    clockReference: fmi3ValueReference,
+    activationTime: fmi3Float64,
+) -> fmi3Status {
+    let _ = (clockReference, activationTime);
+    unsupported(
+        instance,
+        "fmi3ActivateModelPartition",
+        "it is a Co-Simulation FMU only (no Scheduled Execution)",
+    )
+}

@@ -1,0 +1,614 @@
+//! The C ABI: every exported symbol of the library ([`fmi2`], [`fmi3`], [`fmi3_refused`]), the C
+//! loggers ([`log`]), and the FMI side's only `unsafe` code.
+//!
+//! # One calling convention
+//!
+//! Every export is a plain `#[no_mangle] pub extern "C" fn` (cbindgen reads these files and writes
+//! `include/flexjoint_fmi2.h` and `include/flexjoint_fmi3.h`), and its body is one call of a
+//! function here, generic over the FMI [`Version`]:
+//! - [`guard`] checks the instance pointer and the function's allowed states, runs the call under
+//!   `catch_unwind`, logs a failure with what to do, moves the instance to the fatal state on a
+//!   model's `Fatal` or a caught panic, and raises OK to Warning when the call logged a warning;
+//! - [`slice`], [`slice_mut`], [`string`], [`put`] turn C arguments into Rust values, refusing a
+//!   NULL where data is required with a log line;
+//! - the shells shared by both versions (values, FMU states, debug logging, instantiation) are
+//!   written once below.
+//!
+//! # Safety
+//!
+//! The contract of every function is the FMI standard's: a non-null instance pointer is one this
+//! library returned from its instantiation function and has not freed, calls on one instance do
+//! not overlap, every non-null array holds at least the given number of elements, and every
+//! non-null string is NUL-terminated. Within that contract the functions check what can be
+//! checked: null pointers, value references, counts, states, values. The exports are safe
+//! functions (as in rustls-ffi): the pointers they take are the master's, and their validity is
+//! the contract above, which no Rust signature can express.
+#![allow(unsafe_code)]
+#![allow(clippy::not_unsafe_ptr_arg_deref)] // the contract is the FMI standard's (above)
+#![deny(unsafe_op_in_unsafe_fn)]
+
+pub mod fmi2;
+pub mod fmi3;
+pub mod fmi3_refused;
+pub mod log;
+
+use crate::fmi::instance::{check_count, CallResult, Instance, SavedState, Version};
+use crate::fmi::log::{Log, Sink};
+use crate::fmi::model::{self, category, err, InstanceArgs, Logger as _, ModelError, Status};
+use crate::fmi::table::{ModelDescription, Type, Vr};
+use crate::fmus;
+use std::ffi::{c_char, c_void, CStr};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without message".to_owned())
+}
+
+/// Runs `f` on the instance behind `c` if `function` is allowed in its state (module docs).
+pub(crate) fn guard<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    f: impl FnOnce(&mut Instance<V>) -> CallResult,
+) -> Status {
+    if c.is_null() {
+        // No instance, so no logger to tell: the status is all a master gets.
+        return Status::Error;
+    }
+    let inst = c.cast::<Instance<V>>();
+    let outcome = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: `c` is non-null and, by the FMI contract (module docs), a live instance made by
+        // this version's instantiation function, not used concurrently; the reference lives
+        // only for this call.
+        let inst = unsafe { &mut *inst };
+        inst.log.begin_call();
+        inst.check_state(function, allowed)?;
+        let r = f(inst);
+        if inst.log.enabled(category::CALLS) {
+            let s = match &r {
+                Ok(s) => format!("{s:?}"),
+                Err(e) => format!("{:?}", e.status),
+            };
+            inst.log
+                .log(Status::Ok, category::CALLS, &format!("{function}: {s}"));
+        }
+        r
+    }));
+    // SAFETY: as above; the borrow inside the closure has ended.
+    let inst = unsafe { &mut *inst };
+    match outcome {
+        Ok(Ok(s)) if s == Status::Ok && inst.log.worst() == Status::Warning => Status::Warning,
+        Ok(Ok(s)) => s,
+        Ok(Err(e)) => {
+            if e.status == Status::Fatal {
+                inst.state = V::FATAL;
+            }
+            inst.log
+                .log(e.status, e.category, &format!("{function}: {}", e.message));
+            e.status
+        }
+        Err(p) => {
+            inst.state = V::FATAL;
+            let msg = format!(
+                "{function}: internal error (caught panic: {}); the instance is unusable, free \
+                 it and report the message",
+                panic_message(p.as_ref())
+            );
+            // The logger is the master's code; if it unwinds too, there is no one left to tell.
+            let _ = catch_unwind(AssertUnwindSafe(|| inst.log.status(Status::Fatal, &msg)));
+            Status::Fatal
+        }
+    }
+}
+
+/// A C array as a slice; an error for a null pointer with `n > 0`.
+///
+/// # Safety
+/// A non-null `p` points to at least `n` initialized elements, valid and not written through
+/// another pointer for `'a`.
+pub(crate) unsafe fn slice<'a, T>(
+    p: *const T,
+    n: usize,
+    what: &str,
+) -> Result<&'a [T], ModelError> {
+    if n == 0 {
+        return Ok(&[]);
+    }
+    if p.is_null() {
+        return Err(err(format!("{what} is NULL but its length is {n}")));
+    }
+    // SAFETY: non-null, and the caller guarantees n elements.
+    Ok(unsafe { std::slice::from_raw_parts(p, n) })
+}
+
+/// Like [`slice`], mutable.
+///
+/// # Safety
+/// As [`slice`], and no other reference to the elements exists for `'a`.
+pub(crate) unsafe fn slice_mut<'a, T>(
+    p: *mut T,
+    n: usize,
+    what: &str,
+) -> Result<&'a mut [T], ModelError> {
+    if n == 0 {
+        return Ok(&mut []);
+    }
+    if p.is_null() {
+        return Err(err(format!("{what} is NULL but its length is {n}")));
+    }
+    // SAFETY: non-null, and the caller guarantees n exclusive elements.
+    Ok(unsafe { std::slice::from_raw_parts_mut(p, n) })
+}
+
+/// A C string as `&str`.
+///
+/// # Safety
+/// A non-null `p` is NUL-terminated and valid for `'a`.
+pub(crate) unsafe fn string<'a>(p: *const c_char, what: &str) -> Result<&'a str, ModelError> {
+    if p.is_null() {
+        return Err(err(format!("{what} is NULL")));
+    }
+    // SAFETY: non-null and NUL-terminated by the caller's guarantee.
+    unsafe { CStr::from_ptr(p) }
+        .to_str()
+        .map_err(|e| err(format!("{what} is not UTF-8: {e}")))
+}
+
+/// Writes through an optional out-pointer.
+///
+/// # Safety
+/// A non-null `p` points to a writable `T`.
+pub(crate) unsafe fn put<T>(p: *mut T, x: T) {
+    if !p.is_null() {
+        // SAFETY: non-null and writable by the caller's guarantee.
+        unsafe { p.write(x) }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Instantiation
+// ---------------------------------------------------------------------------------------------
+
+/// What a master passes to instantiate, already read from C.
+pub(crate) struct Request<'a> {
+    /// The standard's function, for messages.
+    pub function: &'a str,
+    pub name: &'a str,
+    /// The GUID or instantiation token, or why it could not be read.
+    pub token: Result<&'a str, ModelError>,
+    /// The argument that carries it (`fmuGUID`, `instantiationToken`), for messages.
+    pub token_argument: &'a str,
+    pub resources: &'a str,
+    pub logging_on: bool,
+}
+
+/// Makes an instance of the model whose token the master gave, or logs through the master's
+/// callback why not and returns NULL. `check` refuses what the model cannot do (a Model
+/// Exchange request, event mode).
+pub(crate) fn instantiate<V: Version>(
+    req: Request<'_>,
+    sink: impl Fn() -> Option<Box<dyn Sink>>,
+    check: impl FnOnce(&ModelDescription) -> Result<(), String>,
+) -> *mut c_void {
+    let made = catch_unwind(AssertUnwindSafe(|| {
+        let fail = |msg: String| {
+            Log::new(sink(), true, None).status(Status::Error, &format!("{}: {msg}", req.function));
+            None
+        };
+        if req.name.is_empty() {
+            return fail("instanceName is NULL or empty; give the instance a name".into());
+        }
+        let token = match req.token {
+            Ok(t) => t,
+            Err(e) => return fail(e.message),
+        };
+        let Some(entry) = model::by_guid(fmus::MODELS, token) else {
+            let known: Vec<String> = fmus::MODELS
+                .iter()
+                .map(|m| {
+                    let d = (m.description)();
+                    format!("{} {}", d.model_identifier, d.guid)
+                })
+                .collect();
+            return fail(format!(
+                "{} {token} matches no model of this library (it has: {}); the FMU's binary and \
+                 modelDescription.xml come from different builds: rebuild the FMU with \
+                 `cargo run --release -- fmu`",
+                req.token_argument,
+                known.join(", ")
+            ));
+        };
+        let desc = (entry.description)();
+        if let Err(msg) = check(desc) {
+            return fail(msg);
+        }
+        let log = Log::new(sink(), req.logging_on, Some(desc));
+        let args = InstanceArgs {
+            instance_name: req.name,
+            resource_location: req.resources,
+        };
+        match (entry.instantiate)(&args, &log) {
+            Ok(model) => Some(Box::new(Instance::<V>::new(desc, model, log))),
+            Err(e) => fail(e.message),
+        }
+    }));
+    match made {
+        Ok(Some(inst)) => Box::into_raw(inst).cast::<c_void>(),
+        _ => std::ptr::null_mut(),
+    }
+}
+
+/// Frees an instance (a NULL is ignored, as the standard asks).
+pub(crate) fn free<V: Version>(c: *mut c_void) {
+    if c.is_null() {
+        return;
+    }
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: a live instance from this version's instantiation (FMI contract), freed
+        // exactly once here; the master does not use it afterwards.
+        drop(unsafe { Box::from_raw(c.cast::<Instance<V>>()) });
+    }));
+}
+
+pub(crate) fn set_debug_logging<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    on: bool,
+    n: usize,
+    categories: *const *const c_char,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract: `categories` holds n strings.
+        let cats = unsafe { slice(categories, n, "categories") }?;
+        let mut names = Vec::with_capacity(cats.len());
+        for &p in cats {
+            // SAFETY: each element is a NUL-terminated string (FMI contract).
+            names.push(unsafe { string(p, "a category") }?);
+        }
+        inst.set_debug_logging(on, &names)
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Values. FMI 2.0 passes one count for value references and values; FMI 3.0 two, which must be
+// equal for scalar variables (`n_values`; FMI 2.0 passes `nvr` again).
+// ---------------------------------------------------------------------------------------------
+
+/// The value references and the values of a get or set, checked.
+///
+/// # Safety
+/// The arrays hold `nvr` and `n_values` elements (FMI contract).
+unsafe fn arrays<'a, V: Version, T>(
+    vr: *const Vr,
+    nvr: usize,
+    values: *const T,
+    n_values: usize,
+) -> Result<(&'a [Vr], &'a [T]), ModelError> {
+    check_count(nvr, n_values)?;
+    // SAFETY: the caller's guarantee.
+    unsafe {
+        Ok((
+            slice(vr, nvr, V::VR_ARRAY)?,
+            slice(values, n_values, V::VALUE_ARRAY)?,
+        ))
+    }
+}
+
+/// As [`arrays`], with the values written by the call.
+///
+/// # Safety
+/// As [`arrays`], and `values` is the master's output.
+unsafe fn arrays_mut<'a, V: Version, T>(
+    vr: *const Vr,
+    nvr: usize,
+    values: *mut T,
+    n_values: usize,
+) -> Result<(&'a [Vr], &'a mut [T]), ModelError> {
+    check_count(nvr, n_values)?;
+    // SAFETY: the caller's guarantee.
+    unsafe {
+        Ok((
+            slice(vr, nvr, V::VR_ARRAY)?,
+            slice_mut(values, n_values, V::VALUE_ARRAY)?,
+        ))
+    }
+}
+
+pub(crate) fn get_reals<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*mut f64, usize),
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs).
+        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
+        inst.get_reals(vrs, out)
+    })
+}
+
+pub(crate) fn get_integers<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*mut i32, usize),
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs).
+        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
+        inst.get(vrs, Type::Integer, out, |v, vr| v.integer(vr))
+    })
+}
+
+/// Booleans are `int` in FMI 2.0 and `bool` in FMI 3.0: `to` makes one.
+pub(crate) fn get_booleans<V: Version, B>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*mut B, usize),
+    to: fn(bool) -> B,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs).
+        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
+        inst.get(vrs, Type::Boolean, out, |v, vr| to(v.boolean(vr)))
+    })
+}
+
+pub(crate) fn get_strings<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*mut *const c_char, usize),
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs). The strings stay valid until the next call on this
+        // instance (they live in its string buffer), as the standard requires.
+        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
+        let ptrs = inst.get_strings(vrs)?;
+        out.copy_from_slice(&ptrs);
+        Ok(Status::Ok)
+    })
+}
+
+pub(crate) fn set_reals<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*const f64, usize),
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs).
+        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
+        inst.set_reals(vrs, vals)
+    })
+}
+
+pub(crate) fn set_integers<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*const i32, usize),
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs).
+        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
+        inst.set(vrs, Type::Integer, &|v, i, vr| v.set_integer(vr, vals[i]))
+    })
+}
+
+pub(crate) fn set_booleans<V: Version, B: Copy>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*const B, usize),
+    from: fn(B) -> bool,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs).
+        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
+        inst.set(vrs, Type::Boolean, &|v, i, vr| {
+            v.set_boolean(vr, from(vals[i]))
+        })
+    })
+}
+
+pub(crate) fn set_strings<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (value, n_values): (*const *const c_char, usize),
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        // SAFETY: FMI contract (module docs).
+        let (vrs, ptrs) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
+        let mut strings = Vec::with_capacity(ptrs.len());
+        for &p in ptrs {
+            // SAFETY: each element is NUL-terminated (FMI contract).
+            strings.push(unsafe { string(p, &format!("a {} string", V::VALUE_ARRAY)) }?);
+        }
+        inst.set(vrs, Type::String, &|v, i, vr| v.set_string(vr, strings[i]))
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// FMU states: an `fmiXFMUstate` is a `Box<SavedState>` made here; the master's variable holding
+// one is reused by later gets (FMI 2.0 and 3.0 alike).
+// ---------------------------------------------------------------------------------------------
+
+fn null_slot<V: Version>() -> ModelError {
+    err(format!(
+        "{0} is NULL; pass the address of an {1}{0}",
+        V::FMU_STATE_WORD,
+        V::PREFIX
+    ))
+}
+
+/// Stores `bytes` in the master's FMU-state variable `slot`.
+///
+/// # Safety
+/// A non-null `slot` points to the master's variable, which holds NULL or a state of this library.
+unsafe fn store<V: Version>(slot: *mut *mut c_void, bytes: Vec<u8>) -> Result<(), ModelError> {
+    if slot.is_null() {
+        return Err(null_slot::<V>());
+    }
+    // SAFETY: non-null pointer to the master's variable (the caller's guarantee).
+    let slot = unsafe { &mut *slot };
+    if slot.is_null() {
+        *slot = Box::into_raw(Box::new(SavedState { bytes })).cast();
+    } else {
+        // SAFETY: a non-null state is one this library made (the caller's guarantee); the
+        // standard lets the master pass it again to be overwritten.
+        unsafe { &mut *slot.cast::<SavedState>() }.bytes = bytes;
+    }
+    Ok(())
+}
+
+/// The saved state behind a master's FMU-state value.
+///
+/// # Safety
+/// A non-null `p` is a state this library made and has not freed.
+unsafe fn saved<'a>(p: *mut c_void, what: &str) -> Result<&'a SavedState, ModelError> {
+    if p.is_null() {
+        return Err(err(what.to_owned()));
+    }
+    // SAFETY: the caller's guarantee.
+    Ok(unsafe { &*p.cast::<SavedState>() })
+}
+
+pub(crate) fn get_fmu_state<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    slot: *mut *mut c_void,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        inst.check_state_capability(function, false)?;
+        // SAFETY: FMI contract: the master's variable, NULL or a state of this library.
+        unsafe { store::<V>(slot, inst.serialize()) }?;
+        Ok(Status::Ok)
+    })
+}
+
+pub(crate) fn set_fmu_state<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    state: *mut c_void,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        inst.check_state_capability(function, false)?;
+        let what = format!(
+            "{0} is NULL; pass one from {1}Get{0}",
+            V::FMU_STATE_WORD,
+            V::PREFIX
+        );
+        // SAFETY: FMI contract: a state made by this library and not freed.
+        let saved = unsafe { saved(state, &what) }?;
+        inst.restore(&saved.bytes)
+    })
+}
+
+pub(crate) fn free_fmu_state<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    slot: *mut *mut c_void,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        inst.check_state_capability(function, false)?;
+        if slot.is_null() {
+            return Err(null_slot::<V>());
+        }
+        // SAFETY: non-null pointer to the master's variable (FMI contract).
+        let slot = unsafe { &mut *slot };
+        if !slot.is_null() {
+            // SAFETY: made by this library with Box::into_raw and freed only here, once: the
+            // variable is cleared.
+            drop(unsafe { Box::from_raw(slot.cast::<SavedState>()) });
+            *slot = std::ptr::null_mut();
+        }
+        Ok(Status::Ok)
+    })
+}
+
+pub(crate) fn serialized_fmu_state_size<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    state: *mut c_void,
+    size: *mut usize,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        inst.check_state_capability(function, true)?;
+        if size.is_null() {
+            return Err(err(format!("{} or size is NULL", V::FMU_STATE_WORD)));
+        }
+        let what = format!("{} or size is NULL", V::FMU_STATE_WORD);
+        // SAFETY: FMI contract: a state made by this library; `size` is the master's variable.
+        unsafe { put(size, saved(state, &what)?.bytes.len()) };
+        Ok(Status::Ok)
+    })
+}
+
+pub(crate) fn serialize_fmu_state<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    state: *mut c_void,
+    (out, size): (*mut u8, usize),
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        inst.check_state_capability(function, true)?;
+        // SAFETY: FMI contract: a state made by this library.
+        let bytes = &unsafe { saved(state, &format!("{} is NULL", V::FMU_STATE_WORD)) }?.bytes;
+        if size < bytes.len() {
+            return Err(err(format!(
+                "size = {size}, but the state needs {} bytes (ask {}Serialized{}Size)",
+                bytes.len(),
+                V::PREFIX,
+                V::FMU_STATE_WORD
+            )));
+        }
+        // SAFETY: the master's buffer of `size` bytes (FMI contract).
+        let out = unsafe { slice_mut(out, size, "serializedState") }?;
+        out[..bytes.len()].copy_from_slice(bytes);
+        Ok(Status::Ok)
+    })
+}
+
+pub(crate) fn deserialize_fmu_state<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (data, size): (*const u8, usize),
+    slot: *mut *mut c_void,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        inst.check_state_capability(function, true)?;
+        if slot.is_null() {
+            return Err(null_slot::<V>());
+        }
+        // SAFETY: the master's buffer of `size` bytes (FMI contract).
+        let bytes = unsafe { slice(data, size, "serializedState") }?;
+        inst.check_serialized(bytes)?;
+        // SAFETY: FMI contract: the master's variable, NULL or a state of this library.
+        unsafe { store::<V>(slot, bytes.to_vec()) }?;
+        Ok(Status::Ok)
+    })
+}
+
+#[cfg(test)]
+mod tests;
