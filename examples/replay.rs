@@ -1,4 +1,4 @@
-//! The replay of the paper loop's torques, for `bench/mujoco_compare.py` (and anyone who wants
+//! The replay of the paper loop's torques, for `python/bench/mujoco_compare.py` (and anyone who wants
 //! the numbers): the reference loop's held inputs and states, and the Rapier plant's errors and
 //! cost against them.
 //!

@@ -408,7 +408,11 @@ impl Fmu {
 fn cbindgen_header() -> String {
     common::cbindgen_header(
         "cbindgen_fmi3.toml",
-        &["src/abi/fmi3.rs", "src/abi/fmi3_refused.rs"],
+        &[
+            "src/abi/fmi3.rs",
+            "src/abi/fmi3_refused.rs",
+            "src/abi/fmi3_types.rs",
+        ],
     )
 }
 

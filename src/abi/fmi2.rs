@@ -9,7 +9,8 @@
 use super::log::Fmi2Sink;
 use super::{guard, put, string, Request};
 use crate::fmi::fmi2::{mask, Fmi2};
-use crate::fmi::model::{err, ModelError, Status};
+use crate::fmi::model::{err, ModelError, Status, Values};
+use crate::fmi::table::Type;
 use fmi_sys::fmi2::*;
 use std::ffi::c_char;
 
@@ -182,12 +183,14 @@ pub extern "C" fn fmi2GetInteger(
     nvr: usize,
     value: *mut fmi2Integer,
 ) -> fmi2Status {
-    status(super::get_integers::<Fmi2>(
+    status(super::get::<Fmi2, _>(
         c,
         "fmi2GetInteger",
         mask::GET,
         (vr, nvr),
         (value, nvr),
+        Type::Integer,
+        Values::integer,
     ))
 }
 
@@ -198,13 +201,14 @@ pub extern "C" fn fmi2GetBoolean(
     nvr: usize,
     value: *mut fmi2Boolean,
 ) -> fmi2Status {
-    status(super::get_booleans::<Fmi2, _>(
+    status(super::get::<Fmi2, _>(
         c,
         "fmi2GetBoolean",
         mask::GET,
         (vr, nvr),
         (value, nvr),
-        |b| b as fmi2Boolean,
+        Type::Boolean,
+        |v, vr| v.boolean(vr) as fmi2Boolean,
     ))
 }
 
@@ -247,12 +251,14 @@ pub extern "C" fn fmi2SetInteger(
     nvr: usize,
     value: *const fmi2Integer,
 ) -> fmi2Status {
-    status(super::set_integers::<Fmi2>(
+    status(super::set::<Fmi2, _>(
         c,
         "fmi2SetInteger",
         mask::SET,
         (vr, nvr),
         (value, nvr),
+        Type::Integer,
+        Values::set_integer,
     ))
 }
 
@@ -263,13 +269,14 @@ pub extern "C" fn fmi2SetBoolean(
     nvr: usize,
     value: *const fmi2Boolean,
 ) -> fmi2Status {
-    status(super::set_booleans::<Fmi2, _>(
+    status(super::set::<Fmi2, _>(
         c,
         "fmi2SetBoolean",
         mask::SET,
         (vr, nvr),
         (value, nvr),
-        |b| b != 0,
+        Type::Boolean,
+        |v, vr, b| v.set_boolean(vr, b != 0),
     ))
 }
 

@@ -1,9 +1,10 @@
 //! The exported FMI 3.0 functions of Co-Simulation and the common API (`fmi3Functions.h`); the
-//! ones of what these FMUs do not provide are in [`super::fmi3_refused`]. The library exports
+//! ones of what these FMUs do not provide are in [`super::fmi3_refused`] and
+//! [`super::fmi3_types`]. The library exports
 //! the FMI 2.0 functions beside these (FMI 3.0 prefixes every name with `fmi3`, so they never
 //! clash); which version a master uses is its choice of `modelDescription.xml`.
 //!
-//! cbindgen reads this file and `fmi3_refused.rs` and writes `include/flexjoint_fmi3.h`, which a
+//! cbindgen reads this file, `fmi3_refused.rs` and `fmi3_types.rs` and writes `include/flexjoint_fmi3.h`, which a
 //! test compiles together with the official `fmi3Functions.h`. Every body is one call of the
 //! shared calling convention ([`super`]), with the FMI 3.0 states of [`crate::fmi::fmi3`].
 #![allow(non_snake_case)]
@@ -13,7 +14,8 @@ use super::log::Fmi3Sink;
 use super::{guard, put, slice, slice_mut, string, Request};
 use crate::fmi::fmi3::{mask, Fmi3};
 use crate::fmi::instance::check_count;
-use crate::fmi::model::{err, Status};
+use crate::fmi::model::{err, Status, Values};
+use crate::fmi::table::Type;
 use fmi_sys::fmi3::*;
 use std::ffi::c_char;
 
@@ -194,12 +196,14 @@ pub extern "C" fn fmi3GetInt32(
     values: *mut fmi3Int32,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get_integers::<Fmi3>(
+    status(super::get::<Fmi3, _>(
         instance,
         "fmi3GetInt32",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Type::Integer,
+        Values::integer,
     ))
 }
 
@@ -211,13 +215,14 @@ pub extern "C" fn fmi3GetBoolean(
     values: *mut fmi3Boolean,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get_booleans::<Fmi3, _>(
+    status(super::get::<Fmi3, _>(
         instance,
         "fmi3GetBoolean",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
-        |b| b,
+        Type::Boolean,
+        Values::boolean,
     ))
 }
 
@@ -263,12 +268,14 @@ pub extern "C" fn fmi3SetInt32(
     values: *const fmi3Int32,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set_integers::<Fmi3>(
+    status(super::set::<Fmi3, _>(
         instance,
         "fmi3SetInt32",
         mask::SET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Type::Integer,
+        Values::set_integer,
     ))
 }
 
@@ -282,13 +289,14 @@ pub extern "C" fn fmi3SetBoolean(
 ) -> fmi3Status {
     // Read as bytes: a C `bool` that is neither 0 nor 1 would be undefined behaviour as a Rust
     // `bool`, so any nonzero byte is true.
-    status(super::set_booleans::<Fmi3, u8>(
+    status(super::set::<Fmi3, u8>(
         instance,
         "fmi3SetBoolean",
         mask::SET,
         (valueReferences, nValueReferences),
         (values.cast(), nValues),
-        |b| b != 0,
+        Type::Boolean,
+        |v, vr, b| v.set_boolean(vr, b != 0),
     ))
 }
 

@@ -10,6 +10,11 @@ fn c_string(s: &str) -> CString {
     CString::new(s.replace('\0', "\u{fffd}")).expect("NULs were replaced")
 }
 
+/// A log line's category and message as C strings (a NUL inside becomes U+FFFD).
+fn c_line(category: &str, message: &str) -> (CString, CString) {
+    (c_string(category), c_string(message))
+}
+
 /// FMI 2.0's `fmi2CallbackLogger`, with the instance name and the master's environment.
 pub struct Fmi2Sink {
     callback: unsafe extern "C" fn(
@@ -46,8 +51,7 @@ impl Fmi2Sink {
 
 impl Sink for Fmi2Sink {
     fn emit(&self, status: Status, category: &str, message: &str) {
-        let cat = c_string(category);
-        let msg = c_string(message);
+        let (cat, msg) = c_line(category, message);
         // SAFETY: the master gave this callback for this instance at instantiation; every
         // pointer passed is a NUL-terminated string alive for the duration of the call, and the
         // message goes through "%s" so that a '%' in it is not read as a conversion.
@@ -93,8 +97,7 @@ impl Fmi3Sink {
 
 impl Sink for Fmi3Sink {
     fn emit(&self, status: Status, category: &str, message: &str) {
-        let cat = c_string(category);
-        let msg = c_string(message);
+        let (cat, msg) = c_line(category, message);
         // SAFETY: the master gave this callback and environment for this instance at
         // instantiation; both strings are NUL-terminated and alive for the call. FMI 3.0 passes
         // the message as plain text (no format string), so a '%' in it is harmless.

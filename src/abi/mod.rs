@@ -1,5 +1,5 @@
-//! The C ABI: every exported symbol of the library ([`fmi2`], [`fmi3`], [`fmi3_refused`]), the C
-//! loggers ([`log`]), and the FMI side's only `unsafe` code.
+//! The C ABI: every exported symbol of the library ([`fmi2`], [`fmi3`], [`fmi3_refused`],
+//! [`fmi3_types`]), the C loggers ([`log`]), and the FMI side's only `unsafe` code.
 //!
 //! # One calling convention
 //!
@@ -30,11 +30,14 @@
 pub mod fmi2;
 pub mod fmi3;
 pub mod fmi3_refused;
+pub mod fmi3_types;
 pub mod log;
 
 use crate::fmi::instance::{check_count, CallResult, Instance, SavedState, Version};
 use crate::fmi::log::{Log, Sink};
-use crate::fmi::model::{self, category, err, InstanceArgs, Logger as _, ModelError, Status};
+use crate::fmi::model::{
+    self, category, err, InstanceArgs, Logger as _, ModelError, Status, Values,
+};
 use crate::fmi::table::{ModelDescription, Type, Vr};
 use crate::fmus;
 use std::ffi::{c_char, c_void, CStr};
@@ -318,6 +321,7 @@ unsafe fn arrays_mut<'a, V: Version, T>(
     }
 }
 
+/// Reads Reals (FMI 3.0: Float64s, with `time`).
 pub(crate) fn get_reals<V: Version>(
     c: *mut c_void,
     function: &str,
@@ -332,33 +336,21 @@ pub(crate) fn get_reals<V: Version>(
     })
 }
 
-pub(crate) fn get_integers<V: Version>(
+/// Reads variables of type `ty` (Integer, Boolean) through `read`, which also converts to the C
+/// type (Booleans are `int` in FMI 2.0 and `bool` in FMI 3.0).
+pub(crate) fn get<V: Version, T>(
     c: *mut c_void,
     function: &str,
     allowed: u8,
     (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut i32, usize),
+    (value, n_values): (*mut T, usize),
+    ty: Type,
+    read: fn(&Values, Vr) -> T,
 ) -> Status {
     guard::<V>(c, function, allowed, |inst| {
         // SAFETY: FMI contract (module docs).
         let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        inst.get(vrs, Type::Integer, out, |v, vr| v.integer(vr))
-    })
-}
-
-/// Booleans are `int` in FMI 2.0 and `bool` in FMI 3.0: `to` makes one.
-pub(crate) fn get_booleans<V: Version, B>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut B, usize),
-    to: fn(bool) -> B,
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        inst.get(vrs, Type::Boolean, out, |v, vr| to(v.boolean(vr)))
+        inst.get(vrs, ty, out, read)
     })
 }
 
@@ -379,6 +371,7 @@ pub(crate) fn get_strings<V: Version>(
     })
 }
 
+/// Writes Reals, refusing non-finite values.
 pub(crate) fn set_reals<V: Version>(
     c: *mut c_void,
     function: &str,
@@ -393,34 +386,21 @@ pub(crate) fn set_reals<V: Version>(
     })
 }
 
-pub(crate) fn set_integers<V: Version>(
+/// Writes variables of type `ty` (Integer, Boolean) through `write`, which converts from the C
+/// type.
+pub(crate) fn set<V: Version, T: Copy>(
     c: *mut c_void,
     function: &str,
     allowed: u8,
     (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const i32, usize),
+    (value, n_values): (*const T, usize),
+    ty: Type,
+    write: fn(&mut Values, Vr, T),
 ) -> Status {
     guard::<V>(c, function, allowed, |inst| {
         // SAFETY: FMI contract (module docs).
         let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        inst.set(vrs, Type::Integer, &|v, i, vr| v.set_integer(vr, vals[i]))
-    })
-}
-
-pub(crate) fn set_booleans<V: Version, B: Copy>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const B, usize),
-    from: fn(B) -> bool,
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        inst.set(vrs, Type::Boolean, &|v, i, vr| {
-            v.set_boolean(vr, from(vals[i]))
-        })
+        inst.set(vrs, ty, &|v, i, vr| write(v, vr, vals[i]))
     })
 }
 

@@ -42,53 +42,25 @@ const STATES: [State; 8] = [
 
 /// Sets of states in which a function may be called.
 pub mod mask {
-    use super::super::instance::mask_of;
     use super::State as S;
-    pub const SET_DEBUG_LOGGING: u8 = mask_of(&[
-        S::Instantiated as u8,
-        S::InitializationMode as u8,
-        S::StepComplete as u8,
-        S::StepFailed as u8,
-        S::StepCanceled as u8,
-        S::Terminated as u8,
-        S::Error as u8,
-    ]);
+    /// Every state but the fatal one.
+    const NOT_FATAL: u8 = !(S::Fatal as u8);
+    pub const SET_DEBUG_LOGGING: u8 = NOT_FATAL;
     pub const SETUP_EXPERIMENT: u8 = S::Instantiated as u8;
     pub const ENTER_INITIALIZATION_MODE: u8 = S::Instantiated as u8;
     pub const EXIT_INITIALIZATION_MODE: u8 = S::InitializationMode as u8;
-    pub const TERMINATE: u8 = mask_of(&[S::StepComplete as u8, S::StepFailed as u8]);
-    pub const RESET: u8 = SET_DEBUG_LOGGING;
-    pub const GET: u8 = mask_of(&[
-        S::InitializationMode as u8,
-        S::StepComplete as u8,
-        S::StepFailed as u8,
-        S::StepCanceled as u8,
-        S::Terminated as u8,
-        S::Error as u8,
-    ]);
+    pub const TERMINATE: u8 = S::StepComplete as u8 | S::StepFailed as u8;
+    pub const RESET: u8 = NOT_FATAL;
+    pub const GET: u8 = NOT_FATAL & !(S::Instantiated as u8);
     /// fmi2SetReal, fmi2SetInteger, fmi2SetBoolean, fmi2SetString.
-    pub const SET: u8 = mask_of(&[
-        S::Instantiated as u8,
-        S::InitializationMode as u8,
-        S::StepComplete as u8,
-    ]);
+    pub const SET: u8 = S::Instantiated as u8 | S::InitializationMode as u8 | S::StepComplete as u8;
     pub const FMU_STATE: u8 = RESET;
     pub const DIRECTIONAL_DERIVATIVE: u8 = GET;
     pub const SET_REAL_INPUT_DERIVATIVES: u8 = SET;
-    pub const GET_REAL_OUTPUT_DERIVATIVES: u8 = mask_of(&[
-        S::StepComplete as u8,
-        S::StepFailed as u8,
-        S::StepCanceled as u8,
-        S::Terminated as u8,
-        S::Error as u8,
-    ]);
+    pub const GET_REAL_OUTPUT_DERIVATIVES: u8 = GET & !(S::InitializationMode as u8);
     pub const DO_STEP: u8 = S::StepComplete as u8;
     pub const CANCEL_STEP: u8 = 0;
-    pub const GET_STATUS: u8 = mask_of(&[
-        S::StepComplete as u8,
-        S::StepFailed as u8,
-        S::Terminated as u8,
-    ]);
+    pub const GET_STATUS: u8 = S::StepComplete as u8 | S::StepFailed as u8 | S::Terminated as u8;
 }
 
 /// FMI 2.0 Co-Simulation.
@@ -118,11 +90,10 @@ impl Version for Fmi2 {
     const TERMINATE_NOTE: &'static str = "";
     const TERMINATE_STATUS: super::Status = super::Status::Discard;
 
+    const STATES: &'static [State] = &STATES;
+
     fn bits(s: State) -> u8 {
         s as u8
-    }
-    fn from_bits(b: u8) -> Option<State> {
-        STATES.into_iter().find(|s| *s as u8 == b)
     }
     fn type_name(t: Type) -> &'static str {
         t.fmi2_name()

@@ -18,20 +18,13 @@
 //! - Intermediate Update Mode: `providesIntermediateUpdate` is false, the callback is never
 //!   called.
 //!
-//! The controller is not declared as a clocked (sampled) component: in Co-Simulation a
-//! time-based clock needs Event Mode in the importer (`hasEventMode`, `eventModeUsed`), which
-//! importers do not drive by default (fmpy's `simulate_fmu` instantiates with `eventModeUsed =
-//! false`), and a master running the FMU at its 1 ms period gets that period from
-//! `DefaultExperiment stepSize` exactly as with FMI 2.0. The law is evaluated at every
-//! communication point either way.
-//!
 //! Departures shared with FMI 2.0, each deliberate: argument errors (bad value reference, wrong
 //! causality, null pointer, step at the wrong point) return `fmi3Error` but leave the instance in
 //! its state, so a master that logs and goes on can; a model's `Fatal` or a caught panic moves it
 //! to the fatal state, where only `fmi3FreeInstance` is accepted. A model that asks to end the
 //! simulation completes its step and sets `terminateSimulation` (FMI 3.0's way, where FMI 2.0 has
-//! `fmi2Discard` plus `fmi2GetBooleanStatus`). A `fmi3Discard` from a step (the HIL adapter's
-//! timeout) keeps the instance in Step Mode at the last successful time, which `fmi3DoStep`
+//! `fmi2Discard` plus `fmi2GetBooleanStatus`). A `fmi3Discard` from a step (a model that
+//! could not complete it, such as a timeout) keeps the instance in Step Mode at the last successful time, which `fmi3DoStep`
 //! reports.
 //!
 //! # Scalars, not arrays
@@ -72,35 +65,20 @@ const STATES: [State; 5] = [
 /// Sets of states in which a function may be called (FMI 3.0, section 4.2.5 for Co-Simulation,
 /// restricted to the reachable states).
 pub mod mask {
-    use super::super::instance::mask_of;
     use super::State as S;
     /// Every state but the fatal one.
-    pub const ANY: u8 = mask_of(&[
-        S::Instantiated as u8,
-        S::InitializationMode as u8,
-        S::StepMode as u8,
-        S::Terminated as u8,
-    ]);
+    pub const ANY: u8 = !(S::Fatal as u8);
     pub const ENTER_INITIALIZATION_MODE: u8 = S::Instantiated as u8;
     pub const EXIT_INITIALIZATION_MODE: u8 = S::InitializationMode as u8;
     pub const TERMINATE: u8 = S::StepMode as u8;
     pub const RESET: u8 = ANY;
-    pub const GET: u8 = mask_of(&[
-        S::InitializationMode as u8,
-        S::StepMode as u8,
-        S::Terminated as u8,
-    ]);
-    pub const SET: u8 = mask_of(&[
-        S::Instantiated as u8,
-        S::InitializationMode as u8,
-        S::StepMode as u8,
-    ]);
+    pub const GET: u8 = ANY & !(S::Instantiated as u8);
+    pub const SET: u8 = ANY & !(S::Terminated as u8);
     pub const FMU_STATE: u8 = ANY;
-    pub const DIRECTIONAL_DERIVATIVE: u8 =
-        mask_of(&[S::InitializationMode as u8, S::StepMode as u8]);
+    pub const DIRECTIONAL_DERIVATIVE: u8 = S::InitializationMode as u8 | S::StepMode as u8;
     pub const DEPENDENCIES: u8 = ANY;
     pub const DO_STEP: u8 = S::StepMode as u8;
-    pub const OUTPUT_DERIVATIVES: u8 = mask_of(&[S::StepMode as u8, S::Terminated as u8]);
+    pub const OUTPUT_DERIVATIVES: u8 = S::StepMode as u8 | S::Terminated as u8;
     /// Functions of states these FMUs never reach (Event, Configuration, Model Exchange,
     /// Scheduled Execution): callable anywhere but the fatal state, and always an error with a
     /// log line that says why.
@@ -134,11 +112,10 @@ impl Version for Fmi3 {
     const TERMINATE_NOTE: &'static str = " (terminateSimulation)";
     const TERMINATE_STATUS: super::Status = super::Status::Ok;
 
+    const STATES: &'static [State] = &STATES;
+
     fn bits(s: State) -> u8 {
         s as u8
-    }
-    fn from_bits(b: u8) -> Option<State> {
-        STATES.into_iter().find(|s| *s as u8 == b)
     }
     fn type_name(t: Type) -> &'static str {
         t.fmi3_name()

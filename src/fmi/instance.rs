@@ -58,21 +58,15 @@ pub trait Version: 'static {
     const TERMINATE_STATUS: Status;
     const TERMINATE_NOTE: &'static str;
 
+    /// Every state, for reading a state image.
+    const STATES: &'static [Self::State];
+
     fn bits(s: Self::State) -> u8;
-    fn from_bits(b: u8) -> Option<Self::State>;
+    fn from_bits(b: u8) -> Option<Self::State> {
+        Self::STATES.iter().copied().find(|&s| Self::bits(s) == b)
+    }
     /// The version's name of a table type (`Real` / `Float64`), for messages.
     fn type_name(t: Type) -> &'static str;
-}
-
-/// The union of state bits, for the masks of [`Version`]s.
-pub const fn mask_of(states: &[u8]) -> u8 {
-    let mut bits = 0;
-    let mut i = 0;
-    while i < states.len() {
-        bits |= states[i];
-        i += 1;
-    }
-    bits
 }
 
 /// The relative tolerance on a communication point: masters that compute t as `t0 + n h` instead

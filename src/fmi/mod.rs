@@ -10,8 +10,7 @@
 //! The crate's cdylib (`target/release/libflexjoint.so`) exports the FMI 2.0 functions once
 //! and the FMI 3.0 Co-Simulation functions beside them (FMI 3.0 prefixes every name with `fmi3`,
 //! so the two sets never clash). Every FMU of the project ships a copy of that same library
-//! renamed to its model identifier (`binaries/linux64/ImpedanceController.so`,
-//! `.../FlexibleJointArm.so`, …), and `fmi2Instantiate` picks the model whose GUID it is given
+//! renamed to its model identifier (`binaries/linux64/<modelIdentifier>.so`), and `fmi2Instantiate` picks the model whose GUID it is given
 //! ([`model::by_guid`] over `crate::fmus::MODELS`). The GUID is a hash of the model's variable table
 //! ([`table::ModelDescription::finish`]), so it is stable across builds and changes whenever the
 //! table does: an FMU whose binary and `modelDescription.xml` disagree is refused at
@@ -33,12 +32,12 @@
 //!
 //! # Writing a model
 //!
-//! A model is three things, in its own file under `src/fmus/` (`controller.rs` is the worked
-//! example; the arm plant is `plant.rs`, the HIL adapter `plant_hil.rs`):
+//! A model is three things, in its own file under `src/fmus/` (the project's controller there is
+//! the worked example):
 //!
 //! 1. **The variable table**, built once with [`table::TableBuilder`] and kept by
 //!    [`model::cached`]. Value references are dense from [`table::FIRST_VR`] in table order;
-//!    declare them as constants and check them while building (see `controller.rs`). Give
+//!    declare them with [`vr_layout!`](crate::vr_layout) and check them while building. Give
 //!    every output its input dependencies (`Some(vec![])` for none), every variable a
 //!    description, every Real a unit from the table's `units`. The table is the one source of
 //!    the model description (FMI 2.0 and FMI 3.0), the documentation page and the layer's
@@ -55,16 +54,16 @@
 //!    exported by the model's file.
 //!
 //! ```ignore
-//! // src/fmus/plant.rs
+//! // src/fmus/<model>.rs
 //! pub const ENTRY: ModelEntry = ModelEntry { description, instantiate };
 //! pub fn description() -> &'static ModelDescription {
 //!     static CELL: OnceLock<ModelDescription> = OnceLock::new();
 //!     model::cached(&CELL, build_description)
 //! }
 //! fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
-//!     Ok(Box::new(PlantFmu::default()))
+//!     Ok(Box::new(MyFmu::default()))
 //! }
-//! impl Model for PlantFmu {
+//! impl Model for MyFmu {
 //!     fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> { … }
 //!     fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> { … }
 //!     fn do_step(&mut self, ctx: &mut Context<'_>, h: f64) -> Result<StepOutcome, ModelError> { … }

@@ -245,8 +245,8 @@ pub struct TableError {
 }
 
 impl ModelDescription {
-    /// Checks the table and computes its GUID. Call once per model (the registry keeps the
-    /// result).
+    /// Checks the table and computes its GUID. Call once per model ([`super::model::cached`]
+    /// keeps the result).
     pub fn finish(mut self) -> Result<Self, TableError> {
         let err = |reason: String| TableError {
             model: self.model_name,
@@ -376,6 +376,60 @@ fn guid_of(text: &str) -> String {
     )
 }
 
+/// Declares a model's value references as constants, in table order from [`FIRST_VR`], each the
+/// previous one plus the previous variable's width (2 for a pair `x[1]`, `x[2]`):
+///
+/// ```ignore
+/// vr_layout! { pub THETA: 2, pub DTHETA: 2, pub V: 1, pub SATURATED: 1 }
+/// ```
+///
+/// so that nothing is numbered by hand; the table builder checks each when the table is built.
+/// A layout can start where another ends: `vr_layout! { from OTHER_END; pub A: 1, ... }`.
+#[macro_export]
+macro_rules! vr_layout {
+    (@next $prev:ident + $pw:expr ;) => {};
+    (@next $prev:ident + $pw:expr ; $(#[$m:meta])* $vis:vis $name:ident : $w:expr $(, $($rest:tt)*)?) => {
+        $(#[$m])* $vis const $name: $crate::fmi::table::Vr = $prev + $pw;
+        $crate::vr_layout!(@next $name + $w ; $($($rest)*)?);
+    };
+    (from $start:expr ; $(#[$m:meta])* $vis:vis $name:ident : $w:expr $(, $($rest:tt)*)?) => {
+        $(#[$m])* $vis const $name: $crate::fmi::table::Vr = $start;
+        $crate::vr_layout!(@next $name + $w ; $($($rest)*)?);
+    };
+    ($(#[$m:meta])* $vis:vis $name:ident : $w:expr $(, $($rest:tt)*)?) => {
+        $crate::vr_layout!(from $crate::fmi::table::FIRST_VR ; $(#[$m])* $vis $name : $w $(, $($rest)*)?);
+    };
+}
+
+/// The SI units the project's tables use, by name, in base units (kg, m, s, rad).
+pub fn unit(name: &'static str) -> Unit {
+    let (kg, m, s, rad) = match name {
+        "1" => (0, 0, 0, 0),
+        "rad" => (0, 0, 0, 1),
+        "rad/s" => (0, 0, -1, 1),
+        "N" => (1, 1, -2, 0),
+        "N/s" => (1, 1, -3, 0),
+        "N.m" => (1, 2, -2, 0),
+        "m" => (0, 1, 0, 0),
+        "kg" => (1, 0, 0, 0),
+        "kg.m2" => (1, 2, 0, 0),
+        "m/s2" => (0, 1, -2, 0),
+        "N.m/rad" => (1, 2, -2, -1),
+        "N.s/m" => (1, 0, -1, 0),
+        "N/m" => (1, 0, -2, 0),
+        "1/s" => (0, 0, -1, 0),
+        "N.m.s/rad" => (1, 2, -1, -1),
+        "s" => (0, 0, 1, 0),
+        other => panic!("unit `{other}` is not in fmi::table::unit; add it there"),
+    };
+    Unit::si(name, kg, m, s, rad)
+}
+
+/// The units of a table, in the order given (the order of `UnitDefinitions`).
+pub fn units(names: &[&'static str]) -> Vec<Unit> {
+    names.iter().map(|&n| unit(n)).collect()
+}
+
 /// Helps a model write its table in order, assigning dense value references.
 #[derive(Debug, Default)]
 pub struct TableBuilder {
@@ -483,8 +537,26 @@ impl TableBuilder {
         vr
     }
 
-    /// Any variable, for the cases the helpers do not cover (Integer and String parameters,
-    /// bounds, an explicit `initial`). Its `vr` is overwritten with the next one.
+    /// A fixed parameter of any type (Integer, Boolean and String ones have no unit).
+    pub fn fixed_parameter(
+        &mut self,
+        name: &str,
+        start: Value,
+        unit: Option<&'static str>,
+        desc: &str,
+    ) -> Vr {
+        self.push(
+            name,
+            desc,
+            Causality::Parameter,
+            Variability::Fixed,
+            start,
+            unit,
+        )
+    }
+
+    /// Any variable, for the cases the helpers do not cover (an explicit `initial`). Its `vr` is
+    /// overwritten with the next one.
     pub fn variable(&mut self, mut v: Variable) -> Vr {
         v.vr = self.next_vr();
         self.vars.push(v);

@@ -83,6 +83,39 @@ fn flag(s: &mut String, name: &str, on: bool) {
     }
 }
 
+/// `UnitDefinitions` and `LogCategories`, the same in both versions but for how a description's
+/// text is written (`text`).
+fn units_and_categories(s: &mut String, desc: &ModelDescription, text: fn(&str) -> String) {
+    s.push_str("  <UnitDefinitions>\n");
+    for u in &desc.units {
+        let mut base = String::new();
+        for (name, e) in [("kg", u.kg), ("m", u.m), ("s", u.s), ("rad", u.rad)] {
+            if e != 0 {
+                let _ = write!(base, " {name}=\"{e}\"");
+            }
+        }
+        if u.factor != 1.0 {
+            let _ = write!(base, " factor=\"{}\"", real(u.factor));
+        }
+        let _ = writeln!(
+            s,
+            "    <Unit name=\"{}\"><BaseUnit{base}/></Unit>",
+            escape(u.name)
+        );
+    }
+    s.push_str("  </UnitDefinitions>\n");
+    s.push_str("  <LogCategories>\n");
+    for cat in &desc.log_categories {
+        let _ = writeln!(
+            s,
+            "    <Category name=\"{}\" description=\"{}\"/>",
+            escape(cat.name),
+            escape(&text(cat.description))
+        );
+    }
+    s.push_str("  </LogCategories>\n");
+}
+
 /// The FMI 2.0 model description.
 pub fn fmi2_model_description(desc: &ModelDescription) -> String {
     let mut s = String::new();
@@ -133,35 +166,7 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
     );
     s.push_str("/>\n");
 
-    s.push_str("  <UnitDefinitions>\n");
-    for u in &desc.units {
-        let mut base = String::new();
-        for (name, e) in [("kg", u.kg), ("m", u.m), ("s", u.s), ("rad", u.rad)] {
-            if e != 0 {
-                let _ = write!(base, " {name}=\"{e}\"");
-            }
-        }
-        if u.factor != 1.0 {
-            let _ = write!(base, " factor=\"{}\"", real(u.factor));
-        }
-        let _ = writeln!(
-            s,
-            "    <Unit name=\"{}\"><BaseUnit{base}/></Unit>",
-            escape(u.name)
-        );
-    }
-    s.push_str("  </UnitDefinitions>\n");
-
-    s.push_str("  <LogCategories>\n");
-    for cat in &desc.log_categories {
-        let _ = writeln!(
-            s,
-            "    <Category name=\"{}\" description=\"{}\"/>",
-            escape(cat.name),
-            escape(cat.description)
-        );
-    }
-    s.push_str("  </LogCategories>\n");
+    units_and_categories(&mut s, desc, str::to_owned);
 
     let e = &desc.default_experiment;
     let _ = writeln!(
@@ -297,8 +302,8 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
         "  <CoSimulation\n    modelIdentifier=\"{}\"",
         escape(desc.model_identifier)
     );
-    // canInterpolateInputs has no FMI 3.0 counterpart: the controller's input derivative dF is an
-    // ordinary input there (and in FMI 2.0 too; fmi2SetRealInputDerivatives only feeds it).
+    // canInterpolateInputs has no FMI 3.0 counterpart: a model that takes input derivatives
+    // declares them as ordinary inputs too, which FMI 3.0 masters set directly.
     flag(
         &mut s,
         "canBeInstantiatedOnlyOncePerProcess",
@@ -325,35 +330,7 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
     }
     s.push_str("/>\n");
 
-    s.push_str("  <UnitDefinitions>\n");
-    for u in &desc.units {
-        let mut base = String::new();
-        for (name, e) in [("kg", u.kg), ("m", u.m), ("s", u.s), ("rad", u.rad)] {
-            if e != 0 {
-                let _ = write!(base, " {name}=\"{e}\"");
-            }
-        }
-        if u.factor != 1.0 {
-            let _ = write!(base, " factor=\"{}\"", real(u.factor));
-        }
-        let _ = writeln!(
-            s,
-            "    <Unit name=\"{}\"><BaseUnit{base}/></Unit>",
-            escape(u.name)
-        );
-    }
-    s.push_str("  </UnitDefinitions>\n");
-
-    s.push_str("  <LogCategories>\n");
-    for cat in &desc.log_categories {
-        let _ = writeln!(
-            s,
-            "    <Category name=\"{}\" description=\"{}\"/>",
-            escape(cat.name),
-            escape(&fmi3_text(cat.description))
-        );
-    }
-    s.push_str("  </LogCategories>\n");
+    units_and_categories(&mut s, desc, fmi3_text);
 
     let e = &desc.default_experiment;
     let _ = writeln!(

@@ -1,28 +1,91 @@
-//! The arm-model parameters of docs/interface.md (`l`, `m`, `lc`, `I`, `m_elbow`, `m_tip`, `g`,
-//! `K`, `I_M`), which the controller and the plant declare with the same names, units, defaults
-//! and descriptions: declared and read back here once, at consecutive value references.
+//! What the project's FMUs share, declared once:
+//! - the arm-model parameters of docs/interface.md (`l`, `m`, `lc`, `I`, `m_elbow`, `m_tip`, `g`,
+//!   `K`, `I_M`), which the controller and the plant declare with the same names, units, defaults
+//!   and descriptions, at consecutive value references;
+//! - the plant's inputs and outputs ([`io`]), which FlexibleJointArm and FlexibleJointArmHIL
+//!   declare at the same value references, so that one replaces the other without rewiring;
+//!   only the descriptions differ (a simulation, a robot).
 
 use crate::fmi::model::Values;
 use crate::fmi::table::{expect, pair, TableBuilder, Variability, Vr};
 use crate::model::ArmParams;
 
-/// Offsets from the first value reference: `l[1..2]`, `m`, `lc`, `I`, `m_elbow`, `m_tip`, `g`,
-/// `K`, `I_M`; 16 references in all.
-const M: Vr = 2;
-const LC: Vr = 4;
-const I: Vr = 6;
-const M_ELBOW: Vr = 8;
-const M_TIP: Vr = 9;
-const G: Vr = 10;
-const K: Vr = 11;
-const I_M: Vr = 13;
-pub const COUNT: Vr = 15 + 1;
+/// The joints and axes, as descriptions name them.
+pub const JOINT: [&str; 2] = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
+pub const AXIS: [&str; 2] = ["x", "y"];
+
+/// The plant's inputs and outputs, the first variables of both plant FMUs.
+pub mod io {
+    crate::vr_layout! {
+        pub U: 2,
+        pub F_EXT: 2,
+        pub THETA: 2,
+        pub DTHETA: 2,
+        pub THETA_M: 2,
+        pub DTHETA_M: 2,
+        pub F: 2,
+        pub P: 2,
+        /// The first value reference after them.
+        pub END: 0,
+    }
+
+    use crate::fmi::table::{pair, TableBuilder, Vr};
+
+    /// The variables of the plant interface: (first value reference, name, unit, input).
+    const VARIABLES: [(Vr, &str, &str, bool); 8] = [
+        (U, "u", "N.m", true),
+        (F_EXT, "F_ext", "N", true),
+        (THETA, "theta", "rad", false),
+        (DTHETA, "dtheta", "rad/s", false),
+        (THETA_M, "theta_m", "rad", false),
+        (DTHETA_M, "dtheta_m", "rad/s", false),
+        (F, "F", "N", false),
+        (P, "p", "m", false),
+    ];
+
+    /// Declares them; `describe(name, i)` gives the description of `name[i + 1]`. Every output
+    /// depends on the state only, except the sensor force, which includes the push `F_ext` at
+    /// the same communication point; nothing depends on `u` within a step.
+    pub fn declare(b: &mut TableBuilder, describe: &dyn Fn(&str, usize) -> String) {
+        for (vr, name, unit, input) in VARIABLES {
+            pair(b, vr, name, |b, n, i| {
+                let d = describe(name, i);
+                if input {
+                    b.real_input(n, unit, 0.0, &d)
+                } else {
+                    let deps = if vr == F {
+                        vec![F_EXT + i as Vr]
+                    } else {
+                        vec![]
+                    };
+                    b.real_output(n, Some(unit), Some(deps), &d)
+                }
+            });
+        }
+    }
+}
+
+// Offsets from the first value reference of the arm parameters.
+crate::vr_layout! {
+    from 0;
+    L: 2,
+    M: 2,
+    LC: 2,
+    I: 2,
+    M_ELBOW: 1,
+    M_TIP: 1,
+    G: 1,
+    K: 2,
+    I_M: 2,
+    /// How many value references they take.
+    pub COUNT: 0,
+}
 
 /// Declares the arm parameters (fixed, defaults from `arm`) from value reference `first` on;
 /// `joint` names the joints in descriptions.
 pub fn declare(b: &mut TableBuilder, first: Vr, arm: &ArmParams, joint: &[&str; 2]) {
     let fixed = Variability::Fixed;
-    pair(b, first, "l", |b, n, i| {
+    pair(b, first + L, "l", |b, n, i| {
         let d = format!("length of link {}", i + 1);
         b.real_parameter(n, "m", arm.l[i], fixed, &d)
     });
@@ -83,7 +146,7 @@ pub fn declare(b: &mut TableBuilder, first: Vr, arm: &ArmParams, joint: &[&str; 
 /// The arm parameters a master set, from value reference `first` on (as [`declare`] laid them).
 pub fn read(v: &Values, first: Vr) -> ArmParams {
     ArmParams {
-        l: v.real2(first),
+        l: v.real2(first + L),
         m: v.real2(first + M),
         lc: v.real2(first + LC),
         inertia: v.real2(first + I),

@@ -5,14 +5,22 @@
 //! the communication point t (docs/control-law.md, "Derivatives: exact, not
 //! numerical"), so the outputs are recomputed whenever an input, a parameter or t
 //! changed, and `do_step` only advances t.
+//!
+//! The controller is not declared as a clocked (sampled) component: in Co-Simulation a
+//! time-based clock needs Event Mode in the importer (`hasEventMode`, `eventModeUsed`), which
+//! importers do not drive by default (fmpy's `simulate_fmu` instantiates with `eventModeUsed =
+//! false`), and a master running the FMU at its 1 ms period gets that period from
+//! `DefaultExperiment stepSize` exactly as with FMI 2.0. The law is evaluated at every
+//! communication point either way.
 
+use super::arm::{AXIS, JOINT};
 use crate::control::{Controller, ControllerParams, CosineLine, Gains, Inputs, Path};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
 };
 use crate::fmi::table::{
-    expect, pair, Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder,
-    Unit, Variability, Vr,
+    expect, pair, units, Capabilities, DefaultExperiment, LogCategory, ModelDescription,
+    TableBuilder, Variability, Vr,
 };
 use crate::model::ArmParams;
 use num_dual::Dual64;
@@ -23,41 +31,42 @@ pub const ENTRY: ModelEntry = ModelEntry {
     instantiate,
 };
 
-// Value references, in table order (checked when the table is built). Pairs `x[1]`, `x[2]` take
-// two consecutive references.
-pub const THETA: Vr = 1;
-pub const DTHETA: Vr = 3;
-pub const THETA_M: Vr = 5;
-pub const DTHETA_M: Vr = 7;
-pub const F: Vr = 9;
-pub const DF: Vr = 11;
-/// The first and the last input; the twelve inputs are `[THETA, THETA + 12)`, in the order of
-/// [`Inputs::named`].
-pub const INPUTS: std::ops::Range<Vr> = THETA..THETA + 12;
-pub const U: Vr = 13;
-pub const P: Vr = 15;
-pub const P_D: Vr = 17;
-pub const TAU_D: Vr = 19;
-pub const E_TAU: Vr = 21;
-pub const V: Vr = 23;
-pub const SATURATED: Vr = 24;
-pub const L: Vr = 25;
-pub const M: Vr = 27;
-pub const LC: Vr = 29;
-pub const I: Vr = 31;
-pub const M_ELBOW: Vr = 33;
-pub const M_TIP: Vr = 34;
-pub const G: Vr = 35;
-pub const K: Vr = 36;
-pub const I_M: Vr = 38;
-pub const D_D: Vr = 40;
-pub const K_D: Vr = 42;
-pub const K_TAU: Vr = 44;
-pub const K_THETA: Vr = 46;
-pub const P_O: Vr = 48;
-pub const P_F: Vr = 50;
-pub const T_F: Vr = 52;
-pub const U_MAX: Vr = 53;
+// Value references, in table order (checked when the table is built).
+crate::vr_layout! {
+    pub THETA: 2,
+    pub DTHETA: 2,
+    pub THETA_M: 2,
+    pub DTHETA_M: 2,
+    pub F: 2,
+    pub DF: 2,
+    pub U: 2,
+    pub P: 2,
+    pub P_D: 2,
+    pub TAU_D: 2,
+    pub E_TAU: 2,
+    pub V: 1,
+    pub SATURATED: 1,
+    pub L: 2,
+    pub M: 2,
+    pub LC: 2,
+    pub I: 2,
+    pub M_ELBOW: 1,
+    pub M_TIP: 1,
+    pub G: 1,
+    pub K: 2,
+    pub I_M: 2,
+    pub D_D: 2,
+    pub K_D: 2,
+    pub K_TAU: 2,
+    pub K_THETA: 2,
+    pub P_O: 2,
+    pub P_F: 2,
+    pub T_F: 1,
+    pub U_MAX: 2,
+}
+
+/// The twelve inputs, `[THETA, U)`, in the order of [`Inputs::named`].
+pub const INPUTS: std::ops::Range<Vr> = THETA..U;
 
 /// Log categories of this model, besides the layer's standard ones.
 pub const LOG_SAMPLING: &str = "logSampling";
@@ -77,8 +86,7 @@ fn build_description() -> ModelDescription {
     };
     let start = Inputs::default();
     let mut b = TableBuilder::new();
-    let axis = ["x", "y"];
-    let joint = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
+    let (axis, joint) = (AXIS, JOINT);
 
     pair(&mut b, THETA, "theta", |b, n, i| {
         b.real_input(
@@ -223,25 +231,23 @@ fn build_description() -> ModelDescription {
         b.real_parameter(n, "N.m", ctl.u_max[i], tunable, &d)
     });
 
-    let n_m = |kg, m, s, rad| (kg, m, s, rad);
-    let units = [
-        ("rad", n_m(0, 0, 0, 1)),
-        ("rad/s", n_m(0, 0, -1, 1)),
-        ("N", n_m(1, 1, -2, 0)),
-        ("N/s", n_m(1, 1, -3, 0)),
-        ("N.m", n_m(1, 2, -2, 0)),
-        ("m", n_m(0, 1, 0, 0)),
-        ("kg", n_m(1, 0, 0, 0)),
-        ("kg.m2", n_m(1, 2, 0, 0)),
-        ("m/s2", n_m(0, 1, -2, 0)),
-        ("N.m/rad", n_m(1, 2, -2, -1)),
-        ("N.s/m", n_m(1, 0, -1, 0)),
-        ("N/m", n_m(1, 0, -2, 0)),
-        ("1/s", n_m(0, 0, -1, 0)),
-        ("N.m.s/rad", n_m(1, 2, -1, -1)),
-        ("s", n_m(0, 0, 1, 0)),
-    ]
-    .map(|(name, (kg, m, s, rad))| Unit::si(name, kg, m, s, rad));
+    let units = units(&[
+        "rad",
+        "rad/s",
+        "N",
+        "N/s",
+        "N.m",
+        "m",
+        "kg",
+        "kg.m2",
+        "m/s2",
+        "N.m/rad",
+        "N.s/m",
+        "N/m",
+        "1/s",
+        "N.m.s/rad",
+        "s",
+    ]);
 
     let mut log_categories = model::standard_log_categories();
     log_categories.push(LogCategory {
@@ -259,7 +265,7 @@ fn build_description() -> ModelDescription {
         description: "Backstepping impedance controller for a 2-link flexible-joint arm \
                       (Jiang & Irie 2020, corrected)",
         guid: String::new(),
-        units: units.to_vec(),
+        units,
         log_categories,
         default_experiment: DefaultExperiment {
             start_time: 0.0,
@@ -353,7 +359,7 @@ impl ControllerFmu {
     fn controller(&self) -> Result<&Controller, ModelError> {
         self.controller.as_ref().ok_or_else(|| {
             ModelError::error(
-                "logStatusError",
+                model::category::ERROR,
                 "the controller's parameters were never checked",
             )
         })
@@ -364,7 +370,7 @@ impl Model for ControllerFmu {
     fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         let c = Controller::new(params_from(ctx)).map_err(|e| {
             ModelError::error(
-                "logStatusError",
+                model::category::ERROR,
                 format!("{e}; set a valid value (docs/interface.md, section ImpedanceController)"),
             )
         })?;
@@ -376,9 +382,9 @@ impl Model for ControllerFmu {
 
     fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         let c = self.controller()?;
-        let out = c
-            .evaluate(ctx.time, &inputs_from(ctx))
-            .map_err(|e| ModelError::error("logStatusError", format!("t = {}: {e}", ctx.time)))?;
+        let out = c.evaluate(ctx.time, &inputs_from(ctx)).map_err(|e| {
+            ModelError::error(model::category::ERROR, format!("t = {}: {e}", ctx.time))
+        })?;
         let v = &mut *ctx.values;
         v.set_real2(U, out.u);
         v.set_real2(P, out.p);
@@ -444,12 +450,12 @@ impl Model for ControllerFmu {
         let c = self.controller()?;
         let x = inputs_from(ctx);
         Controller::check_inputs(ctx.time, &x)
-            .map_err(|e| ModelError::error("logStatusError", e.to_string()))?;
+            .map_err(|e| ModelError::error(model::category::ERROR, e.to_string()))?;
         let mut seed = [0.0; 12];
         for (&vr, &dv) in knowns.iter().zip(dv_known) {
             if !INPUTS.contains(&vr) {
                 return Err(ModelError::error(
-                    "logStatusError",
+                    model::category::ERROR,
                     format!("value reference {vr} is no input of the controller"),
                 ));
             }
@@ -475,7 +481,7 @@ impl Model for ControllerFmu {
                 V => terms.v.eps,
                 _ => {
                     return Err(ModelError::error(
-                        "logStatusError",
+                        model::category::ERROR,
                         format!("value reference {vr} is no Real output of the controller"),
                     ))
                 }
@@ -491,7 +497,7 @@ impl Model for ControllerFmu {
     ) -> Result<(), ModelError> {
         let flags = r
             .bytes(1)
-            .map_err(|e| ModelError::error("logStatusError", e))?[0];
+            .map_err(|e| ModelError::error(model::category::ERROR, e))?[0];
         self.was_saturated = flags & 1 != 0;
         self.parameters_changed(ctx)
     }

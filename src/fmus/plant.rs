@@ -5,12 +5,13 @@
 //! F_ext applied at t (declared); u acts over the step that follows, never within the same
 //! communication point. The FMU state is the whole Rapier world plus the plant's own state.
 
+use super::arm::{AXIS, JOINT};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
 };
 use crate::fmi::table::{
-    expect, pair, Capabilities, Causality, DefaultExperiment, ModelDescription, TableBuilder, Unit,
-    Value, Variability, Variable, Vr,
+    expect, pair, units, Capabilities, DefaultExperiment, ModelDescription, TableBuilder, Value,
+    Variability, Vr,
 };
 use crate::model::ArmParams;
 use crate::plant::{PlantParams, RapierPlant, Wall};
@@ -21,55 +22,26 @@ pub const ENTRY: ModelEntry = ModelEntry {
     instantiate,
 };
 
-// Value references, in table order (checked when the table is built). Pairs `x[1]`, `x[2]` take
-// two consecutive references.
-pub const U: Vr = 1;
-pub const F_EXT: Vr = 3;
-pub const THETA: Vr = 5;
-pub const DTHETA: Vr = 7;
-pub const THETA_M: Vr = 9;
-pub const DTHETA_M: Vr = 11;
-pub const F: Vr = 13;
-pub const P: Vr = 15;
-pub const L: Vr = 17;
-pub const M: Vr = 19;
-pub const LC: Vr = 21;
-pub const I: Vr = 23;
-pub const M_ELBOW: Vr = 25;
-pub const M_TIP: Vr = 26;
-pub const G: Vr = 27;
-pub const K: Vr = 28;
-pub const I_M: Vr = 30;
-pub const THETA_0: Vr = 32;
-pub const B_M: Vr = 34;
-pub const WALL: Vr = 36;
-pub const WALL_P: Vr = 37;
-pub const WALL_N: Vr = 39;
-pub const WALL_K: Vr = 41;
-pub const WALL_C: Vr = 42;
-pub const SUBSTEPS: Vr = 43;
-pub const ROTOR2_ON_LINK1: Vr = 44;
+pub use super::arm::io::{DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
+
+// Value references, in table order after the plant interface.
+crate::vr_layout! {
+    from super::arm::io::END;
+    pub L: super::arm::COUNT,
+    pub THETA_0: 2,
+    pub B_M: 2,
+    pub WALL: 1,
+    pub WALL_P: 2,
+    pub WALL_N: 2,
+    pub WALL_K: 1,
+    pub WALL_C: 1,
+    pub SUBSTEPS: 1,
+    pub ROTOR2_ON_LINK1: 1,
+}
 
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
     model::cached(&CELL, build_description)
-}
-
-/// An Integer or Boolean parameter (the table's helpers make Reals).
-fn fixed_parameter(name: &str, start: Value, desc: &str) -> Variable {
-    Variable {
-        vr: 0,
-        name: name.into(),
-        description: desc.into(),
-        causality: Causality::Parameter,
-        variability: Variability::Fixed,
-        initial: None,
-        start,
-        unit: None,
-        min: None,
-        max: None,
-        depends_on: None,
-    }
 }
 
 fn build_description() -> ModelDescription {
@@ -77,46 +49,22 @@ fn build_description() -> ModelDescription {
     let plant = PlantParams::default();
     let wall = Wall::default();
     let mut b = TableBuilder::new();
-    let axis = ["x", "y"];
-    let joint = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
-
-    pair(&mut b, U, "u", |b, n, i| {
-        let d = format!("motor torque of {}, held over the step", joint[i]);
-        b.real_input(n, "N.m", 0.0, &d)
-    });
-    pair(&mut b, F_EXT, "F_ext", |b, n, i| {
-        let d = format!(
+    let (axis, joint) = (AXIS, JOINT);
+    super::arm::io::declare(&mut b, &|name, i| match name {
+        "u" => format!("motor torque of {}, held over the step", joint[i]),
+        "F_ext" => format!(
             "a push at the end effector (a hand on the sensor), workspace {}, held over the step",
             axis[i]
-        );
-        b.real_input(n, "N", 0.0, &d)
-    });
-    let state: [(Vr, &str, &str, &str); 4] = [
-        (THETA, "theta", "rad", "link angle q of"),
-        (DTHETA, "dtheta", "rad/s", "link velocity of"),
-        (THETA_M, "theta_m", "rad", "motor angle after the gear of"),
-        (
-            DTHETA_M,
-            "dtheta_m",
-            "rad/s",
-            "motor velocity after the gear of",
         ),
-    ];
-    for (vr, name, unit, what) in state {
-        pair(&mut b, vr, name, |b, n, i| {
-            b.real_output(n, Some(unit), Some(vec![]), &format!("{what} {}", joint[i]))
-        });
-    }
-    pair(&mut b, F, "F", |b, n, i| {
-        let d = format!(
+        "theta" => format!("link angle q of {}", joint[i]),
+        "dtheta" => format!("link velocity of {}", joint[i]),
+        "theta_m" => format!("motor angle after the gear of {}", joint[i]),
+        "dtheta_m" => format!("motor velocity after the gear of {}", joint[i]),
+        "F" => format!(
             "end-effector force sensor, workspace {}: wall contact plus F_ext, acting on the robot",
             axis[i]
-        );
-        b.real_output(n, Some("N"), Some(vec![F_EXT + i as Vr]), &d)
-    });
-    pair(&mut b, P, "p", |b, n, i| {
-        let d = format!("end-effector position, workspace {}", axis[i]);
-        b.real_output(n, Some("m"), Some(vec![]), &d)
+        ),
+        _ => format!("end-effector position, workspace {}", axis[i]),
     });
 
     let fixed = Variability::Fixed;
@@ -139,11 +87,12 @@ fn build_description() -> ModelDescription {
         b.real_parameter(n, "N.m.s/rad", plant.b_m[i], fixed, &d)
     });
     expect(
-        b.variable(fixed_parameter(
+        b.fixed_parameter(
             "wall",
             Value::Boolean(false),
+            None,
             "a wall (a half-plane through wall_p with outward normal wall_n) the tip touches",
-        )),
+        ),
         WALL,
         "wall",
     );
@@ -174,44 +123,45 @@ fn build_description() -> ModelDescription {
         wall.c,
         "contact damping of the wall; the contact never pulls",
     );
-    expect(
-        b.variable(fixed_parameter(
-            "substeps",
-            Value::Integer(plant.substeps as i32),
-            "Rapier physics steps per communication step (accuracy against cost), 1 to 100000",
-        )),
-        SUBSTEPS,
-        "substeps",
-    );
     // No min/max on this Integer: the layer's XML writes bounds as Reals ("1.0"), which the
     // schema refuses for an Integer; PlantParams::validate checks 1..=100000 instead.
     expect(
-        b.variable(fixed_parameter(
+        b.fixed_parameter(
+            "substeps",
+            Value::Integer(plant.substeps as i32),
+            None,
+            "Rapier physics steps per communication step (accuracy against cost), 1 to 100000",
+        ),
+        SUBSTEPS,
+        "substeps",
+    );
+    expect(
+        b.fixed_parameter(
             "rotor2_on_link1",
             Value::Boolean(plant.rotor2_on_link1),
+            None,
             "rotor 2 carried by link 1, as on the physical arm (the complete model, whose \
              coupling the controller ignores); false: the reduced model of the controller",
-        )),
+        ),
         ROTOR2_ON_LINK1,
         "rotor2_on_link1",
     );
 
-    let units = [
-        ("rad", (0, 0, 0, 1)),
-        ("rad/s", (0, 0, -1, 1)),
-        ("N", (1, 1, -2, 0)),
-        ("N.m", (1, 2, -2, 0)),
-        ("m", (0, 1, 0, 0)),
-        ("kg", (1, 0, 0, 0)),
-        ("kg.m2", (1, 2, 0, 0)),
-        ("m/s2", (0, 1, -2, 0)),
-        ("N.m/rad", (1, 2, -2, -1)),
-        ("N.m.s/rad", (1, 2, -1, -1)),
-        ("N/m", (1, 0, -2, 0)),
-        ("N.s/m", (1, 0, -1, 0)),
-        ("1", (0, 0, 0, 0)),
-    ]
-    .map(|(name, (kg, m, s, rad))| Unit::si(name, kg, m, s, rad));
+    let units = units(&[
+        "rad",
+        "rad/s",
+        "N",
+        "N.m",
+        "m",
+        "kg",
+        "kg.m2",
+        "m/s2",
+        "N.m/rad",
+        "N.m.s/rad",
+        "N/m",
+        "N.s/m",
+        "1",
+    ]);
 
     ModelDescription {
         model_name: "FlexibleJointArm",
@@ -220,7 +170,7 @@ fn build_description() -> ModelDescription {
                       torsional springs, an end-effector collider against an optional wall, \
                       and a force sensor",
         guid: String::new(),
-        units: units.to_vec(),
+        units,
         log_categories: model::standard_log_categories(),
         default_experiment: DefaultExperiment {
             start_time: 0.0,
@@ -274,7 +224,7 @@ fn params_from(ctx: &Context<'_>) -> Result<PlantParams, ModelError> {
     let substeps = v.integer(SUBSTEPS);
     let substeps = u32::try_from(substeps).map_err(|_| {
         ModelError::error(
-            "logStatusError",
+            model::category::ERROR,
             format!("parameter `substeps` = {substeps} is invalid: must be at least 1"),
         )
     })?;
@@ -294,7 +244,7 @@ fn params_from(ctx: &Context<'_>) -> Result<PlantParams, ModelError> {
 }
 
 fn status(message: impl Into<String>) -> ModelError {
-    ModelError::error("logStatusError", message)
+    ModelError::error(model::category::ERROR, message)
 }
 
 impl PlantFmu {

@@ -7,12 +7,13 @@
 //! [`ProcessSlot`]), and
 //! it cannot roll back: the robot does not go back in time.
 
+use super::arm::{AXIS, JOINT};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
 use crate::fmi::table::{
-    expect, pair, Capabilities, Causality, DefaultExperiment, LogCategory, ModelDescription,
-    TableBuilder, Unit, Value, Variability, Variable, Vr,
+    expect, units, Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder,
+    Value,
 };
 use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
 use std::sync::OnceLock;
@@ -23,19 +24,16 @@ pub const ENTRY: ModelEntry = ModelEntry {
     instantiate,
 };
 
-// Value references, in table order (checked when the table is built).
-pub const U: Vr = 1;
-pub const F_EXT: Vr = 3;
-pub const THETA: Vr = 5;
-pub const DTHETA: Vr = 7;
-pub const THETA_M: Vr = 9;
-pub const DTHETA_M: Vr = 11;
-pub const F: Vr = 13;
-pub const P: Vr = 15;
-pub const DRIVER_HOST: Vr = 17;
-pub const DRIVER_PORT: Vr = 18;
-pub const TIMEOUT: Vr = 19;
-pub const REALTIME: Vr = 20;
+pub use super::arm::io::{DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
+
+// Value references, in table order after the plant interface.
+crate::vr_layout! {
+    from super::arm::io::END;
+    pub DRIVER_HOST: 1,
+    pub DRIVER_PORT: 1,
+    pub TIMEOUT: 1,
+    pub REALTIME: 1,
+}
 
 /// Log category of link events that do not fail a step (a command applied late, an overrun).
 pub const LOG_HIL: &str = "logHil";
@@ -45,141 +43,83 @@ pub fn description() -> &'static ModelDescription {
     model::cached(&CELL, build_description)
 }
 
-fn parameter(name: &str, start: Value, unit: Option<&'static str>, desc: &str) -> Variable {
-    Variable {
-        vr: 0,
-        name: name.into(),
-        description: desc.into(),
-        causality: Causality::Parameter,
-        variability: Variability::Fixed,
-        initial: None,
-        start,
-        unit,
-        min: None,
-        max: None,
-        depends_on: None,
-    }
-}
-
 fn build_description() -> ModelDescription {
     let mut b = TableBuilder::new();
-    let axis = ["x", "y"];
-    let joint = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
-    pair(&mut b, U, "u", |b, n, i| {
-        let d = format!(
+    let (axis, joint) = (AXIS, JOINT);
+    let measured = "measured by the robot at the communication point";
+    super::arm::io::declare(&mut b, &|name, i| match name {
+        "u" => format!(
             "motor torque of {}, held over the step; the driver clips it to its limits",
             joint[i]
-        );
-        b.real_input(n, "N.m", 0.0, &d)
-    });
-    pair(&mut b, F_EXT, "F_ext", |b, n, i| {
-        let d = format!(
+        ),
+        "F_ext" => format!(
             "a push at the end effector, workspace {}: applied by a simulated robot only \
              (a physical arm is pushed by a hand)",
             axis[i]
-        );
-        b.real_input(n, "N", 0.0, &d)
-    });
-    let none = Some(vec![]);
-    let outputs: [(Vr, &str, &str, &str); 4] = [
-        (THETA, "theta", "rad", "link angle q (encoder) of"),
-        (DTHETA, "dtheta", "rad/s", "link velocity of"),
-        (
-            THETA_M,
-            "theta_m",
-            "rad",
-            "motor angle after the gear (encoder) of",
         ),
-        (
-            DTHETA_M,
-            "dtheta_m",
-            "rad/s",
-            "motor velocity after the gear of",
+        "theta" => format!("link angle q (encoder) of {}, {measured}", joint[i]),
+        "dtheta" => format!("link velocity of {}, {measured}", joint[i]),
+        "theta_m" => format!(
+            "motor angle after the gear (encoder) of {}, {measured}",
+            joint[i]
         ),
-    ];
-    for (vr, name, unit, what) in outputs {
-        let none = none.clone();
-        pair(&mut b, vr, name, |b, n, i| {
-            b.real_output(
-                n,
-                Some(unit),
-                none.clone(),
-                &format!(
-                    "{what} {}, measured by the robot at the communication point",
-                    joint[i]
-                ),
-            )
-        });
-    }
-    pair(&mut b, F, "F", |b, n, i| {
-        let d = format!(
+        "dtheta_m" => format!("motor velocity after the gear of {}, {measured}", joint[i]),
+        "F" => format!(
             "end-effector force sensor, workspace {}: the force acting on the robot \
              (environment contact, plus F_ext on a simulated robot)",
             axis[i]
-        );
-        b.real_output(n, Some("N"), Some(vec![F_EXT + i as Vr]), &d)
-    });
-    pair(&mut b, P, "p", |b, n, i| {
-        let d = format!(
+        ),
+        _ => format!(
             "end-effector position from the encoders, workspace {}",
             axis[i]
-        );
-        b.real_output(n, Some("m"), Some(vec![]), &d)
+        ),
     });
     expect(
-        b.variable(parameter(
+        b.fixed_parameter(
             "driver_host",
             Value::String("127.0.0.1".into()),
             None,
             "host name or address of the robot's driver (flexjoint driver)",
-        )),
+        ),
         DRIVER_HOST,
         "driver_host",
     );
     expect(
-        b.variable(parameter(
+        b.fixed_parameter(
             "driver_port",
             Value::Integer(47_000),
             None,
             "UDP port of the robot's driver",
-        )),
+        ),
         DRIVER_PORT,
         "driver_port",
     );
     b.bounds(Some(1.0), Some(65_535.0));
     expect(
-        b.variable(parameter(
+        b.fixed_parameter(
             "timeout",
             Value::Real(0.1),
             Some("s"),
             "longest wait for the driver in any call, a whole doStep included; a step without \
              its measurement by then returns fmi2Discard; must exceed the step size",
-        )),
+        ),
         TIMEOUT,
         "timeout",
     );
     b.bounds(Some(1e-3), Some(60.0));
     expect(
-        b.variable(parameter(
+        b.fixed_parameter(
             "realtime",
             Value::Boolean(true),
             None,
             "fmi2DoStep(t, h) returns no earlier than the wall-clock instant of t + h, counted \
              from arming",
-        )),
+        ),
         REALTIME,
         "realtime",
     );
 
-    let units = [
-        ("rad", (0, 0, 0, 1)),
-        ("rad/s", (0, 0, -1, 1)),
-        ("N", (1, 1, -2, 0)),
-        ("N.m", (1, 2, -2, 0)),
-        ("m", (0, 1, 0, 0)),
-        ("s", (0, 0, 1, 0)),
-    ]
-    .map(|(name, (kg, m, s, rad))| Unit::si(name, kg, m, s, rad));
+    let units = units(&["rad", "rad/s", "N", "N.m", "m", "s"]);
 
     let mut log_categories = model::standard_log_categories();
     log_categories.push(LogCategory {
@@ -194,7 +134,7 @@ fn build_description() -> ModelDescription {
         description: "Hardware-in-the-loop adapter: the FlexibleJointArm plant's inputs and \
                       outputs, served by the robot's driver over UDP (docs/hil-protocol.md)",
         guid: String::new(),
-        units: units.to_vec(),
+        units,
         log_categories,
         default_experiment: DefaultExperiment {
             start_time: 0.0,
@@ -258,7 +198,7 @@ fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, M
             e.to_string()
         };
         ModelError::error(
-            "logStatusError",
+            model::category::ERROR,
             format!(
                 "FlexibleJointArmHIL is instantiated once per process (it drives one robot): \
                  {why}; free the other instance first"
@@ -281,7 +221,7 @@ pub struct HilFmu {
 }
 
 fn error(msg: impl Into<String>) -> ModelError {
-    ModelError::error("logStatusError", msg)
+    ModelError::error(model::category::ERROR, msg)
 }
 
 impl HilFmu {
@@ -396,7 +336,7 @@ impl Model for HilFmu {
                 ctx.log.log(Status::Warning, LOG_HIL, &msg);
                 Ok(StepOutcome::Complete)
             }
-            StepStatus::Discard(msg) => Err(ModelError::discard("logStatusDiscard", msg)),
+            StepStatus::Discard(msg) => Err(ModelError::discard(model::category::DISCARD, msg)),
             StepStatus::Error(msg) => Err(error(format!(
                 "{msg} (fmi2Reset and a new initialization re-arm the robot)"
             ))),
