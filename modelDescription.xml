@@ -2,7 +2,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="ImpedanceController"
-  guid="{fabe0a40-d342-dc8e-6ae5-d1581724b410}"
+  guid="{21e60789-0315-033a-6c3a-111aa404652e}"
   description="Backstepping impedance controller for a 2-link flexible-joint arm (Jiang &amp; Irie 2020, corrected)"
   version="0.1.0"
   generationTool="flexjoint 0.1.0"
@@ -32,14 +32,15 @@
     <Unit name="1/s"><BaseUnit s="-1"/></Unit>
     <Unit name="N.m.s/rad"><BaseUnit kg="1" m="2" s="-1" rad="-1"/></Unit>
     <Unit name="s"><BaseUnit s="1"/></Unit>
+    <Unit name="1"><BaseUnit/></Unit>
   </UnitDefinitions>
   <LogCategories>
-    <Category name="logStatusWarning" description="calls that return fmi2Warning, and model warnings"/>
+    <Category name="logStatusWarning" description="warnings: expected events a user should know of (a call that logs one stays OK)"/>
     <Category name="logStatusDiscard" description="calls that return fmi2Discard"/>
     <Category name="logStatusError" description="calls that return fmi2Error: what was wrong and what to do"/>
     <Category name="logStatusFatal" description="calls that return fmi2Fatal (a caught panic); free the instance"/>
     <Category name="logCalls" description="every FMI call with its arguments (verbose)"/>
-    <Category name="logSampling" description="sampled-data caution: K_theta*h/I_M too large for the step size"/>
+    <Category name="logSampling" description="sampled-data caution: K_theta*h/I_M of a joint crossed 1 or 2 at this step size (logged once per change, at Warning level; the call stays OK)"/>
     <Category name="logSaturation" description="a torque limit u_max became active or was released"/>
   </LogCategories>
   <DefaultExperiment startTime="0.0" stopTime="5.0" stepSize="0.001"/>
@@ -225,12 +226,12 @@
       <Real unit="1/s" start="3.8"/>
     </ScalarVariable>
     <!-- 46 -->
-    <ScalarVariable name="K_theta[1]" valueReference="46" description="motor-velocity error gain of joint 1 (shoulder) (third law); keep K_theta*h/I_M below 1" causality="parameter" variability="tunable">
+    <ScalarVariable name="K_theta[1]" valueReference="46" description="motor-velocity error gain of joint 1 (shoulder) (third law); keep K_theta*h/I_M below 1 (sampling_ratio); the paper&apos;s 4.5 for joint 2 needs direct feedthrough at 1 ms" causality="parameter" variability="tunable">
       <Real unit="N.m.s/rad" start="4.5"/>
     </ScalarVariable>
     <!-- 47 -->
-    <ScalarVariable name="K_theta[2]" valueReference="47" description="motor-velocity error gain of joint 2 (elbow, relative to link 1) (third law); keep K_theta*h/I_M below 1" causality="parameter" variability="tunable">
-      <Real unit="N.m.s/rad" start="4.5"/>
+    <ScalarVariable name="K_theta[2]" valueReference="47" description="motor-velocity error gain of joint 2 (elbow, relative to link 1) (third law); keep K_theta*h/I_M below 1 (sampling_ratio); the paper&apos;s 4.5 for joint 2 needs direct feedthrough at 1 ms" causality="parameter" variability="tunable">
+      <Real unit="N.m.s/rad" start="2.0"/>
     </ScalarVariable>
     <!-- 48 -->
     <ScalarVariable name="p_o[1]" valueReference="48" description="start of the planned straight line, workspace x" causality="parameter" variability="fixed">
@@ -260,6 +261,14 @@
     <ScalarVariable name="u_max[2]" valueReference="54" description="torque limit of joint 2 (elbow, relative to link 1); u is clipped to +-u_max" causality="parameter" variability="tunable">
       <Real unit="N.m" start="25.0"/>
     </ScalarVariable>
+    <!-- 55 -->
+    <ScalarVariable name="sampling_ratio[1]" valueReference="55" description="K_theta*h/I_M of joint 1 (shoulder) at the last step size h (before the first step: the default experiment&apos;s): below 1 well damped, 1 to 2 stable only with direct feedthrough, 2 or more unstable (docs/control-law.md (24))" causality="output" variability="continuous">
+      <Real unit="1"/>
+    </ScalarVariable>
+    <!-- 56 -->
+    <ScalarVariable name="sampling_ratio[2]" valueReference="56" description="K_theta*h/I_M of joint 2 (elbow, relative to link 1) at the last step size h (before the first step: the default experiment&apos;s): below 1 well damped, 1 to 2 stable only with direct feedthrough, 2 or more unstable (docs/control-law.md (24))" causality="output" variability="continuous">
+      <Real unit="1"/>
+    </ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs>
@@ -275,20 +284,24 @@
       <Unknown index="22" dependencies="1 2 3 4 5 6"/>
       <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 10"/>
       <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12"/>
+      <Unknown index="55" dependencies=""/>
+      <Unknown index="56" dependencies=""/>
     </Outputs>
     <InitialUnknowns>
-      <Unknown index="13"/>
-      <Unknown index="14"/>
-      <Unknown index="15"/>
-      <Unknown index="16"/>
-      <Unknown index="17"/>
-      <Unknown index="18"/>
-      <Unknown index="19"/>
-      <Unknown index="20"/>
-      <Unknown index="21"/>
-      <Unknown index="22"/>
-      <Unknown index="23"/>
-      <Unknown index="24"/>
+      <Unknown index="13" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="14" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="15" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="16" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="17" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="18" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="19" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="20" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="21" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="22" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 10 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="55" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="56" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>

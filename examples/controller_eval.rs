@@ -4,14 +4,16 @@
 //! stdin: one sample per line, `t` and the twelve inputs in FMU order (`Inputs::named`),
 //! whitespace-separated. stdout: per line `u[1] u[2] p[1] p[2] p_d[1] p_d[2] tau_d[1] tau_d[2]
 //! e_tau[1] e_tau[2] V saturated`, Reals in Rust's shortest round-trip form, so the comparison
-//! sees every bit. Default parameters (docs/control-law.md, "Defaults").
+//! sees every bit. The FMU's shipped parameters (`fmus::controller::default_params`: the paper's
+//! experiment with K_theta[2] = 2).
 
-use flexjoint::control::{Controller, ControllerParams, Inputs};
+use flexjoint::control::{Controller, Inputs};
 use std::io::{BufRead, Write};
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    let core = Controller::new(ControllerParams::default()).expect("default parameters are valid");
+    let core = Controller::new(flexjoint::fmus::controller::default_params())
+        .expect("the shipped parameters are valid");
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     for (n, line) in std::io::stdin().lock().lines().enumerate() {

@@ -23,7 +23,6 @@ use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
 const OK: fmi2Status = fmi2Status_fmi2OK;
-const WARNING: fmi2Status = fmi2Status_fmi2Warning;
 const DISCARD: fmi2Status = fmi2Status_fmi2Discard;
 const ERROR: fmi2Status = fmi2Status_fmi2Error;
 
@@ -396,8 +395,8 @@ fn model_description_parses_and_matches_the_interface() {
     let d = ctl::description();
     assert_eq!(md.guid, d.guid);
     assert_eq!(md.model_variables.variables.len(), d.variables.len());
-    assert_eq!(md.model_structure.outputs.unknowns.len(), 12);
-    assert_eq!(md.model_structure.initial_unknowns.unknowns.len(), 12);
+    assert_eq!(md.model_structure.outputs.unknowns.len(), 14);
+    assert_eq!(md.model_structure.initial_unknowns.unknowns.len(), 14);
     assert_eq!(
         md.default_experiment.as_ref().unwrap().step_size,
         Some(0.001)
@@ -434,6 +433,8 @@ fn model_description_parses_and_matches_the_interface() {
         "e_tau[2]",
         "V",
         "saturated",
+        "sampling_ratio[1]",
+        "sampling_ratio[2]",
     ];
     let by_causality = |c: Causality| {
         d.variables
@@ -466,7 +467,7 @@ fn model_description_parses_and_matches_the_interface() {
         ]
     );
     // Starts are the defaults of docs/control-law.md, as the core's Default impls hold them.
-    let p = ControllerParams::default();
+    let p = ctl::default_params();
     let start = |n: &str| match d.by_name(n).unwrap().start {
         flexjoint::fmi::table::Value::Real(x) => x,
         ref other => panic!("{n}: {other:?}"),
@@ -778,7 +779,7 @@ fn null_arrays_are_refused() {
             ERROR
         );
     }
-    assert_eq!(f.step(0.0, 0.001), WARNING, "the instance still works");
+    assert_eq!(f.step(0.0, 0.001), OK, "the instance still works");
 }
 
 #[test]
@@ -919,7 +920,7 @@ fn calls_in_the_wrong_state_are_refused() {
     assert_eq!(f.setup(0.0), OK);
     assert_eq!(f.enter_init(), OK);
     assert_eq!(f.exit_init(), OK);
-    assert_eq!(f.step(0.0, 0.001), WARNING);
+    assert_eq!(f.step(0.0, 0.001), OK);
 }
 
 #[test]
@@ -941,10 +942,10 @@ fn do_step_at_the_wrong_point_or_with_a_bad_size_is_refused_and_sizes_may_vary()
     let mut t = 0.5;
     for h in [0.001, 0.0005, 0.01, 0.0001, 0.2] {
         let s = f.step(t, h);
-        assert!(s == OK || s == WARNING, "doStep({t}, {h}) = {s}");
+        assert_eq!(s, OK, "doStep({t}, {h})");
         t += h;
         let pd = f.get_ok(&[ctl::P_D]);
-        let want = Controller::new(ControllerParams::default())
+        let want = Controller::new(ctl::default_params())
             .unwrap()
             .evaluate(t, &Inputs::default())
             .unwrap()
@@ -969,7 +970,7 @@ fn do_step_at_the_wrong_point_or_with_a_bad_size_is_refused_and_sizes_may_vary()
     let g = Fmu::ready("step-n", 0.0);
     for n in 0..1000 {
         let s = g.step(n as f64 * 0.001, 0.001);
-        assert!(s == OK || s == WARNING, "step {n}");
+        assert_eq!(s, OK, "step {n}");
     }
 }
 
@@ -1057,19 +1058,41 @@ fn debug_logging_categories() {
 }
 
 #[test]
-fn sampled_data_caution_is_a_warning_at_the_first_step() {
-    // docs/control-law.md (24): K_theta[2] h / I_M[2] = 4.5 * 0.001 / 0.003 = 1.5 > 1.
+fn sampled_data_caution_is_logged_once_per_change_and_the_steps_stay_ok() {
+    // docs/control-law.md (24), docs/status-policy.md. The shipped K_theta[2] = 2 gives
+    // 2 * 0.001 / 0.003 = 0.667 at 1 ms: nothing to say.
     let f = Fmu::ready("sampling", 0.0);
-    assert_eq!(f.step(0.0, 0.001), WARNING);
-    let logs = logs_of(&f.name);
-    assert!(
-        logs.iter()
-            .any(|(l, m)| *l == log::Level::Warn && m.contains("K_theta[2]*h/I_M[2] = 1.500")),
-        "{logs:?}"
-    );
-    assert_eq!(f.step(0.001, 0.001), OK, "once per step size");
-    assert_eq!(f.set(&[ctl::K_THETA + 1], &[2.0]), OK);
-    assert_eq!(f.step(0.002, 0.001), OK, "K_theta[2] = 2 is safe at 1 ms");
+    let cautions = |f: &Fmu| {
+        logs_of(&f.name)
+            .iter()
+            .filter(|(l, m)| *l == log::Level::Warn && m.contains("K_theta[2]*h/I_M[2]"))
+            .count()
+    };
+    assert_eq!(f.step(0.0, 0.001), OK);
+    assert_eq!(cautions(&f), 0);
+    assert_eq!(f.get_ok(&[ctl::SAMPLING_RATIO + 1]), [2.0 * 0.001 / 0.003]);
+    // The paper's K_theta[2] = 4.5: 1.5, stable with direct feedthrough only. Logged at the next
+    // step, once, however the step size varies in its last bits.
+    assert_eq!(f.set(&[ctl::K_THETA + 1], &[4.5]), OK);
+    let mut t = 0.001;
+    for k in 0..200 {
+        let h = if k % 2 == 0 {
+            0.001
+        } else {
+            0.001 + 1e-18 * k as f64 + f64::EPSILON * 1e-3
+        };
+        assert_eq!(f.step(t, h), OK, "{:?}", logs_of(&f.name));
+        t += h;
+    }
+    assert_eq!(cautions(&f), 1, "{:?}", logs_of(&f.name));
+    assert!(logs_of(&f.name)
+        .iter()
+        .any(|(_, m)| m.contains("K_theta[2]*h/I_M[2] = 1.500")));
+    assert!((f.get_ok(&[ctl::SAMPLING_RATIO + 1])[0] - 1.5).abs() < 1e-9);
+    // A 2 ms step crosses into instability (3.0): a new line; back to 1 ms (1.5): another.
+    assert_eq!(f.step(t, 0.002), OK);
+    assert_eq!(f.step(t + 0.002, 0.001), OK);
+    assert_eq!(cautions(&f), 3, "{:?}", logs_of(&f.name));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1078,7 +1101,7 @@ fn sampled_data_caution_is_a_warning_at_the_first_step() {
 
 #[test]
 fn u_equals_the_core_at_random_inputs() {
-    let core = Controller::new(ControllerParams::default()).unwrap();
+    let core = Controller::new(ctl::default_params()).unwrap();
     let mut rng = Rng(42);
     let mut worst: f64 = 0.0;
     for _ in 0..200 {
@@ -1147,12 +1170,12 @@ fn saturation_clips_and_flags() {
 
 #[test]
 fn two_instances_do_not_interfere() {
-    let core = Controller::new(ControllerParams::default()).unwrap();
+    let core = Controller::new(ctl::default_params()).unwrap();
     let mut rng = Rng(3);
     let a = Fmu::ready("a", 0.0);
     let b = Fmu::ready("b", 0.0);
     assert_eq!(b.set(&[ctl::K_D], &[50.0]), OK);
-    let mut pb = ControllerParams::default();
+    let mut pb = ctl::default_params();
     pb.gains.k_d[0] = 50.0;
     let core_b = Controller::new(pb).unwrap();
     let (mut ta, mut tb) = (0.0, 0.0);
@@ -1177,7 +1200,7 @@ fn two_instances_do_not_interfere() {
 
 #[test]
 fn threads_each_with_their_instance() {
-    let core = Controller::new(ControllerParams::default()).unwrap();
+    let core = Controller::new(ctl::default_params()).unwrap();
     std::thread::scope(|s| {
         for seed in 0..4 {
             let core = &core;
@@ -1215,7 +1238,7 @@ fn input_derivative_of_f_is_df() {
         },
         OK
     );
-    let want = Controller::new(ControllerParams::default())
+    let want = Controller::new(ctl::default_params())
         .unwrap()
         .evaluate(
             0.0,

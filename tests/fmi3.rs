@@ -21,7 +21,6 @@ use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
 const OK: fmi3Status = fmi3Status_fmi3OK;
-const WARNING: fmi3Status = fmi3Status_fmi3Warning;
 const ERROR: fmi3Status = fmi3Status_fmi3Error;
 
 // ---------------------------------------------------------------------------------------------
@@ -865,8 +864,13 @@ fn unknown_references_other_types_and_time_are_handled() {
     assert!(f.last_log().contains("time"));
     assert_eq!(
         f.step(0.5, 0.25).status,
-        WARNING,
-        "sampled-data caution at the first step"
+        OK,
+        "the sampled-data caution of a 0.25 s step is logged, and the step is OK"
+    );
+    assert!(
+        f.last_log().contains("K_theta[2]*h/I_M[2] = 166.667 >= 2"),
+        "{}",
+        f.last_log()
     );
     assert_eq!(f.get_ok(&[0]), [0.75]);
 }

@@ -1,11 +1,11 @@
 """The SSP system written by `cargo run --release -- fmu` (fmu/FlexibleJointImpedance.ssp) opens and
-runs in fmpy and in libcosim: the controller FMU wired to the plant FMU with the paper's
-parameters.
+runs in fmpy and in libcosim: the controller FMU wired to the plant FMU with the shipped
+parameters (the paper's, with K_theta[2] = 2).
 
 Both masters here couple with a one-step delay (fmpy's simulate_ssp steps every component, then
-copies the outputs; libcosim is a Jacobi master), so the paper's K_theta[2] = 4.5 is beyond the
-delayed motor loop's limit K_theta[2] < I_M[2]/h = 3 (docs/control-law.md (24), "Sampled-data
-caution"): the tests show that, and that K_theta[2] = 2 tracks the path.
+copies the outputs; libcosim is a Jacobi master). The shipped K_theta[2] = 2 holds there; the
+paper's K_theta[2] = 4.5 is beyond the delayed motor loop's limit K_theta[2] < I_M[2]/h = 3
+(docs/control-law.md (24), "Sampled-data caution"): the tests show both.
 """
 
 import math
@@ -66,17 +66,21 @@ def test_ssp_is_schema_valid_and_complete(ssp, tmp_path):
             assert name in params, f"{component.name}: no parameter {name}"
 
 
-def fmpy_run(ssp, k_theta2, stop=3.0):
+def fmpy_run(ssp, k_theta2=None, stop=3.0):
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import ParameterSet, Parameter
 
-    ps = ParameterSet(name="override", parameters=[])
-    ps.parameters.append(Parameter(name="controller.K_theta[2]", type="Real", value=k_theta2))
+    ps = None
+    if k_theta2 is not None:
+        ps = ParameterSet(name="override", parameters=[])
+        ps.parameters.append(
+            Parameter(name="controller.K_theta[2]", type="Real", value=k_theta2)
+        )
     return simulate_ssp(ssp, stop_time=stop, step_size=STEP, parameter_set=ps)
 
 
-def test_fmpy_runs_the_system_and_tracks_with_k_theta2_2(ssp):
-    result = fmpy_run(ssp, 2.0)
+def test_fmpy_runs_the_system_as_shipped_and_tracks(ssp):
+    result = fmpy_run(ssp)
     t = result["time"]
     p = np.stack([result["controller.p[1]"], result["controller.p[2]"]], axis=1)
     err = np.hypot(*(p - planned(t)).T)
@@ -103,8 +107,7 @@ def test_libcosim_runs_the_system(ssp):
     controller = execution.slave_index_from_instance_name("controller")
     assert controller is not None
     variables = {v.name.decode(): v.reference for v in execution.slave_variables(controller)}
-    # The SSP carries the paper's K_theta[2] = 4.5; behind libcosim's one-step delay use 2.
-    assert execution.real_initial_value(controller, variables["K_theta[2]"], 2.0)
+    # As shipped: K_theta[2] = 2 holds behind libcosim's one-step delay.
     observer = CosimObserver.create_last_value()
     execution.add_observer(observer)
     refs = [variables[n] for n in ("p[1]", "p[2]", "p_d[1]", "p_d[2]", "u[1]", "u[2]")]

@@ -7,8 +7,8 @@
 //! `include/flexjoint_fmi2.h` and `include/flexjoint_fmi3.h`), and its body is one call of a
 //! function here, generic over the FMI [`Version`]:
 //! - [`guard`] checks the instance pointer and the function's allowed states, runs the call under
-//!   `catch_unwind`, logs a failure with what to do, moves the instance to the fatal state on a
-//!   model's `Fatal` or a caught panic, and raises OK to Warning when the call logged a warning;
+//!   `catch_unwind`, logs a failure with what to do, and moves the instance to the fatal state on
+//!   a model's `Fatal` or a caught panic (the status is what the call did: docs/status-policy.md);
 //! - [`slice`], [`slice_mut`], [`string`], [`put`] turn C arguments into Rust values, refusing a
 //!   NULL where data is required with a log line;
 //! - the shells shared by both versions (values, FMU states, debug logging, instantiation) are
@@ -67,7 +67,6 @@ pub(crate) fn guard<V: Version>(
         // this version's instantiation function, not used concurrently; the reference lives
         // only for this call.
         let inst = unsafe { &mut *inst };
-        inst.log.begin_call();
         inst.check_state(function, allowed)?;
         let r = f(inst);
         if inst.log.enabled(category::CALLS) {
@@ -83,7 +82,6 @@ pub(crate) fn guard<V: Version>(
     // SAFETY: as above; the borrow inside the closure has ended.
     let inst = unsafe { &mut *inst };
     match outcome {
-        Ok(Ok(s)) if s == Status::Ok && inst.log.worst() == Status::Warning => Status::Warning,
         Ok(Ok(s)) => s,
         Ok(Err(e)) => {
             if e.status == Status::Fatal {

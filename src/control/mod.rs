@@ -37,12 +37,32 @@ pub struct Gains {
 }
 
 impl Default for Gains {
+    /// The paper's gains ([`Gains::paper`]).
     fn default() -> Self {
+        Gains::paper()
+    }
+}
+
+impl Gains {
+    /// The gains of the paper's experiment (section V).
+    pub fn paper() -> Self {
         Gains {
             d_d: [7.0, 7.0],
             k_d: [35.0, 35.0],
             k_tau: [3.8, 3.8],
             k_theta: [4.5, 4.5],
+        }
+    }
+
+    /// The gains the controller FMU and the SSP system ship with: the paper's, but K_θ2 = 2, so
+    /// that joint 2's sampled motor loop is well damped at 1 ms whether the master feeds u
+    /// through in the same step or one step later (K_θ2 h / I_M2 = 0.67 < 1 with the default
+    /// I_M2 = 0.003 kg·m²; the paper's 4.5 gives 1.5, divergent behind a one-step delay;
+    /// docs/control-law.md (24)). Free tracking stays below 1 mm.
+    pub fn shipped() -> Self {
+        Gains {
+            k_theta: [4.5, 2.0],
+            ..Gains::paper()
         }
     }
 }
@@ -322,11 +342,17 @@ impl Controller {
         &self.params
     }
 
+    /// K_θ h / I_M of each joint for the sample period h (docs/control-law.md (24)).
+    pub fn sampling_ratios(&self, h: f64) -> [f64; 2] {
+        std::array::from_fn(|i| self.params.gains.k_theta[i] * h / self.params.arm.i_m[i])
+    }
+
     /// Warnings about K_θ h / I_M for the sample period h (docs/control-law.md (24)).
     pub fn sampling_check(&self, h: f64) -> Vec<SamplingWarning> {
+        let ratios = self.sampling_ratios(h);
         (0..2)
             .filter_map(|i| {
-                let ratio = self.params.gains.k_theta[i] * h / self.params.arm.i_m[i];
+                let ratio = ratios[i];
                 (ratio > 1.0).then_some(SamplingWarning {
                     joint: i + 1,
                     ratio,

@@ -731,9 +731,13 @@ impl<V: Version> Instance<V> {
         })
     }
 
-    /// Restores an image written by [`Self::serialize`] (of this model).
+    /// Restores an image written by [`Self::serialize`] (of this model). A refused image changes
+    /// nothing: it is parsed whole before anything is touched, and if the model refuses its part,
+    /// the model is put back from an image of itself taken first.
     pub fn restore(&mut self, bytes: &[u8]) -> CallResult {
         let p = self.parse(bytes)?;
+        let mut own = Vec::new();
+        self.model.save_state(&mut own);
         let backup = (self.values.clone(), self.time);
         self.values = p.values;
         self.time = p.time;
@@ -743,6 +747,17 @@ impl<V: Version> Instance<V> {
         };
         if let Err(e) = restored {
             (self.values, self.time) = backup;
+            let (mut ctx, model) = self.ctx();
+            if let Err(again) = model.restore_state(&mut ctx, &mut Reader::new(&own)) {
+                return Err(ModelError::fatal(
+                    super::model::category::FATAL,
+                    format!(
+                        "{}; and the model could not be put back as it was ({}): free the \
+                         instance",
+                        e.message, again.message
+                    ),
+                ));
+            }
             return Err(e);
         }
         self.state = p.state;

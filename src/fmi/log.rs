@@ -1,6 +1,6 @@
 //! The log of one instance: the master's debug-logging settings (which categories, on or off)
-//! over a [`Sink`] that hands a line to the master's callback, and the worst status logged during
-//! the current call, which the call guard uses to return Warning.
+//! over a [`Sink`] that hands a line to the master's callback. A line's status says how important
+//! it is; it never changes the status of the call that logs it (docs/status-policy.md).
 //!
 //! FMI 2.0 and 3.0 differ only in the callback (FMI 2.0's takes the instance name and a printf
 //! format, FMI 3.0's the plain text), so each version's sink is a few lines in `crate::abi`, and
@@ -8,7 +8,6 @@
 
 use super::model::{category, Logger, ModelError, Status};
 use super::table::ModelDescription;
-use std::cell::Cell;
 
 /// Where a log line goes: the master's callback.
 pub trait Sink: Send {
@@ -23,8 +22,6 @@ pub struct Log {
     /// The model's categories, and which of them fmiXSetDebugLogging enabled.
     categories: Vec<&'static str>,
     enabled: Vec<bool>,
-    /// The worst status logged during the current call.
-    worst: Cell<Status>,
 }
 
 impl Log {
@@ -43,7 +40,6 @@ impl Log {
             logging_on,
             enabled: vec![true; categories.len()],
             categories,
-            worst: Cell::new(Status::Ok),
         }
     }
 
@@ -54,16 +50,6 @@ impl Log {
     /// Logs under the standard category of `status`.
     pub fn status(&self, status: Status, message: &str) {
         self.log(status, category::of_status(status), message);
-    }
-
-    /// A new call begins: forget the worst status of the last one.
-    pub fn begin_call(&self) {
-        self.worst.set(Status::Ok);
-    }
-
-    /// The worst status logged since [`Self::begin_call`].
-    pub fn worst(&self) -> Status {
-        self.worst.get()
     }
 
     /// fmiXSetDebugLogging: no categories means all of them.
@@ -101,9 +87,6 @@ impl Logger for Log {
     /// Warnings and worse always reach the master (a master that turned debug logging off still
     /// needs to know why a call failed); other messages only when their category is enabled.
     fn log(&self, status: Status, category: &str, message: &str) {
-        if status > self.worst.get() {
-            self.worst.set(status);
-        }
         if status >= Status::Warning || self.enabled(category) {
             if let Some(sink) = &self.sink {
                 sink.emit(status, category, message);

@@ -34,7 +34,7 @@ pub fn standard_log_categories() -> Vec<LogCategory> {
     vec![
         c(
             category::WARNING,
-            "calls that return fmi2Warning, and model warnings",
+            "warnings: expected events a user should know of (a call that logs one stays OK)",
         ),
         c(category::DISCARD, "calls that return fmi2Discard"),
         c(
@@ -451,6 +451,9 @@ pub trait Model: Send {
     }
 
     /// Restores what [`Self::save_state`] wrote; `ctx.values` already holds the saved values.
+    /// Check the whole image before changing anything where you can; if this returns an error
+    /// anyway, the layer restores the model from an image of itself taken before the call, so
+    /// `save_state` followed by `restore_state` must always succeed.
     fn restore_state(
         &mut self,
         ctx: &mut Context<'_>,

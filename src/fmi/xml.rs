@@ -83,6 +83,39 @@ fn flag(s: &mut String, name: &str, on: bool) {
     }
 }
 
+/// The initial unknowns (outputs with initial approx or calculated, and calculated parameters)
+/// with what they depend on during initialization: the inputs they depend on at a communication
+/// point, and the parameters (every one set exactly, a superset where an output uses only some).
+/// Left out (None: all knowns) only where the output's input dependencies are not declared.
+/// Without the list a master must assume that every initial unknown depends on every input, and
+/// builds algebraic loops at initialization that do not exist.
+fn initial_unknowns(desc: &ModelDescription) -> Vec<(&Variable, Option<Vec<u32>>)> {
+    let parameters: Vec<u32> = desc
+        .variables
+        .iter()
+        .filter(|v| {
+            v.causality == Causality::Parameter && v.effective_initial() == Some(Initial::Exact)
+        })
+        .map(|v| v.vr)
+        .collect();
+    desc.variables
+        .iter()
+        .filter(|v| {
+            (v.causality == Causality::Output && v.effective_initial() != Some(Initial::Exact))
+                || v.causality == Causality::CalculatedParameter
+        })
+        .map(|v| {
+            let deps = v.depends_on.as_ref().map(|inputs| {
+                let mut all: Vec<u32> = inputs.iter().chain(&parameters).copied().collect();
+                all.sort_unstable();
+                all.dedup();
+                all
+            });
+            (v, deps)
+        })
+        .collect()
+}
+
 /// `UnitDefinitions` and `LogCategories`, the same in both versions but for how a description's
 /// text is written (`text`).
 fn units_and_categories(s: &mut String, desc: &ModelDescription, text: fn(&str) -> String) {
@@ -228,20 +261,19 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
         }
         s.push_str("    </Outputs>\n");
     }
-    // FMI 2.0: outputs with initial approx or calculated, and calculated parameters. Their
-    // dependencies on parameters are not listed, so the attribute is left out (= all knowns).
-    let initial: Vec<&Variable> = desc
-        .variables
-        .iter()
-        .filter(|v| {
-            (v.causality == Causality::Output && v.effective_initial() != Some(Initial::Exact))
-                || v.causality == Causality::CalculatedParameter
-        })
-        .collect();
+    let initial = initial_unknowns(desc);
     if !initial.is_empty() {
         s.push_str("    <InitialUnknowns>\n");
-        for v in initial {
-            let _ = writeln!(s, "      <Unknown index=\"{}\"/>", index_of(desc, v.vr));
+        for (v, deps) in initial {
+            let _ = write!(s, "      <Unknown index=\"{}\"", index_of(desc, v.vr));
+            if let Some(deps) = deps {
+                let list: Vec<String> = deps
+                    .iter()
+                    .map(|&d| index_of(desc, d).to_string())
+                    .collect();
+                let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
+            }
+            s.push_str("/>\n");
         }
         s.push_str("    </InitialUnknowns>\n");
     }
@@ -404,13 +436,13 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
         }
         s.push_str("/>\n");
     }
-    // As in FMI 2.0: outputs with initial approx or calculated, and calculated parameters, their
-    // dependencies left out (= all knowns).
-    for v in desc.variables.iter().filter(|v| {
-        (v.causality == Causality::Output && v.effective_initial() != Some(Initial::Exact))
-            || v.causality == Causality::CalculatedParameter
-    }) {
-        let _ = writeln!(s, "    <InitialUnknown valueReference=\"{}\"/>", v.vr);
+    for (v, deps) in initial_unknowns(desc) {
+        let _ = write!(s, "    <InitialUnknown valueReference=\"{}\"", v.vr);
+        if let Some(deps) = deps {
+            let list: Vec<String> = deps.iter().map(|d| d.to_string()).collect();
+            let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
+        }
+        s.push_str("/>\n");
     }
     s.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
     s

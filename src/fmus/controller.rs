@@ -22,7 +22,6 @@ use crate::fmi::table::{
     expect, pair, units, Capabilities, DefaultExperiment, LogCategory, ModelDescription,
     TableBuilder, Variability, Vr,
 };
-use crate::model::ArmParams;
 use num_dual::Dual64;
 use std::sync::OnceLock;
 
@@ -63,6 +62,7 @@ crate::vr_layout! {
     pub P_F: 2,
     pub T_F: 1,
     pub U_MAX: 2,
+    pub SAMPLING_RATIO: 2,
 }
 
 /// The twelve inputs, `[THETA, U)`, in the order of [`Inputs::named`].
@@ -77,10 +77,17 @@ pub fn description() -> &'static ModelDescription {
     model::cached(&CELL, build_description)
 }
 
+/// The parameters the FMU ships with: the paper's experiment with [`Gains::shipped`].
+pub fn default_params() -> ControllerParams {
+    ControllerParams {
+        gains: Gains::shipped(),
+        ..ControllerParams::default()
+    }
+}
+
 fn build_description() -> ModelDescription {
-    let arm = ArmParams::default();
-    let gains = Gains::default();
-    let ctl = ControllerParams::default();
+    let ctl = default_params();
+    let (arm, gains) = (ctl.arm, ctl.gains);
     let Path::Cosine(line) = ctl.path else {
         unreachable!("the default path is the paper's cosine line")
     };
@@ -204,7 +211,8 @@ fn build_description() -> ModelDescription {
     });
     pair(&mut b, K_THETA, "K_theta", |b, n, i| {
         let d = format!(
-            "motor-velocity error gain of {} (third law); keep K_theta*h/I_M below 1",
+            "motor-velocity error gain of {} (third law); keep K_theta*h/I_M below 1 \
+             (sampling_ratio); the paper's 4.5 for joint 2 needs direct feedthrough at 1 ms",
             joint[i]
         );
         b.real_parameter(n, "N.m.s/rad", gains.k_theta[i], tunable, &d)
@@ -231,6 +239,16 @@ fn build_description() -> ModelDescription {
         b.real_parameter(n, "N.m", ctl.u_max[i], tunable, &d)
     });
 
+    pair(&mut b, SAMPLING_RATIO, "sampling_ratio", |b, n, i| {
+        let d = format!(
+            "K_theta*h/I_M of {} at the last step size h (before the first step: the default \
+             experiment's): below 1 well damped, 1 to 2 stable only with direct feedthrough, \
+             2 or more unstable (docs/control-law.md (24))",
+            joint[i]
+        );
+        b.real_output(n, Some("1"), Some(vec![]), &d)
+    });
+
     let units = units(&[
         "rad",
         "rad/s",
@@ -247,12 +265,14 @@ fn build_description() -> ModelDescription {
         "1/s",
         "N.m.s/rad",
         "s",
+        "1",
     ]);
 
     let mut log_categories = model::standard_log_categories();
     log_categories.push(LogCategory {
         name: LOG_SAMPLING,
-        description: "sampled-data caution: K_theta*h/I_M too large for the step size",
+        description: "sampled-data caution: K_theta*h/I_M of a joint crossed 1 or 2 at this step \
+                      size (logged once per change, at Warning level; the call stays OK)",
     });
     log_categories.push(LogCategory {
         name: LOG_SATURATION,
@@ -325,8 +345,12 @@ fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, M
 pub struct ControllerFmu {
     /// Built from the parameters by `parameters_changed`.
     controller: Option<Controller>,
-    /// The step size last checked against the sampled-data caution, to warn once per change.
-    checked_h: Option<f64>,
+    /// The communication step size of the last step (the default experiment's before the first),
+    /// for `sampling_ratio`.
+    h: Option<f64>,
+    /// The sampled-data class of each joint last logged (0 well damped, 1 feedthrough only,
+    /// 2 unstable), to log once per change and not once per step or per ulp of h.
+    logged_class: Option<[u8; 2]>,
     /// Whether a torque limit was active at the last output update (to log changes only).
     was_saturated: bool,
 }
@@ -375,8 +399,6 @@ impl Model for ControllerFmu {
             )
         })?;
         self.controller = Some(c);
-        // New gains or inertias: check the sampling ratio again at the next step.
-        self.checked_h = None;
         Ok(())
     }
 
@@ -393,6 +415,8 @@ impl Model for ControllerFmu {
         v.set_real2(E_TAU, out.e_tau);
         v.set_real(V, out.v);
         v.set_boolean(SATURATED, out.saturated);
+        let h = self.h.unwrap_or(description().default_experiment.step_size);
+        v.set_real2(SAMPLING_RATIO, c.sampling_ratios(h));
         if out.saturated != self.was_saturated && ctx.log.enabled(LOG_SATURATION) {
             let msg = if out.saturated {
                 format!(
@@ -409,16 +433,39 @@ impl Model for ControllerFmu {
     }
 
     fn do_step(&mut self, ctx: &mut Context<'_>, h: f64) -> Result<StepOutcome, ModelError> {
-        if self.checked_h != Some(h) {
-            for w in self.controller()?.sampling_check(h) {
-                ctx.log.log(
+        // An expected condition of the gains and the master's step, not a failure of the step:
+        // logged when a joint's class changes, shown in sampling_ratio, and the step is OK
+        // (docs/status-policy.md).
+        let c = self.controller()?;
+        let class = c
+            .sampling_ratios(h)
+            .map(|r| u8::from(r > 1.0) + u8::from(r >= 2.0));
+        let before = self.logged_class.unwrap_or([0; 2]);
+        let warnings = c.sampling_check(h);
+        for (i, (&now, &was)) in class.iter().zip(&before).enumerate() {
+            if now == was {
+                continue;
+            }
+            match warnings.iter().find(|w| w.joint == i + 1) {
+                Some(w) => ctx.log.log(
                     model::Status::Warning,
                     LOG_SAMPLING,
-                    &format!("step h = {h} s: {w}"),
-                );
+                    &format!("t = {}, step h = {h} s: {w}", ctx.time),
+                ),
+                None => ctx.log.log(
+                    model::Status::Ok,
+                    LOG_SAMPLING,
+                    &format!(
+                        "t = {}, step h = {h} s: the sampled motor loop of joint {} is well \
+                         damped again",
+                        ctx.time,
+                        i + 1
+                    ),
+                ),
             }
-            self.checked_h = Some(h);
         }
+        self.logged_class = Some(class);
+        self.h = Some(h);
         Ok(StepOutcome::Complete)
     }
 
@@ -479,6 +526,8 @@ impl Model for ControllerFmu {
                 TAU_D | TAU_D2 => terms.tau_d.0[j(TAU_D)].eps,
                 E_TAU | E_TAU2 => terms.e_tau.0[j(E_TAU)].eps,
                 V => terms.v.eps,
+                // K_theta h / I_M: parameters and the step size only.
+                SAMPLING_RATIO | SAMPLING_RATIO2 => 0.0,
                 _ => {
                     return Err(ModelError::error(
                         model::category::ERROR,
@@ -495,15 +544,31 @@ impl Model for ControllerFmu {
         ctx: &mut Context<'_>,
         r: &mut Reader<'_>,
     ) -> Result<(), ModelError> {
-        let flags = r
-            .bytes(1)
-            .map_err(|e| ModelError::error(model::category::ERROR, e))?[0];
+        let bad = |e: String| ModelError::error(model::category::ERROR, e);
+        let flags = r.bytes(1).map_err(bad)?[0];
+        let h = r.f64().map_err(bad)?;
+        let class = r.bytes(2).map_err(bad)?;
+        if flags > 0b111 || class.iter().any(|&c| c > 2) || !(h.is_nan() || h > 0.0) {
+            return Err(bad(
+                "this FMU state cannot be restored: its controller part is \
+                            corrupt"
+                    .into(),
+            ));
+        }
+        self.parameters_changed(ctx)?;
         self.was_saturated = flags & 1 != 0;
-        self.parameters_changed(ctx)
+        self.h = (flags & 2 != 0).then_some(h);
+        self.logged_class = (flags & 4 != 0).then(|| [class[0], class[1]]);
+        Ok(())
     }
 
     fn save_state(&self, out: &mut Vec<u8>) {
-        out.push(self.was_saturated as u8);
+        let flags = u8::from(self.was_saturated)
+            | u8::from(self.h.is_some()) << 1
+            | u8::from(self.logged_class.is_some()) << 2;
+        out.push(flags);
+        out.extend_from_slice(&self.h.unwrap_or(f64::NAN).to_bits().to_le_bytes());
+        out.extend_from_slice(&self.logged_class.unwrap_or([0; 2]));
     }
 
     fn reset(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
@@ -518,3 +583,4 @@ const P2: Vr = P + 1;
 const P_D2: Vr = P_D + 1;
 const TAU_D2: Vr = TAU_D + 1;
 const E_TAU2: Vr = E_TAU + 1;
+const SAMPLING_RATIO2: Vr = SAMPLING_RATIO + 1;

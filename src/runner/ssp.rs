@@ -1,6 +1,8 @@
 //! The SSP file (System Structure and Parameterization 1.0, the FMI companion standard) that
-//! wires the controller FMU to the plant FMU with the paper's parameters, so that a user opens
-//! the whole closed loop in their own tool (fmpy, libcosim, OMSimulator, …).
+//! wires the controller FMU to the plant FMU with their shipped parameters, so that a user opens
+//! the whole closed loop in their own tool (fmpy, libcosim, OMSimulator, …). The shipped gains
+//! are the paper's with K_theta[2] = 2, which is stable at 1 ms whichever way a master orders
+//! the two FMUs; the paper's exact gains are the `paper` scenario's.
 
 use super::cosim::{
     controller_parameters, plant_parameters, Value, CONTROLLER_IN, PLANT_OUT_TO_CONTROLLER,
@@ -68,14 +70,16 @@ pub fn system_structure(controller: &ControllerParams, plant: &PlantParams) -> S
          xmlns:ssc=\"http://ssp-standard.org/SSP1/SystemStructureCommon\"\n    \
          xmlns:ssd=\"http://ssp-standard.org/SSP1/SystemStructureDescription\"\n    \
          xmlns:ssv=\"http://ssp-standard.org/SSP1/SystemStructureParameterValues\"\n    \
+         xmlns:oms=\"https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd\"\n    \
          generationTool=\"flexjoint\">\n",
     );
     s.push_str(
         "  <ssd:System name=\"ClosedLoop\" description=\"The backstepping impedance controller \
          (Jiang and Irie 2020, corrected) on the flexible-joint arm, with the paper's \
-         parameters; the controller has direct feedthrough, so a master that honours it \
-         (Gauss-Seidel, plant first) gives the paper's loop; a Jacobi master adds a one-step \
-         delay, for which K_theta[2] must stay below I_M[2]/h = 3.0\">\n    <ssd:Elements>\n",
+         parameters but K_theta[2] = 2: the controller has direct feedthrough, so a master that \
+         honours it (Gauss-Seidel, plant first) gives the sampled loop of the paper, and a \
+         Jacobi master adds a one-step delay, which these gains also hold (K_theta[2] below \
+         I_M[2]/h = 3.0; the paper's 4.5 needs direct feedthrough)\">\n    <ssd:Elements>\n",
     );
     let mut ctl_conn: Vec<(&str, &str)> = CONTROLLER_IN.iter().map(|n| (*n, "input")).collect();
     ctl_conn
@@ -85,7 +89,7 @@ pub fn system_structure(controller: &ControllerParams, plant: &PlantParams) -> S
          source=\"resources/ImpedanceController.fmu\">\n",
     );
     connectors(&mut s, &ctl_conn);
-    parameter_binding(&mut s, "paper", &controller_parameters(controller));
+    parameter_binding(&mut s, "shipped", &controller_parameters(controller));
     s.push_str("      </ssd:Component>\n");
 
     let mut plant_conn: Vec<(&str, &str)> = vec![("u[1]", "input"), ("u[2]", "input")];
@@ -95,7 +99,7 @@ pub fn system_structure(controller: &ControllerParams, plant: &PlantParams) -> S
          source=\"resources/FlexibleJointArm.fmu\">\n",
     );
     connectors(&mut s, &plant_conn);
-    parameter_binding(&mut s, "paper", &plant_parameters(plant));
+    parameter_binding(&mut s, "shipped", &plant_parameters(plant));
     s.push_str("      </ssd:Component>\n    </ssd:Elements>\n    <ssd:Connections>\n");
     for (from, to) in PLANT_OUT_TO_CONTROLLER.iter().zip(CONTROLLER_IN) {
         let _ = writeln!(
@@ -111,7 +115,18 @@ pub fn system_structure(controller: &ControllerParams, plant: &PlantParams) -> S
              endElement=\"plant\" endConnector=\"{u}\"/>"
         );
     }
-    s.push_str("    </ssd:Connections>\n  </ssd:System>\n");
+    s.push_str("    </ssd:Connections>\n");
+    // OMSimulator reads the system's type and master from its vendor annotation (SSP allows
+    // any); without one its command line refuses the file. Other tools ignore it.
+    s.push_str(
+        "    <ssd:Annotations>\n      <ssc:Annotation type=\"org.openmodelica\">\n        \
+         <oms:Annotations>\n          <oms:SimulationInformation>\n            \
+         <oms:FixedStepMaster description=\"oms-ma\" stepSize=\"0.001\" \
+         absoluteTolerance=\"0.0001\" relativeTolerance=\"0.0001\"/>\n          \
+         </oms:SimulationInformation>\n        </oms:Annotations>\n      </ssc:Annotation>\n    \
+         </ssd:Annotations>\n",
+    );
+    s.push_str("  </ssd:System>\n");
     s.push_str("  <ssd:DefaultExperiment startTime=\"0.0\" stopTime=\"5.0\"/>\n");
     s.push_str("</ssd:SystemStructureDescription>\n");
     s
@@ -128,7 +143,11 @@ pub fn write(fmu_dir: &Path) -> Result<PathBuf, Box<dyn std::error::Error>> {
         .last_modified_time(zip::DateTime::default());
     zip.start_file("SystemStructure.ssd", opts)?;
     zip.write_all(
-        system_structure(&ControllerParams::default(), &PlantParams::default()).as_bytes(),
+        system_structure(
+            &crate::fmus::controller::default_params(),
+            &PlantParams::default(),
+        )
+        .as_bytes(),
     )?;
     for fmu in ["ImpedanceController.fmu", "FlexibleJointArm.fmu"] {
         let src = fmu_dir.join(fmu);
