@@ -5,7 +5,7 @@
 //! Regenerate the checked-in `modelDescription.xml` and `include/flexjoint_fmi2.h` after a
 //! deliberate change: `FLEXJOINT_BLESS=1 cargo test --release --test fmi2`.
 
-use flexjoint::control::{Controller, ControllerParams, Inputs};
+use flexjoint::control::{Controller, Inputs};
 use flexjoint::fmi::table::{Causality, Vr};
 use flexjoint::fmi::xml;
 use flexjoint::fmus;
