@@ -420,6 +420,7 @@ pub fn unit(name: &'static str) -> Unit {
         "1/s" => (0, 0, -1, 0),
         "N.m.s/rad" => (1, 2, -1, -1),
         "s" => (0, 0, 1, 0),
+        "Hz" => (0, 0, -1, 0),
         other => panic!("unit `{other}` is not in fmi::table::unit; add it there"),
     };
     Unit::si(name, kg, m, s, rad)

@@ -25,6 +25,10 @@ pub mod io {
         pub DTHETA_M: 2,
         pub F: 2,
         pub P: 2,
+        /// The measured force rate: declared right after the interface of before (so that the
+        /// plant and the HIL adapter keep it at the same value reference; their parameters
+        /// moved up by two).
+        pub DF: 2,
         /// The first value reference after them.
         pub END: 0,
     }
@@ -32,7 +36,7 @@ pub mod io {
     use crate::fmi::table::{pair, TableBuilder, Vr};
 
     /// The variables of the plant interface: (first value reference, name, unit, input).
-    const VARIABLES: [(Vr, &str, &str, bool); 8] = [
+    const VARIABLES: [(Vr, &str, &str, bool); 9] = [
         (U, "u", "N.m", true),
         (F_EXT, "F_ext", "N", true),
         (THETA, "theta", "rad", false),
@@ -41,6 +45,7 @@ pub mod io {
         (DTHETA_M, "dtheta_m", "rad/s", false),
         (F, "F", "N", false),
         (P, "p", "m", false),
+        (DF, "dF", "N/s", false),
     ];
 
     /// Declares them; `describe(name, i)` gives the description of `name[i + 1]`. Every output

@@ -14,7 +14,7 @@ use crate::fmi::table::{
     Variability, Vr,
 };
 use crate::model::ArmParams;
-use crate::plant::{PlantParams, RapierPlant, Wall};
+use crate::plant::{PlantParams, RapierPlant, Sensor, SensorParams, Wall};
 use std::sync::OnceLock;
 
 pub const ENTRY: ModelEntry = ModelEntry {
@@ -22,7 +22,7 @@ pub const ENTRY: ModelEntry = ModelEntry {
     instantiate,
 };
 
-pub use super::arm::io::{DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
+pub use super::arm::io::{DF, DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
 
 // Value references, in table order after the plant interface.
 crate::vr_layout! {
@@ -37,6 +37,14 @@ crate::vr_layout! {
     pub WALL_C: 1,
     pub SUBSTEPS: 1,
     pub ROTOR2_ON_LINK1: 1,
+    pub ENC_LINK: 2,
+    pub ENC_MOTOR: 2,
+    pub VELOCITY_FROM_COUNTS: 1,
+    pub F_NOISE: 1,
+    pub F_BIAS: 2,
+    pub F_BANDWIDTH: 1,
+    pub SENSOR_DELAY: 1,
+    pub SENSOR_SEED: 1,
 }
 
 pub fn description() -> &'static ModelDescription {
@@ -64,7 +72,17 @@ fn build_description() -> ModelDescription {
             "end-effector force sensor, workspace {}: wall contact plus F_ext, acting on the robot",
             axis[i]
         ),
-        _ => format!("end-effector position, workspace {}", axis[i]),
+        "dF" => format!(
+            "rate of the sensor force F, workspace {}, where the sensor model gives one: exact \
+             for an ideal force channel (the contact's rate; F_ext is held over the step, so it \
+             has none), the rate of the filtered signal for a noiseless band-limited one, 0 \
+             (unknown) for a noisy one",
+            axis[i]
+        ),
+        _ => format!(
+            "end-effector position, workspace {} (the true tip, not from the encoders)",
+            axis[i]
+        ),
     });
 
     let fixed = Variability::Fixed;
@@ -147,10 +165,14 @@ fn build_description() -> ModelDescription {
         "rotor2_on_link1",
     );
 
+    declare_sensor(&mut b, &SensorParams::default(), &axis, &joint);
+
     let units = units(&[
         "rad",
         "rad/s",
         "N",
+        "N/s",
+        "Hz",
         "N.m",
         "m",
         "kg",
@@ -191,6 +213,93 @@ fn build_description() -> ModelDescription {
     }
 }
 
+/// The sensor model's parameters (src/plant/sensor.rs, docs/control-law.md (27)–(30)), at the
+/// end of the table; ideal by default.
+fn declare_sensor(b: &mut TableBuilder, s: &SensorParams, axis: &[&str; 2], joint: &[&str; 2]) {
+    let fixed = Variability::Fixed;
+    pair(b, ENC_LINK, "enc_link", |b, n, i| {
+        let d = format!(
+            "resolution of the link encoder of {}, counts per revolution, zeroed at theta_0 \
+             (docs/control-law.md (27)); 0: ideal",
+            joint[i]
+        );
+        let vr = b.real_parameter(n, "1", s.link_counts[i], fixed, &d);
+        b.bounds(Some(0.0), None);
+        vr
+    });
+    pair(b, ENC_MOTOR, "enc_motor", |b, n, i| {
+        let d = format!(
+            "resolution of the motor encoder of {}, counts per revolution after the gear \
+             (motor counts times gear ratio), zeroed at theta_0; 0: ideal",
+            joint[i]
+        );
+        let vr = b.real_parameter(n, "1", s.motor_counts[i], fixed, &d);
+        b.bounds(Some(0.0), None);
+        vr
+    });
+    expect(
+        b.fixed_parameter(
+            "velocity_from_counts",
+            Value::Boolean(s.velocity_from_counts),
+            None,
+            "dtheta and dtheta_m are backward differences of the quantized angles over the \
+             step (docs/control-law.md (28)), as a driver without tachometers gives them; \
+             false: the true velocities",
+        ),
+        VELOCITY_FROM_COUNTS,
+        "velocity_from_counts",
+    );
+    expect(
+        b.fixed_parameter(
+            "F_noise",
+            Value::Real(s.force_noise),
+            Some("N"),
+            "standard deviation of the force sensor's white noise on each axis, independent \
+             between steps (docs/control-law.md (29)); 0: none",
+        ),
+        F_NOISE,
+        "F_noise",
+    );
+    b.bounds(Some(0.0), None);
+    pair(b, F_BIAS, "F_bias", |b, n, i| {
+        let d = format!("constant offset of the force sensor, workspace {}", axis[i]);
+        b.real_parameter(n, "N", s.force_bias[i], fixed, &d)
+    });
+    expect(
+        b.fixed_parameter(
+            "F_bandwidth",
+            Value::Real(s.force_bandwidth),
+            Some("Hz"),
+            "cutoff of the force sensor's first-order low-pass (docs/control-law.md (29)); \
+             0: unlimited",
+        ),
+        F_BANDWIDTH,
+        "F_bandwidth",
+    );
+    b.bounds(Some(0.0), None);
+    expect(
+        b.fixed_parameter(
+            "sensor_delay",
+            Value::Boolean(s.delay),
+            None,
+            "every reading one step late (a sensor bus delivering one period later)",
+        ),
+        SENSOR_DELAY,
+        "sensor_delay",
+    );
+    expect(
+        b.fixed_parameter(
+            "sensor_seed",
+            Value::Integer(s.seed as i32),
+            None,
+            "seed of the force noise: the same seed gives the same noise in every run",
+        ),
+        SENSOR_SEED,
+        "sensor_seed",
+    );
+    b.bounds(Some(0.0), Some(f64::from(i32::MAX)));
+}
+
 /// The model, for `documentation/index.html` (docs/control-law.md (1)–(7)).
 const EQUATIONS_HTML: &str = r#"<h2>Model</h2>
 <p>Spong's flexible-joint arm, built in Rapier (rapier2d-f64) as one reduced-coordinate multibody:
@@ -202,6 +311,11 @@ M(q) qddot + C(q, qdot) qdot + g(q) = K (theta_m - q) + J(q)^T F
 I_M theta_m'' + K (theta_m - q) + b_m theta_m' = u
 F = F_contact + F_ext,   F_contact = max(0, wall_k d - wall_c v.n) n
 </pre>
+<p>The outputs are what the robot's sensors give (ideal by default): angles through encoders of
+enc_link and enc_motor counts per revolution, velocities true or from differences of the counts
+(velocity_from_counts), the force through a first-order low-pass of F_bandwidth plus F_bias and
+white noise of standard deviation F_noise (seeded by sensor_seed), all optionally one step late
+(sensor_delay). p is the true tip.</p>
 <p>d is the penetration depth of the end-effector ball into the wall as Rapier's narrow phase
 reports it, n the wall's outward normal, v the tip velocity. The physics steps (substeps per
 communication step) form a leapfrog for the springs; u and F_ext are held over the step. Outputs
@@ -217,6 +331,23 @@ fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, M
 pub struct PlantFmu {
     /// Built from the parameters by `parameters_changed`, at rest in `theta_0`.
     plant: Option<RapierPlant>,
+    /// The sensors, zeroed at `theta_0`; built with the plant.
+    sensor: Option<Sensor>,
+}
+
+fn sensor_params_from(ctx: &Context<'_>) -> SensorParams {
+    let v = &*ctx.values;
+    SensorParams {
+        link_counts: v.real2(ENC_LINK),
+        motor_counts: v.real2(ENC_MOTOR),
+        velocity_from_counts: v.boolean(VELOCITY_FROM_COUNTS),
+        force_noise: v.real(F_NOISE),
+        force_bias: v.real2(F_BIAS),
+        force_bandwidth: v.real(F_BANDWIDTH),
+        delay: v.boolean(SENSOR_DELAY),
+        // The Integer's 32 bits, so that every value the master may set is a seed.
+        seed: u64::from(v.integer(SENSOR_SEED) as u32),
+    }
 }
 
 fn params_from(ctx: &Context<'_>) -> Result<PlantParams, ModelError> {
@@ -253,33 +384,47 @@ impl PlantFmu {
             .as_mut()
             .ok_or_else(|| status("the plant's parameters were never checked"))
     }
+
+    fn parts(&mut self) -> Result<(&mut RapierPlant, &mut Sensor), ModelError> {
+        match (self.plant.as_mut(), self.sensor.as_mut()) {
+            (Some(p), Some(s)) => Ok((p, s)),
+            _ => Err(status("the plant's parameters were never checked")),
+        }
+    }
 }
 
 impl Model for PlantFmu {
     fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         // Every parameter is fixed: this runs in initialization mode only, where the plant is at
         // rest in theta_0, so it is simply built anew.
-        let plant = RapierPlant::new(params_from(ctx)?).map_err(|e| {
+        let refuse = |e: crate::model::ParamError| {
             status(format!(
                 "{e}; set a valid value (docs/interface.md, section FlexibleJointArm)"
             ))
-        })?;
+        };
+        let params = params_from(ctx)?;
+        let plant = RapierPlant::new(params).map_err(refuse)?;
+        let sensor = Sensor::new(sensor_params_from(ctx), params.theta_0).map_err(refuse)?;
         self.plant = Some(plant);
+        self.sensor = Some(sensor);
         Ok(())
     }
 
     fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         let f_ext = ctx.values.real2(F_EXT);
-        let plant = self.plant()?;
-        let x = plant.state();
-        let f = plant.sensor_force(f_ext);
+        let time = ctx.time;
+        let (plant, sensor) = self.parts()?;
+        // What the sensors read of the state at t and of the force with the push at t; a pure
+        // function of the samples committed so far, so it can be asked again at the same t.
+        let y = sensor.measure(time, &plant.truth(f_ext));
         let p = plant.tip();
         let v = &mut *ctx.values;
-        v.set_real2(THETA, x.q);
-        v.set_real2(DTHETA, x.qd);
-        v.set_real2(THETA_M, x.theta_m);
-        v.set_real2(DTHETA_M, x.dtheta_m);
-        v.set_real2(F, f);
+        v.set_real2(THETA, y.q);
+        v.set_real2(DTHETA, y.qd);
+        v.set_real2(THETA_M, y.theta_m);
+        v.set_real2(DTHETA_M, y.dtheta_m);
+        v.set_real2(F, y.f);
+        v.set_real2(DF, y.df);
         v.set_real2(P, p);
         Ok(())
     }
@@ -288,7 +433,10 @@ impl Model for PlantFmu {
         let u = ctx.values.real2(U);
         let f_ext = ctx.values.real2(F_EXT);
         let time = ctx.time;
-        let plant = self.plant()?;
+        let (plant, sensor) = self.parts()?;
+        // The sample of t is taken as the step from t is: the encoders' counts and the force
+        // filter's state move on only here.
+        sensor.commit(time, &plant.truth(f_ext));
         plant.step(u, f_ext, h);
         let x = plant.state().to_array();
         if !x.iter().all(|v| v.is_finite()) {
@@ -301,13 +449,13 @@ impl Model for PlantFmu {
     }
 
     fn save_state(&self, out: &mut Vec<u8>) {
-        if let Some(plant) = &self.plant {
-            let bytes = plant.save_state();
+        let mut section = |bytes: Option<Vec<u8>>| {
+            let bytes = bytes.unwrap_or_default();
             out.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
             out.extend_from_slice(&bytes);
-        } else {
-            out.extend_from_slice(&0u64.to_le_bytes());
-        }
+        };
+        section(self.plant.as_ref().map(RapierPlant::save_state));
+        section(self.sensor.as_ref().map(Sensor::save_state));
     }
 
     fn restore_state(
@@ -317,10 +465,16 @@ impl Model for PlantFmu {
     ) -> Result<(), ModelError> {
         let n = r.u64().map_err(status)? as usize;
         let bytes = r.bytes(n).map_err(status)?;
+        let m = r.u64().map_err(status)? as usize;
+        let sensor = r.bytes(m).map_err(status)?;
         // The saved parameters are back in the values: a plant of them, then its state.
         self.parameters_changed(ctx)?;
         if n > 0 {
             self.plant()?.restore_state(bytes).map_err(status)?;
+        }
+        if m > 0 {
+            let (_, s) = self.parts()?;
+            s.restore_state(sensor).map_err(status)?;
         }
         Ok(())
     }

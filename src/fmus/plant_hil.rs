@@ -24,7 +24,7 @@ pub const ENTRY: ModelEntry = ModelEntry {
     instantiate,
 };
 
-pub use super::arm::io::{DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
+pub use super::arm::io::{DF, DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
 
 // Value references, in table order after the plant interface.
 crate::vr_layout! {
@@ -67,6 +67,12 @@ fn build_description() -> ModelDescription {
         "F" => format!(
             "end-effector force sensor, workspace {}: the force acting on the robot \
              (environment contact, plus F_ext on a simulated robot)",
+            axis[i]
+        ),
+        "dF" => format!(
+            "rate of the sensor force, workspace {}: always 0, which the controller reads as \
+             unknown (the driver measures no force rate; estimate it in the controller, \
+             estimate_dF)",
             axis[i]
         ),
         _ => format!(
@@ -119,7 +125,7 @@ fn build_description() -> ModelDescription {
         "realtime",
     );
 
-    let units = units(&["rad", "rad/s", "N", "N.m", "m", "s"]);
+    let units = units(&["rad", "rad/s", "N", "N/s", "N.m", "m", "s"]);
 
     let mut log_categories = model::standard_log_categories();
     log_categories.push(LogCategory {
@@ -321,6 +327,7 @@ impl Model for HilFmu {
         v.set_real2(THETA_M, y.theta_m);
         v.set_real2(DTHETA_M, y.dtheta_m);
         v.set_real2(F, y.f);
+        v.set_real2(DF, [0.0; 2]);
         v.set_real2(P, y.p);
         Ok(())
     }

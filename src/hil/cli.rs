@@ -4,7 +4,7 @@ use super::driver::{self, DriverConfig};
 use super::sim::SimRobot;
 use super::{os, protocol};
 use crate::plant::rapier::RapierPlant;
-use crate::plant::{PlantParams, ReferencePlant, Wall};
+use crate::plant::{PlantParams, ReferencePlant, Sensor, SensorParams, Wall};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -59,6 +59,62 @@ pub struct DriverArgs {
     /// Print a status line every this many seconds (0: never).
     #[arg(long, default_value_t = 1.0)]
     pub status_every: f64,
+    /// The simulated robot's sensors (src/plant/sensor.rs); ideal unless these are given.
+    #[command(flatten)]
+    pub sensor: SensorArgs,
+}
+
+/// The sensor model of the simulated robot, as driver options (the FlexibleJointArm FMU's
+/// `enc_*`, `velocity_from_counts`, `F_*`, `sensor_*` parameters).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SensorArgs {
+    /// Link encoder resolution, counts per revolution, joints 1 and 2 (0: ideal).
+    #[arg(long, num_args = 2, value_names = ["C1", "C2"], default_values_t = [0.0, 0.0])]
+    pub enc_link: Vec<f64>,
+    /// Motor encoder resolution after the gear, counts per revolution (0: ideal).
+    #[arg(long, num_args = 2, value_names = ["C1", "C2"], default_values_t = [0.0, 0.0])]
+    pub enc_motor: Vec<f64>,
+    /// Velocities as differences of the encoder counts (default: the true velocities).
+    #[arg(long)]
+    pub velocity_from_counts: bool,
+    /// Force noise, standard deviation per axis (N).
+    #[arg(long, default_value_t = 0.0)]
+    pub f_noise: f64,
+    /// Force sensor offset, x and y (N).
+    #[arg(long, num_args = 2, value_names = ["BX", "BY"], default_values_t = [0.0, 0.0], allow_negative_numbers = true)]
+    pub f_bias: Vec<f64>,
+    /// Force sensor bandwidth, first-order low-pass (Hz; 0: unlimited).
+    #[arg(long, default_value_t = 0.0)]
+    pub f_bandwidth: f64,
+    /// Deliver every reading one period late.
+    #[arg(long)]
+    pub sensor_delay: bool,
+    /// Seed of the force noise.
+    #[arg(long, default_value_t = 0)]
+    pub sensor_seed: u64,
+}
+
+impl SensorArgs {
+    pub fn params(&self) -> Result<SensorParams, String> {
+        let pair = |v: &[f64], name: &str| -> Result<[f64; 2], String> {
+            match v {
+                [a, b] => Ok([*a, *b]),
+                _ => Err(format!("--{name} takes two values")),
+            }
+        };
+        let p = SensorParams {
+            link_counts: pair(&self.enc_link, "enc-link")?,
+            motor_counts: pair(&self.enc_motor, "enc-motor")?,
+            velocity_from_counts: self.velocity_from_counts,
+            force_noise: self.f_noise,
+            force_bias: pair(&self.f_bias, "f-bias")?,
+            force_bandwidth: self.f_bandwidth,
+            delay: self.sensor_delay,
+            seed: self.sensor_seed,
+        };
+        p.validate().map_err(|e| e.to_string())?;
+        Ok(p)
+    }
 }
 
 /// The `driver` subcommand.
@@ -92,9 +148,15 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         wall: args.wall.then(Wall::default),
         ..PlantParams::default()
     };
+    let sensor = Sensor::new(args.sensor.params()?, plant.theta_0)?;
     let handle = match args.plant {
-        SimPlantKind::Rapier => driver::spawn(cfg, SimRobot::new(RapierPlant::new(plant)?))?,
-        SimPlantKind::Reference => driver::spawn(cfg, SimRobot::new(ReferencePlant::new(plant)?))?,
+        SimPlantKind::Rapier => {
+            driver::spawn(cfg, SimRobot::with_sensor(RapierPlant::new(plant)?, sensor))?
+        }
+        SimPlantKind::Reference => driver::spawn(
+            cfg,
+            SimRobot::with_sensor(ReferencePlant::new(plant)?, sensor),
+        )?,
     };
     let stop = os::stop_on_signals();
     println!(

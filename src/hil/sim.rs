@@ -5,7 +5,8 @@
 use super::driver::{RobotDriver, RobotError, RobotInfo, Sensors};
 use crate::model::ArmParams;
 use crate::plant::rapier::RapierPlant;
-use crate::plant::{ArmState, ReferencePlant};
+use crate::plant::sensor::Truth;
+use crate::plant::{ArmState, ReferencePlant, Sensor, SensorParams};
 
 /// A plant that a simulated robot can wrap: the reference plant, the Rapier plant.
 pub trait SimPlant: Send + 'static {
@@ -54,19 +55,34 @@ impl SimPlant for RapierPlant {
 }
 
 /// A simulated robot: a plant integrated one driver period at a time with the torque written
-/// in that period, so that a session can be rehearsed without the arm.
+/// in that period, so that a session can be rehearsed without the arm. Its sensors are the
+/// project's sensor model (src/plant/sensor.rs), ideal unless given; it reads the contact force
+/// only, since the adapter adds the virtual push to the force it reports.
 pub struct SimRobot<P: SimPlant> {
     plant: P,
     u: [f64; 2],
     push: [f64; 2],
+    sensor: Sensor,
+    /// Time since start, summed over the driver's periods (the sensor's sample times).
+    t: f64,
 }
 
 impl<P: SimPlant> SimRobot<P> {
+    /// With ideal sensors, zeroed at the plant's initial pose.
     pub fn new(plant: P) -> Self {
+        let zero = plant.arm_state().q;
+        let sensor = Sensor::new(SensorParams::ideal(), zero).expect("ideal sensors are valid");
+        Self::with_sensor(plant, sensor)
+    }
+
+    /// With these sensors (zero them at the plant's initial pose).
+    pub fn with_sensor(plant: P, sensor: Sensor) -> Self {
         SimRobot {
             plant,
             u: [0.0; 2],
             push: [0.0; 2],
+            sensor,
+            t: 0.0,
         }
     }
 }
@@ -80,13 +96,20 @@ impl<P: SimPlant> RobotDriver for SimRobot<P> {
         }
     }
     fn read(&mut self) -> Result<Sensors, RobotError> {
-        let s = self.plant.arm_state();
+        // Once per tick: the sample is taken and committed at once. The driver reports no force
+        // rate, so the truth's is not needed.
+        let truth = Truth {
+            state: self.plant.arm_state(),
+            f: self.plant.contact_force(),
+            df: [0.0; 2],
+        };
+        let r = self.sensor.sample(self.t, &truth);
         Ok(Sensors {
-            q: s.q,
-            qd: s.qd,
-            theta_m: s.theta_m,
-            dtheta_m: s.dtheta_m,
-            force: self.plant.contact_force(),
+            q: r.q,
+            qd: r.qd,
+            theta_m: r.theta_m,
+            dtheta_m: r.dtheta_m,
+            force: r.f,
         })
     }
     fn write_torque(&mut self, u: [f64; 2]) -> Result<(), RobotError> {
@@ -102,5 +125,6 @@ impl<P: SimPlant> RobotDriver for SimRobot<P> {
     }
     fn advance(&mut self, h: f64) {
         self.plant.step(self.u, self.push, h);
+        self.t += h;
     }
 }

@@ -3,11 +3,13 @@
 
 pub mod rapier;
 pub mod reference;
+pub mod sensor;
 
 pub use rapier::RapierPlant;
 pub use reference::ReferencePlant;
+pub use sensor::{Sensor, SensorParams};
 
-use crate::model::{finite, non_negative, positive, ArmParams, ParamError};
+use crate::model::{finite, non_negative, positive, ArmParams, ParamError, Vec2};
 
 /// An optional wall: a half-plane with a penalty contact (docs/interface.md `wall_*`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,6 +58,19 @@ impl Wall {
         let vn = v[0] * n[0] + v[1] * n[1];
         let mag = (self.k * depth - self.c * vn).max(0.0);
         [mag * n[0], mag * n[1]]
+    }
+
+    /// The rate of [`Self::force_at_depth`] for a contact point moving at `v` with acceleration
+    /// `a`: `Ḟ = (−k v·n − c a·n) n` while the contact pushes (ḋ = −v·n), 0 otherwise.
+    pub fn force_rate_at_depth(&self, depth: f64, v: [f64; 2], a: [f64; 2]) -> [f64; 2] {
+        let n = self.unit_normal();
+        let vn = v[0] * n[0] + v[1] * n[1];
+        if depth <= 0.0 || self.k * depth - self.c * vn <= 0.0 {
+            return [0.0; 2];
+        }
+        let an = a[0] * n[0] + a[1] * n[1];
+        let rate = -self.k * vn - self.c * an;
+        [rate * n[0], rate * n[1]]
     }
 
     /// The contact force on a point at p moving at v.
@@ -165,4 +180,23 @@ impl ArmState {
             dtheta_m: [a[6], a[7]],
         }
     }
+}
+
+/// The rate of the wall's contact force on an arm in state `x` at penetration `depth`, with the
+/// tip acceleration of the reduced model (docs/control-law.md (1), (20)) under the total force
+/// `f` on the end effector: exact for the plant's contact model when the plant is the reduced
+/// model (the default); a prediction of it otherwise (rotor 2 on link 1).
+pub fn contact_force_rate(
+    arm: &ArmParams,
+    wall: &Wall,
+    depth: f64,
+    x: &ArmState,
+    f: [f64; 2],
+) -> [f64; 2] {
+    let (q, qd) = (Vec2(x.q), Vec2(x.qd));
+    let qdd = arm.link_acceleration(&q, &qd, &Vec2(x.theta_m), &Vec2(f));
+    let j = arm.jacobian(&q);
+    let v = j * qd;
+    let a = j * qdd + arm.jacobian_dot(&q, &qd) * qd;
+    wall.force_rate_at_depth(depth, v.0, a.0)
 }

@@ -476,6 +476,29 @@ impl RapierPlant {
         [fc[0] + f_ext[0], fc[1] + f_ext[1]]
     }
 
+    /// The rate of [`Self::sensor_force`]: the contact's, with the reduced model's tip
+    /// acceleration ([`super::contact_force_rate`]); the push is held over the step, so it has
+    /// none within the plant.
+    pub fn sensor_force_rate(&self, f_ext: [f64; 2]) -> [f64; 2] {
+        match (&self.params.wall, self.contact_depth()) {
+            (Some(wall), Some(depth)) => {
+                let fc = wall.force_at_depth(depth, self.tip_velocity());
+                let f = [fc[0] + f_ext[0], fc[1] + f_ext[1]];
+                super::contact_force_rate(&self.params.arm, wall, depth, &self.state(), f)
+            }
+            _ => [0.0; 2],
+        }
+    }
+
+    /// The truth the sensors see: the state, the sensor force and its rate.
+    pub fn truth(&self, f_ext: [f64; 2]) -> super::sensor::Truth {
+        super::sensor::Truth {
+            state: self.state(),
+            f: self.sensor_force(f_ext),
+            df: self.sensor_force_rate(f_ext),
+        }
+    }
+
     /// Applies the torques and forces of one physics step: `state_weight` scales those that
     /// depend on the state (springs, friction, contact), `u` and `f_ext` are already weighted.
     fn apply_forces(&mut self, state_weight: f64, u: [f64; 2], f_ext: [f64; 2]) {

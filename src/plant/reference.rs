@@ -51,6 +51,28 @@ impl ReferencePlant {
         [fc[0] + f_ext[0], fc[1] + f_ext[1]]
     }
 
+    /// The rate of [`Self::sensor_force`]: the contact's (docs/control-law.md (20)); the push
+    /// is held over the step, so it has none within the plant.
+    pub fn sensor_force_rate(&self, f_ext: [f64; 2]) -> [f64; 2] {
+        let Some(wall) = &self.params.wall else {
+            return [0.0; 2];
+        };
+        let x = &self.state;
+        let fc = self.contact_force(x);
+        let depth = wall.depth(self.tip());
+        let f = [fc[0] + f_ext[0], fc[1] + f_ext[1]];
+        super::contact_force_rate(&self.params.arm, wall, depth, x, f)
+    }
+
+    /// The truth the sensors see: the state, the sensor force and its rate.
+    pub fn truth(&self, f_ext: [f64; 2]) -> super::sensor::Truth {
+        super::sensor::Truth {
+            state: self.state,
+            f: self.sensor_force(f_ext),
+            df: self.sensor_force_rate(f_ext),
+        }
+    }
+
     /// The tip position.
     pub fn tip(&self) -> [f64; 2] {
         self.params.arm.tip(&Vec2(self.state.q)).0
