@@ -2,7 +2,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="ImpedanceController"
-  guid="{21e60789-0315-033a-6c3a-111aa404652e}"
+  guid="{438a709d-7265-7bb8-2d4f-6af97e74f684}"
   description="Backstepping impedance controller for a 2-link flexible-joint arm (Jiang &amp; Irie 2020, corrected)"
   version="0.1.0"
   generationTool="flexjoint 0.1.0"
@@ -21,6 +21,7 @@
     <Unit name="rad/s"><BaseUnit s="-1" rad="1"/></Unit>
     <Unit name="N"><BaseUnit kg="1" m="1" s="-2"/></Unit>
     <Unit name="N/s"><BaseUnit kg="1" m="1" s="-3"/></Unit>
+    <Unit name="Hz"><BaseUnit s="-1"/></Unit>
     <Unit name="N.m"><BaseUnit kg="1" m="2" s="-2"/></Unit>
     <Unit name="m"><BaseUnit m="1"/></Unit>
     <Unit name="kg"><BaseUnit kg="1"/></Unit>
@@ -255,11 +256,11 @@
     </ScalarVariable>
     <!-- 53 -->
     <ScalarVariable name="u_max[1]" valueReference="53" description="torque limit of joint 1 (shoulder); u is clipped to +-u_max" causality="parameter" variability="tunable">
-      <Real unit="N.m" start="25.0"/>
+      <Real unit="N.m" start="8.4"/>
     </ScalarVariable>
     <!-- 54 -->
     <ScalarVariable name="u_max[2]" valueReference="54" description="torque limit of joint 2 (elbow, relative to link 1); u is clipped to +-u_max" causality="parameter" variability="tunable">
-      <Real unit="N.m" start="25.0"/>
+      <Real unit="N.m" start="0.82"/>
     </ScalarVariable>
     <!-- 55 -->
     <ScalarVariable name="sampling_ratio[1]" valueReference="55" description="K_theta*h/I_M of joint 1 (shoulder) at the last step size h (before the first step: the default experiment&apos;s): below 1 well damped, 1 to 2 stable only with direct feedthrough, 2 or more unstable (docs/control-law.md (24))" causality="output" variability="continuous">
@@ -268,6 +269,30 @@
     <!-- 56 -->
     <ScalarVariable name="sampling_ratio[2]" valueReference="56" description="K_theta*h/I_M of joint 2 (elbow, relative to link 1) at the last step size h (before the first step: the default experiment&apos;s): below 1 well damped, 1 to 2 stable only with direct feedthrough, 2 or more unstable (docs/control-law.md (24))" causality="output" variability="continuous">
       <Real unit="1"/>
+    </ScalarVariable>
+    <!-- 57 -->
+    <ScalarVariable name="estimate_velocities" valueReference="57" description="estimate the link and motor velocities from the sampled theta and theta_m (an alpha-beta observer, docs/control-law.md (31)) and ignore the dtheta and dtheta_m inputs: for robots that give only angles" causality="parameter" variability="fixed">
+      <Boolean start="false"/>
+    </ScalarVariable>
+    <!-- 58 -->
+    <ScalarVariable name="estimate_dF" valueReference="58" description="estimate the force rate from the sampled F (docs/control-law.md (31)) and ignore the dF input" causality="parameter" variability="fixed">
+      <Boolean start="false"/>
+    </ScalarVariable>
+    <!-- 59 -->
+    <ScalarVariable name="estimator_cutoff_link" valueReference="59" description="bandwidth f_o of the estimator on the link angles theta (double pole at 2 pi f_o): its rates lag a steadily accelerating signal by about 2/(2 pi f_o) - h/2 (docs/control-law.md (32)); 10.14 ms at the default and h = 1 ms" causality="parameter" variability="fixed">
+      <Real unit="Hz" min="0.001" start="30.0"/>
+    </ScalarVariable>
+    <!-- 60 -->
+    <ScalarVariable name="estimator_cutoff_motor" valueReference="60" description="bandwidth f_o of the estimator on the motor angles theta_m; keep 2 pi f_o above K_theta/I_M of joint 2 (double pole at 2 pi f_o): its rates lag a steadily accelerating signal by about 2/(2 pi f_o) - h/2 (docs/control-law.md (32)); 1.78 ms at the default and h = 1 ms" causality="parameter" variability="fixed">
+      <Real unit="Hz" min="0.001" start="150.0"/>
+    </ScalarVariable>
+    <!-- 61 -->
+    <ScalarVariable name="estimator_cutoff_dF" valueReference="61" description="bandwidth f_o of the estimator on the force F (double pole at 2 pi f_o): its rates lag a steadily accelerating signal by about 2/(2 pi f_o) - h/2 (docs/control-law.md (32)); 10.14 ms at the default and h = 1 ms" causality="parameter" variability="fixed">
+      <Real unit="Hz" min="0.001" start="30.0"/>
+    </ScalarVariable>
+    <!-- 62 -->
+    <ScalarVariable name="gain_time_constant" valueReference="62" description="time constant T_g of the first-order filter through which a change of the tunable gains D_d, K_d, K_tau, K_theta reaches the law (docs/control-law.md (33)): the first period after a step carries about h/T_g of it; 0: at once, a bump" causality="parameter" variability="fixed">
+      <Real unit="s" min="0.0" start="0.1"/>
     </ScalarVariable>
   </ModelVariables>
   <ModelStructure>
@@ -288,20 +313,20 @@
       <Unknown index="56" dependencies=""/>
     </Outputs>
     <InitialUnknowns>
-      <Unknown index="13" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="14" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="15" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="16" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="17" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="18" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="19" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="20" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="21" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="22" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 10 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="55" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
-      <Unknown index="56" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54"/>
+      <Unknown index="13" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="14" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="15" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="16" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="17" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="18" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="19" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="20" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="21" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="22" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 10 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="55" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="56" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>

@@ -601,7 +601,12 @@ fn numerical_differentiation_mode_reproduces_the_paper_loop() {
 
 #[test]
 fn directional_derivatives_match_finite_differences() {
-    let controller = Controller::new(ControllerParams::default()).unwrap();
+    // Limits the state below does not reach: clipped, a torque has no slope to compare.
+    let controller = Controller::new(ControllerParams {
+        u_max: flexjoint::control::PAPER_U_MAX,
+        ..ControllerParams::default()
+    })
+    .unwrap();
     let x = Inputs {
         theta: [0.3, 1.4],
         dtheta: [0.2, -0.4],

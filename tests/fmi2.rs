@@ -477,7 +477,9 @@ fn model_description_parses_and_matches_the_interface() {
     assert_eq!(start("I_M[2]"), 0.003);
     assert_eq!(start("I[1]"), p.arm.inertia[0]);
     assert_eq!(start("K_theta[1]"), 4.5);
-    assert_eq!(start("u_max[2]"), 25.0);
+    // The drives' limits (docs/control-law.md, "The drives").
+    assert_eq!(start("u_max[1]"), 8.4);
+    assert_eq!(start("u_max[2]"), 0.82);
     assert_eq!(start("theta[2]"), std::f64::consts::FRAC_PI_2);
     assert_eq!(start("p_f[1]"), 0.15);
     assert_eq!(start("t_f"), 5.0);
@@ -1057,11 +1059,49 @@ fn debug_logging_categories() {
     assert_eq!(logs_of(&f.name).len(), before, "logging off");
 }
 
+/// Through the gain filter (docs/control-law.md (33)) a new K_theta[2] reaches the law over
+/// T_g, and the check (24) runs on the smoothed gain: one line when it crosses r = 1, and the
+/// ratio output follows the smoothed gain to the target.
+#[test]
+fn smoothed_gains_are_checked_as_they_move() {
+    let f = Fmu::ready("smoothed", 0.0);
+    let cautions = |f: &Fmu| {
+        logs_of(&f.name)
+            .iter()
+            .filter(|(l, m)| *l == log::Level::Warn && m.contains("K_theta[2]*h/I_M[2]"))
+            .count()
+    };
+    assert_eq!(f.step(0.0, 0.001), OK);
+    assert_eq!(f.set(&[ctl::K_THETA + 1], &[4.5]), OK);
+    let mut t = 0.001;
+    let mut ratios = Vec::new();
+    for _ in 0..1500 {
+        assert_eq!(f.step(t, 0.001), OK);
+        t += 0.001;
+        ratios.push(f.get_ok(&[ctl::SAMPLING_RATIO + 1])[0]);
+    }
+    // T_g = 0.1 s: e^{-1} of the way left after 0.1 s, nothing visible after 1.5 s.
+    let tg = flexjoint::control::DEFAULT_GAIN_TIME_CONSTANT;
+    let want = |s: f64| (4.5 - 2.5 * (-s / tg).exp()) * 0.001 / 0.003;
+    assert!(
+        ratios.windows(2).all(|w| w[1] >= w[0]),
+        "the ratio moves monotonically"
+    );
+    assert!((ratios[99] - want(0.101)).abs() < 0.02, "{}", ratios[99]);
+    assert!((ratios[1499] - 1.5).abs() < 1e-4, "{}", ratios[1499]);
+    assert_eq!(cautions(&f), 1, "{:?}", logs_of(&f.name));
+}
+
 #[test]
 fn sampled_data_caution_is_logged_once_per_change_and_the_steps_stay_ok() {
     // docs/control-law.md (24), docs/status-policy.md. The shipped K_theta[2] = 2 gives
-    // 2 * 0.001 / 0.003 = 0.667 at 1 ms: nothing to say.
-    let f = Fmu::ready("sampling", 0.0);
+    // 2 * 0.001 / 0.003 = 0.667 at 1 ms: nothing to say. Gains that change at once here; the
+    // smoothed ones are checked below.
+    let f = Fmu::new("sampling");
+    assert_eq!(f.setup(0.0), OK);
+    assert_eq!(f.enter_init(), OK);
+    assert_eq!(f.set(&[ctl::GAIN_TIME_CONSTANT], &[0.0]), OK);
+    assert_eq!(f.exit_init(), OK, "{:?}", logs_of(&f.name));
     let cautions = |f: &Fmu| {
         logs_of(&f.name)
             .iter()
@@ -1564,6 +1604,7 @@ fn the_hil_adapter_has_exactly_the_plants_inputs_and_outputs() {
     };
     let plant = interface(flexjoint::fmus::plant::description());
     let hil = interface(flexjoint::fmus::plant_hil::description());
-    assert_eq!(plant.len(), 16);
+    // u, F_ext, theta, dtheta, theta_m, dtheta_m, F, p, dF: nine pairs.
+    assert_eq!(plant.len(), 18);
     assert_eq!(plant, hil);
 }

@@ -52,7 +52,7 @@ fn reference_driver(cfg: DriverConfig) -> DriverHandle {
 /// The controller against the Rapier plant directly, as `closed_loop::run` does with the
 /// reference plant: the tip at every sample.
 fn direct_rapier_loop(push: &Push, steps: usize) -> Vec<[f64; 2]> {
-    let controller = Controller::new(ControllerParams::default()).unwrap();
+    let controller = Controller::new(paper_numbers()).unwrap();
     let mut plant = RapierPlant::new(PlantParams::default()).unwrap();
     (0..steps)
         .map(|k| {
@@ -132,7 +132,7 @@ fn run_through_link(
     steps: usize,
     mut after_step: impl FnMut(&HilAdapter),
 ) -> (Vec<[f64; 2]>, LoopStats) {
-    let controller = Controller::new(ControllerParams::default()).unwrap();
+    let controller = Controller::new(paper_numbers()).unwrap();
     let mut tips = Vec::with_capacity(steps);
     let mut stats = LoopStats::default();
     for k in 0..steps {
@@ -902,7 +902,7 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
     assert!(d.is_running());
     eprintln!("faulty link: {stats:?}");
     // The loop stays sound: the tip keeps near its path (it yields to the push by ≈ 86 mm).
-    let controller = Controller::new(ControllerParams::default()).unwrap();
+    let controller = Controller::new(paper_numbers()).unwrap();
     for (k, p) in tips.iter().enumerate().take(900) {
         let pd = controller.params().path.eval(k as f64 * H)[0].0;
         let e = (p[0] - pd[0]).hypot(p[1] - pd[1]);
@@ -989,7 +989,7 @@ fn a_dead_driver_fails_the_step_within_the_timeout() {
 
     child.kill().unwrap();
     child.wait().unwrap();
-    let controller = Controller::new(ControllerParams::default()).unwrap();
+    let controller = Controller::new(paper_numbers()).unwrap();
     for k in 200..205 {
         let t = k as f64 * H;
         let u = controller.evaluate(t, &inputs(&a.outputs())).unwrap().u;
@@ -1294,5 +1294,14 @@ fn default_rate_and_deflection_limits_leave_the_paper_experiment_alone() {
             s.t
         );
         previous = s.applied;
+    }
+}
+
+/// The law with the paper's torque limits (25 N.m), as before the drives' limits became the
+/// controller's default: these experiments are about the plant and the link, not the drives.
+fn paper_numbers() -> ControllerParams {
+    ControllerParams {
+        u_max: flexjoint::control::PAPER_U_MAX,
+        ..ControllerParams::default()
     }
 }

@@ -191,7 +191,7 @@ type TraceRow = (f64, [f64; 2], [f64; 2]);
 /// The paper's controller closed around the Rapier plant at 1 ms (direct feedthrough): its path
 /// (x from 0.343 to 0.15 m) runs into the default wall at x = 0.25 m; held after t_f = 5 s.
 fn press_into_the_wall(duration: f64) -> (RapierPlant, Vec<TraceRow>) {
-    let controller = Controller::new(ControllerParams::default()).expect("valid controller");
+    let controller = Controller::new(paper_numbers()).expect("valid controller");
     let mut plant = RapierPlant::new(wall_params()).expect("valid plant");
     let mut trace = Vec::new();
     for k in 0..(duration / H).round() as usize {
@@ -292,7 +292,7 @@ fn the_reference_and_the_rapier_plant_press_alike() {
 
 #[test]
 fn snapshot_and_restore_are_exact() {
-    let controller = Controller::new(ControllerParams::default()).expect("valid controller");
+    let controller = Controller::new(paper_numbers()).expect("valid controller");
     let drive = |plant: &mut RapierPlant, from: usize, n: usize| -> Vec<[f64; 12]> {
         (from..from + n)
             .map(|k| {
@@ -393,4 +393,13 @@ fn starts_at_rest_in_its_initial_pose() {
         ..PlantParams::default()
     })
     .is_err());
+}
+
+/// The law with the paper's torque limits (25 N.m), as before the drives' limits became the
+/// controller's default: these experiments are about the plant and the link, not the drives.
+fn paper_numbers() -> ControllerParams {
+    ControllerParams {
+        u_max: flexjoint::control::PAPER_U_MAX,
+        ..ControllerParams::default()
+    }
 }

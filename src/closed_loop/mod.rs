@@ -4,9 +4,13 @@
 
 pub mod replay;
 
-use crate::control::{ControlError, Controller, ControllerParams, Inputs, Outputs};
+use crate::control::{
+    ControlError, Controller, ControllerParams, Estimator, EstimatorParams, GainFilter, Gains,
+    Inputs, Outputs,
+};
 use crate::model::{positive, ParamError};
-use crate::plant::{ArmState, PlantParams, ReferencePlant};
+use crate::plant::sensor::Reading;
+use crate::plant::{PlantParams, ReferencePlant, Sensor, SensorParams};
 
 /// How the controller's command reaches the plant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -132,6 +136,23 @@ impl Push {
     }
 }
 
+/// New gain targets from time `t` on (a scenario's `[[gain_schedule]]`): they reach the law
+/// through the controller's gain filter (docs/control-law.md (33)).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainStep {
+    pub t: f64,
+    pub gains: Gains,
+}
+
+/// The gain targets at t: the base gains, then each step whose time has come, in order.
+pub fn gains_at(base: &Gains, schedule: &[GainStep], t: f64) -> Gains {
+    schedule
+        .iter()
+        .take_while(|s| s.t <= t)
+        .last()
+        .map_or(*base, |s| s.gains)
+}
+
 /// A closed-loop experiment on the reference plant.
 #[derive(Debug, Clone)]
 pub struct LoopConfig {
@@ -142,21 +163,39 @@ pub struct LoopConfig {
     /// Controller sample period (s).
     pub h: f64,
     pub duration: f64,
-    /// Give the controller the push's exact rate as Ḟ (otherwise Ḟ = 0, "unknown").
+    /// Give the controller the push's exact rate as Ḟ (otherwise Ḟ is the plant's: the
+    /// contact's rate, 0 without a wall: the push is held over each step).
     pub force_rate: bool,
+    /// What the robot's sensors make of the state and the force (ideal by default).
+    pub sensor: SensorParams,
+    /// The controller's estimator of velocities and force rate (off by default).
+    pub estimator: EstimatorParams,
+    /// The time constant of the controller's gain filter (s; 0: gains change at once; default
+    /// [`crate::control::DEFAULT_GAIN_TIME_CONSTANT`], as the FMU's).
+    pub gain_time_constant: f64,
+    /// Gain targets changed during the run, sorted by time.
+    pub gain_schedule: Vec<GainStep>,
 }
 
 impl Default for LoopConfig {
-    /// The paper's experiment (section V) without a push: 1 ms, 5 s.
+    /// The paper's experiment (section V) without a push: 1 ms, 5 s, with its torque limits
+    /// ([`crate::control::PAPER_U_MAX`], not the drives').
     fn default() -> Self {
         LoopConfig {
-            controller: ControllerParams::default(),
+            controller: ControllerParams {
+                u_max: crate::control::PAPER_U_MAX,
+                ..ControllerParams::default()
+            },
             plant: PlantParams::default(),
             push: Push::none(),
             coupling: Coupling::DirectFeedthrough,
             h: 1e-3,
             duration: 5.0,
             force_rate: false,
+            sensor: SensorParams::default(),
+            estimator: EstimatorParams::default(),
+            gain_time_constant: crate::control::DEFAULT_GAIN_TIME_CONSTANT,
+            gain_schedule: Vec::new(),
         }
     }
 }
@@ -201,27 +240,44 @@ fn run_into(cfg: &LoopConfig, samples: &mut Vec<Sample>) -> Result<(), LoopError
     positive("h", cfg.h)?;
     positive("duration", cfg.duration)?;
     cfg.push.validate()?;
-    let controller = Controller::new(cfg.controller.clone())?;
+    let mut controller = Controller::new(cfg.controller.clone())?;
+    for s in &cfg.gain_schedule {
+        Controller::new(ControllerParams {
+            gains: s.gains,
+            ..cfg.controller.clone()
+        })?;
+    }
+    let base = cfg.controller.gains;
     let mut plant = ReferencePlant::new(cfg.plant)?;
+    let mut sensor = Sensor::new(cfg.sensor, cfg.plant.theta_0)?;
+    let mut estimator = Estimator::new(cfg.estimator)?;
+    let mut gain_filter = GainFilter::new(cfg.gain_time_constant)?;
     let n = (cfg.duration / cfg.h).round() as usize;
     samples.reserve(n);
     let mut previous: Option<[f64; 2]> = None;
     for k in 0..n {
         let t = k as f64 * cfg.h;
         let (f_ext, df_ext) = cfg.push.at(t);
-        let inputs = measure(
-            &plant,
-            f_ext,
-            if cfg.force_rate { df_ext } else { [0.0; 2] },
-        );
+        let mut truth = plant.truth(f_ext);
+        if cfg.force_rate {
+            for i in 0..2 {
+                truth.df[i] += df_ext[i];
+            }
+        }
+        let inputs = inputs_of(&sensor.measure(t, &truth));
+        let target = gains_at(&base, &cfg.gain_schedule, t);
+        controller.set_gains(gain_filter.current(t, &target));
         let outputs = controller
-            .evaluate(t, &inputs)
+            .evaluate(t, &estimator.estimate(t, &inputs))
             .map_err(|source| LoopError::Control { t, source })?;
         let applied = match cfg.coupling {
             Coupling::DirectFeedthrough => outputs.u,
             Coupling::OneStepDelay => previous.unwrap_or(outputs.u),
         };
         previous = Some(outputs.u);
+        sensor.commit(t, &truth);
+        estimator.commit(t, &inputs);
+        gain_filter.commit(t, &target);
         plant.step(applied, f_ext, cfg.h);
         samples.push(Sample {
             t,
@@ -234,9 +290,22 @@ fn run_into(cfg: &LoopConfig, samples: &mut Vec<Sample>) -> Result<(), LoopError
     Ok(())
 }
 
-/// The controller's inputs from the plant's state and sensor.
+/// The controller's inputs from a sensor reading (the plant FMU's outputs of the same names).
+pub fn inputs_of(r: &Reading) -> Inputs {
+    Inputs {
+        theta: r.q,
+        dtheta: r.qd,
+        theta_m: r.theta_m,
+        dtheta_m: r.dtheta_m,
+        f: r.f,
+        df: r.df,
+    }
+}
+
+/// The controller's inputs from the plant's state and sensor, ideal: the exact state, the
+/// force, and `df` as its rate.
 pub fn measure(plant: &ReferencePlant, f_ext: [f64; 2], df: [f64; 2]) -> Inputs {
-    let s: &ArmState = plant.state();
+    let s = plant.state();
     Inputs {
         theta: s.q,
         dtheta: s.qd,

@@ -8,9 +8,11 @@
 //! output (used by the FMU's `fmi2GetDirectionalDerivative` and by the closed-loop identity tests).
 
 pub mod numerical;
+pub mod online;
 pub mod path;
 
 pub use numerical::NumericalController;
+pub use online::{Estimator, EstimatorParams, GainFilter, DEFAULT_GAIN_TIME_CONSTANT};
 pub use path::{CosineLine, Path, PathFn};
 
 use crate::model::{c, positive, ArmParams, Mat2, ParamError, Scalar, Vec2};
@@ -22,6 +24,18 @@ use num_dual::{Dual, Dual2};
 pub const SINGULAR_SIN_Q2: f64 = 0.05;
 /// λ₀ of the damped inverse (m): bounds ‖J⁻¹‖ by 1/(2 λ₀) = 50 rad/m at the singularity.
 pub const DAMPING_LAMBDA0: f64 = 0.01;
+
+/// The torque limits of the paper's robot's drives (N·m, after the gear): 8.4 for joint 1, 0.82
+/// for joint 2 (Quanser data at 0.94 A; docs/control-law.md, "Defaults"), the HIL driver's
+/// defaults and the controller's `u_max`. The paper's 3 N push asks about 0.91 N·m of joint 2,
+/// so joint 2 saturates under it.
+pub const DRIVE_LIMITS: [f64; 2] = [8.4, 0.82];
+
+/// The torque limits of the paper's experiment as this project reproduces it (N·m): far above
+/// anything it asks, so that its numbers are the law's and not the drives'. The runner's paper
+/// scenario and the reference loop's default use them, and the summary reports where joint 2
+/// goes beyond its drive.
+pub const PAPER_U_MAX: [f64; 2] = [25.0, 25.0];
 
 /// The gains of the law (paper section V).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,7 +110,7 @@ impl Default for ControllerParams {
             arm: ArmParams::default(),
             gains: Gains::default(),
             path: Path::default(),
-            u_max: [25.0, 25.0],
+            u_max: DRIVE_LIMITS,
             first_law: FirstLaw::Corrected,
         }
     }
@@ -340,6 +354,22 @@ impl Controller {
 
     pub fn params(&self) -> &ControllerParams {
         &self.params
+    }
+
+    /// Replaces the gains, for gains that change while the law runs ([`GainFilter`]); the caller
+    /// keeps them positive (a first-order filter between positive gains does).
+    pub fn set_gains(&mut self, gains: Gains) {
+        debug_assert!(
+            gains
+                .d_d
+                .iter()
+                .chain(&gains.k_d)
+                .chain(&gains.k_tau)
+                .chain(&gains.k_theta)
+                .all(|g| *g > 0.0),
+            "gains must stay positive: {gains:?}"
+        );
+        self.params.gains = gains;
     }
 
     /// K_θ h / I_M of each joint for the sample period h (docs/control-law.md (24)).

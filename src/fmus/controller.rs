@@ -1,10 +1,14 @@
 //! The ImpedanceController FMU: the corrected law of docs/control-law.md (12)–(14) bound to the
 //! FMI layer.
 //!
-//! The controller has no state of its own: u is a pure function of the inputs, the parameters and
-//! the communication point t (docs/control-law.md, "Derivatives: exact, not
-//! numerical"), so the outputs are recomputed whenever an input, a parameter or t
-//! changed, and `do_step` only advances t.
+//! The law has no state of its own: u is a pure function of the inputs, the parameters and the
+//! communication point t (docs/control-law.md, "Derivatives: exact, not numerical"), so the
+//! outputs are recomputed whenever an input, a parameter or t changed. Two options add state
+//! between samples (docs/control-law.md (31)–(33)): the estimator of velocities and force rate,
+//! and the filter through which changed gains reach the law. Both are evaluated at t as pure
+//! functions of their committed state (outputs may be asked for again and again at one
+//! communication point), committed in `do_step`, saved and restored with the FMU state and
+//! cleared by fmi2Reset. Off (their defaults), `do_step` only advances t.
 //!
 //! The controller is not declared as a clocked (sampled) component: in Co-Simulation a
 //! time-based clock needs Event Mode in the importer (`hasEventMode`, `eventModeUsed`), which
@@ -14,13 +18,16 @@
 //! communication point either way.
 
 use super::arm::{AXIS, JOINT};
-use crate::control::{Controller, ControllerParams, CosineLine, Gains, Inputs, Path};
+use crate::control::{
+    Controller, ControllerParams, CosineLine, Estimator, EstimatorParams, GainFilter, Gains,
+    Inputs, Path,
+};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
 };
 use crate::fmi::table::{
     expect, pair, units, Capabilities, DefaultExperiment, LogCategory, ModelDescription,
-    TableBuilder, Variability, Vr,
+    TableBuilder, Value, Variability, Vr,
 };
 use num_dual::Dual64;
 use std::sync::OnceLock;
@@ -63,6 +70,12 @@ crate::vr_layout! {
     pub T_F: 1,
     pub U_MAX: 2,
     pub SAMPLING_RATIO: 2,
+    pub ESTIMATE_VELOCITIES: 1,
+    pub ESTIMATE_DF: 1,
+    pub ESTIMATOR_CUTOFF_LINK: 1,
+    pub ESTIMATOR_CUTOFF_MOTOR: 1,
+    pub ESTIMATOR_CUTOFF_DF: 1,
+    pub GAIN_TIME_CONSTANT: 1,
 }
 
 /// The twelve inputs, `[THETA, U)`, in the order of [`Inputs::named`].
@@ -249,11 +262,14 @@ fn build_description() -> ModelDescription {
         b.real_output(n, Some("1"), Some(vec![]), &d)
     });
 
+    declare_online(&mut b);
+
     let units = units(&[
         "rad",
         "rad/s",
         "N",
         "N/s",
+        "Hz",
         "N.m",
         "m",
         "kg",
@@ -290,7 +306,7 @@ fn build_description() -> ModelDescription {
         default_experiment: DefaultExperiment {
             start_time: 0.0,
             stop_time: 5.0,
-            step_size: 0.001,
+            step_size: STEP_SIZE,
         },
         capabilities: Capabilities {
             can_handle_variable_communication_step_size: true,
@@ -304,6 +320,83 @@ fn build_description() -> ModelDescription {
         variables: b.into_variables(),
         equations_html: EQUATIONS_HTML,
     }
+}
+
+/// The estimator and the gain smoothing (docs/control-law.md (31)–(33)), at the end of the
+/// table; off and immediate by default, so the law is the pure function of its inputs it was.
+fn declare_online(b: &mut TableBuilder) {
+    let est = EstimatorParams::default();
+    expect(
+        b.fixed_parameter(
+            "estimate_velocities",
+            Value::Boolean(est.velocities),
+            None,
+            "estimate the link and motor velocities from the sampled theta and theta_m (an \
+             alpha-beta observer, docs/control-law.md (31)) and ignore the dtheta and dtheta_m \
+             inputs: for robots that give only angles",
+        ),
+        ESTIMATE_VELOCITIES,
+        "estimate_velocities",
+    );
+    expect(
+        b.fixed_parameter(
+            "estimate_dF",
+            Value::Boolean(est.force_rate),
+            None,
+            "estimate the force rate from the sampled F (docs/control-law.md (31)) and ignore \
+             the dF input",
+        ),
+        ESTIMATE_DF,
+        "estimate_dF",
+    );
+    let h = STEP_SIZE;
+    for (name, vr, value, what) in [
+        (
+            "estimator_cutoff_link",
+            ESTIMATOR_CUTOFF_LINK,
+            est.cutoff_link,
+            "the link angles theta",
+        ),
+        (
+            "estimator_cutoff_motor",
+            ESTIMATOR_CUTOFF_MOTOR,
+            est.cutoff_motor,
+            "the motor angles theta_m; keep 2 pi f_o above K_theta/I_M of joint 2",
+        ),
+        (
+            "estimator_cutoff_dF",
+            ESTIMATOR_CUTOFF_DF,
+            est.cutoff_force,
+            "the force F",
+        ),
+    ] {
+        let d = format!(
+            "bandwidth f_o of the estimator on {what} (double pole at 2 pi f_o): its rates lag \
+             a steadily accelerating signal by about 2/(2 pi f_o) - h/2 \
+             (docs/control-law.md (32)); {:.2} ms at the default and h = {} ms",
+            1e3 * crate::control::online::lag(value, h),
+            1e3 * h
+        );
+        expect(
+            b.fixed_parameter(name, Value::Real(value), Some("Hz"), &d),
+            vr,
+            name,
+        );
+        b.bounds(Some(1e-3), None);
+    }
+    expect(
+        b.fixed_parameter(
+            "gain_time_constant",
+            Value::Real(crate::control::DEFAULT_GAIN_TIME_CONSTANT),
+            Some("s"),
+            "time constant T_g of the first-order filter through which a change of the tunable \
+             gains D_d, K_d, K_tau, K_theta reaches the law (docs/control-law.md (33)): the \
+             first period after a step carries about h/T_g of it; 0: at once, a bump",
+        ),
+        GAIN_TIME_CONSTANT,
+        "gain_time_constant",
+    );
+    b.bounds(Some(0.0), None);
 }
 
 /// The equations, for `documentation/index.html` (docs/control-law.md (11)–(14)).
@@ -324,6 +417,10 @@ Lyapunov function (18): V = 1/2 dPdot^T M_P dPdot + 1/2 dP^T K_d dP + 1/2 e_tau^
                            + 1/2 e_theta^T K I_M e_theta
 Path: P_d = p_o + 1/2 (p_f - p_o)(1 - cos(pi t / t_f)) for t &lt; t_f, p_f afterwards.
 </pre>
+<p>Options for real signals (docs/control-law.md (31)-(33)): estimate_velocities and estimate_dF
+replace the rate inputs by an alpha-beta observer on the sampled angles and force (bandwidths
+estimator_cutoff_link, estimator_cutoff_motor, estimator_cutoff_dF); a change of the tunable gains reaches the law through a first-order filter of
+time constant gain_time_constant. Both are part of the FMU state and are reset by fmi2Reset.</p>
 <p>taudot_d and dtheta_md' are exact time derivatives along the model flow,
 qddot = M^-1 (K (theta_m - q) + J^T F - C qdot - g), its derivative using dtheta_m and dF
 (forward-mode automatic differentiation), not numerical differences. Every output is a pure
@@ -343,8 +440,13 @@ fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, M
 /// One instance of the controller.
 #[derive(Debug, Default)]
 pub struct ControllerFmu {
-    /// Built from the parameters by `parameters_changed`.
+    /// Built from the parameters by `parameters_changed`; its gains are the smoothed ones of the
+    /// current communication point (the targets are in the values).
     controller: Option<Controller>,
+    /// The estimator of velocities and force rate, and the gain filter (docs/control-law.md
+    /// (31), (33)): built once from their fixed parameters, their state committed in `do_step`.
+    estimator: Option<Estimator>,
+    gain_filter: Option<GainFilter>,
     /// The communication step size of the last step (the default experiment's before the first),
     /// for `sampling_ratio`.
     h: Option<f64>,
@@ -353,6 +455,17 @@ pub struct ControllerFmu {
     logged_class: Option<[u8; 2]>,
     /// Whether a torque limit was active at the last output update (to log changes only).
     was_saturated: bool,
+}
+
+fn estimator_params_from(ctx: &Context<'_>) -> EstimatorParams {
+    let v = &*ctx.values;
+    EstimatorParams {
+        velocities: v.boolean(ESTIMATE_VELOCITIES),
+        force_rate: v.boolean(ESTIMATE_DF),
+        cutoff_link: v.real(ESTIMATOR_CUTOFF_LINK),
+        cutoff_motor: v.real(ESTIMATOR_CUTOFF_MOTOR),
+        cutoff_force: v.real(ESTIMATOR_CUTOFF_DF),
+    }
 }
 
 fn params_from(ctx: &Context<'_>) -> ControllerParams {
@@ -379,34 +492,65 @@ fn inputs_from(ctx: &Context<'_>) -> Inputs {
     Inputs::from_array(std::array::from_fn(|i| ctx.values.real(THETA + i as Vr)))
 }
 
+fn refused(e: impl std::fmt::Display) -> ModelError {
+    ModelError::error(
+        model::category::ERROR,
+        format!("{e}; set a valid value (docs/interface.md, section ImpedanceController)"),
+    )
+}
+
+fn unchecked() -> ModelError {
+    ModelError::error(
+        model::category::ERROR,
+        "the controller's parameters were never checked",
+    )
+}
+
 impl ControllerFmu {
-    fn controller(&self) -> Result<&Controller, ModelError> {
-        self.controller.as_ref().ok_or_else(|| {
-            ModelError::error(
-                model::category::ERROR,
-                "the controller's parameters were never checked",
-            )
-        })
+    /// The controller with the gains of time t, and the inputs the law gets at t (estimated
+    /// rates where the estimator is on).
+    fn at(&mut self, ctx: &Context<'_>) -> Result<(&Controller, Inputs), ModelError> {
+        let target = params_from(ctx).gains;
+        let (Some(c), Some(e), Some(g)) = (
+            self.controller.as_mut(),
+            self.estimator.as_ref(),
+            self.gain_filter.as_ref(),
+        ) else {
+            return Err(unchecked());
+        };
+        c.set_gains(g.current(ctx.time, &target));
+        Ok((c, e.estimate(ctx.time, &inputs_from(ctx))))
     }
 }
 
 impl Model for ControllerFmu {
     fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
-        let c = Controller::new(params_from(ctx)).map_err(|e| {
-            ModelError::error(
-                model::category::ERROR,
-                format!("{e}; set a valid value (docs/interface.md, section ImpedanceController)"),
-            )
-        })?;
+        let c = Controller::new(params_from(ctx)).map_err(refused)?;
+        // Fixed parameters: these change only before initialization ends (or by a restored
+        // state, which brings their state back afterwards); a tunable gain keeps their state.
+        let est = estimator_params_from(ctx);
+        let tg = ctx.values.real(GAIN_TIME_CONSTANT);
+        let estimator = match self.estimator.take() {
+            Some(e) if *e.params() == est => e,
+            _ => Estimator::new(est).map_err(refused)?,
+        };
+        let gain_filter = match self.gain_filter.take() {
+            Some(g) if g.time_constant() == tg => g,
+            _ => GainFilter::new(tg).map_err(refused)?,
+        };
         self.controller = Some(c);
+        self.estimator = Some(estimator);
+        self.gain_filter = Some(gain_filter);
         Ok(())
     }
 
     fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
-        let c = self.controller()?;
-        let out = c.evaluate(ctx.time, &inputs_from(ctx)).map_err(|e| {
+        let h = self.h.unwrap_or(description().default_experiment.step_size);
+        let (c, x) = self.at(ctx)?;
+        let out = c.evaluate(ctx.time, &x).map_err(|e| {
             ModelError::error(model::category::ERROR, format!("t = {}: {e}", ctx.time))
         })?;
+        let ratios = c.sampling_ratios(h);
         let v = &mut *ctx.values;
         v.set_real2(U, out.u);
         v.set_real2(P, out.p);
@@ -415,8 +559,7 @@ impl Model for ControllerFmu {
         v.set_real2(E_TAU, out.e_tau);
         v.set_real(V, out.v);
         v.set_boolean(SATURATED, out.saturated);
-        let h = self.h.unwrap_or(description().default_experiment.step_size);
-        v.set_real2(SAMPLING_RATIO, c.sampling_ratios(h));
+        v.set_real2(SAMPLING_RATIO, ratios);
         if out.saturated != self.was_saturated && ctx.log.enabled(LOG_SATURATION) {
             let msg = if out.saturated {
                 format!(
@@ -433,14 +576,18 @@ impl Model for ControllerFmu {
     }
 
     fn do_step(&mut self, ctx: &mut Context<'_>, h: f64) -> Result<StepOutcome, ModelError> {
+        // The sample of t is committed as the step from t is taken: the estimator's channels
+        // and the smoothed gains move on only here (docs/control-law.md (31), (33)).
+        let target = params_from(ctx).gains;
+        let raw = inputs_from(ctx);
+        let before = self.logged_class.unwrap_or([0; 2]);
+        let (c, _) = self.at(ctx)?;
         // An expected condition of the gains and the master's step, not a failure of the step:
-        // logged when a joint's class changes, shown in sampling_ratio, and the step is OK
-        // (docs/status-policy.md).
-        let c = self.controller()?;
+        // logged when a joint's class changes (a new step size, or gains that moved, smoothed
+        // or not), shown in sampling_ratio, and the step is OK (docs/status-policy.md).
         let class = c
             .sampling_ratios(h)
             .map(|r| u8::from(r > 1.0) + u8::from(r >= 2.0));
-        let before = self.logged_class.unwrap_or([0; 2]);
         let warnings = c.sampling_check(h);
         for (i, (&now, &was)) in class.iter().zip(&before).enumerate() {
             if now == was {
@@ -463,6 +610,10 @@ impl Model for ControllerFmu {
                     ),
                 ),
             }
+        }
+        if let (Some(e), Some(g)) = (self.estimator.as_mut(), self.gain_filter.as_mut()) {
+            e.commit(ctx.time, &raw);
+            g.commit(ctx.time, &target);
         }
         self.logged_class = Some(class);
         self.h = Some(h);
@@ -494,10 +645,15 @@ impl Model for ControllerFmu {
         dv_known: &[f64],
         dv_unknown: &mut [f64],
     ) -> Result<(), ModelError> {
-        let c = self.controller()?;
-        let x = inputs_from(ctx);
-        Controller::check_inputs(ctx.time, &x)
+        let raw = inputs_from(ctx);
+        Controller::check_inputs(ctx.time, &raw)
             .map_err(|e| ModelError::error(model::category::ERROR, e.to_string()))?;
+        let gains = self
+            .estimator
+            .as_ref()
+            .map_or([0.0; 6], |e| e.rate_gains(ctx.time));
+        let est = self.estimator.as_ref().map(|e| *e.params());
+        let (c, x) = self.at(ctx)?;
         let mut seed = [0.0; 12];
         for (&vr, &dv) in knowns.iter().zip(dv_known) {
             if !INPUTS.contains(&vr) {
@@ -507,6 +663,23 @@ impl Model for ControllerFmu {
                 ));
             }
             seed[(vr - THETA) as usize] += dv;
+        }
+        // An estimated rate moves with its signal by ∂v̂/∂x = β/dt (docs/control-law.md (31))
+        // and not with its ignored input.
+        if let Some(est) = est {
+            // (rate input, signal input, first estimator channel) of each pair.
+            let follow = |seed: &mut [f64; 12], rate: usize, signal: usize, channel: usize| {
+                for i in 0..2 {
+                    seed[rate + i] = gains[channel + i] * seed[signal + i];
+                }
+            };
+            if est.velocities {
+                follow(&mut seed, 2, 0, 0);
+                follow(&mut seed, 6, 4, 2);
+            }
+            if est.force_rate {
+                follow(&mut seed, 10, 8, 4);
+            }
         }
         let base = x.to_array();
         let xd = crate::control::InputsOf::from_array(std::array::from_fn(|i| {
@@ -545,17 +718,37 @@ impl Model for ControllerFmu {
         r: &mut Reader<'_>,
     ) -> Result<(), ModelError> {
         let bad = |e: String| ModelError::error(model::category::ERROR, e);
+        let corrupt =
+            || bad("this FMU state cannot be restored: its controller part is corrupt".into());
         let flags = r.bytes(1).map_err(bad)?[0];
         let h = r.f64().map_err(bad)?;
         let class = r.bytes(2).map_err(bad)?;
+        let mut numbers = [0.0; ONLINE_STATE];
+        for x in &mut numbers {
+            *x = r.f64().map_err(bad)?;
+        }
         if flags > 0b111 || class.iter().any(|&c| c > 2) || !(h.is_nan() || h > 0.0) {
-            return Err(bad(
-                "this FMU state cannot be restored: its controller part is \
-                            corrupt"
-                    .into(),
-            ));
+            return Err(corrupt());
+        }
+        let (est, filt) = numbers.split_at(ESTIMATOR_STATE);
+        let est: [f64; ESTIMATOR_STATE] = est.try_into().expect("split");
+        let filt: [f64; ONLINE_STATE - ESTIMATOR_STATE] = filt.try_into().expect("split");
+        // A state is a time (NaN: no sample yet) and that many finite numbers.
+        let valid = |s: &[f64]| {
+            if s[0].is_nan() {
+                s[1..].iter().all(|x| x.is_nan())
+            } else {
+                s.iter().all(|x| x.is_finite())
+            }
+        };
+        if !valid(&est) || !valid(&filt) {
+            return Err(corrupt());
         }
         self.parameters_changed(ctx)?;
+        if let (Some(e), Some(g)) = (self.estimator.as_mut(), self.gain_filter.as_mut()) {
+            e.set_state(&est);
+            g.set_state(&filt);
+        }
         self.was_saturated = flags & 1 != 0;
         self.h = (flags & 2 != 0).then_some(h);
         self.logged_class = (flags & 4 != 0).then(|| [class[0], class[1]]);
@@ -569,6 +762,17 @@ impl Model for ControllerFmu {
         out.push(flags);
         out.extend_from_slice(&self.h.unwrap_or(f64::NAN).to_bits().to_le_bytes());
         out.extend_from_slice(&self.logged_class.unwrap_or([0; 2]));
+        let est = self
+            .estimator
+            .as_ref()
+            .map_or([f64::NAN; ESTIMATOR_STATE], Estimator::state);
+        let filt = self.gain_filter.as_ref().map_or(
+            [f64::NAN; ONLINE_STATE - ESTIMATOR_STATE],
+            GainFilter::state,
+        );
+        for x in est.iter().chain(&filt) {
+            out.extend_from_slice(&x.to_bits().to_le_bytes());
+        }
     }
 
     fn reset(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
@@ -576,6 +780,13 @@ impl Model for ControllerFmu {
         Ok(())
     }
 }
+
+/// The default experiment's communication step (s), the paper's 1 ms.
+const STEP_SIZE: f64 = 0.001;
+
+/// How many numbers the estimator's and the gain filter's states take in the FMU state.
+const ESTIMATOR_STATE: usize = 13;
+const ONLINE_STATE: usize = ESTIMATOR_STATE + 9;
 
 const F2: Vr = F + 1;
 const U2: Vr = U + 1;
