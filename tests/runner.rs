@@ -50,7 +50,7 @@ fn every_shipped_scenario_parses_and_runs_a_short_version() {
         .iter()
         .map(|f| f.file_stem().unwrap().to_string_lossy().into_owned())
         .collect();
-    for want in ["paper", "wall", "mismatch", "delayed"] {
+    for want in ["paper", "wall", "mismatch", "delayed", "realistic"] {
         assert!(
             names.iter().any(|n| n == want),
             "scenarios/{want}.toml missing"
@@ -362,4 +362,108 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
     ] {
         assert!(dir.join("out/paper").join(f).exists(), "{f}");
     }
+}
+
+/// Issue 14's bar: with the paper robot's encoders and force sensor, and the controller
+/// estimating velocities and force rate, the paper's experiment through the FMUs tracks within
+/// 1.5 mm while free, settles both pushes within 5 % of K_d⁻¹F, and shows no limit cycle: it never
+/// reaches its torque limit, and held at rest at the path's end the tip stays within the
+/// quantization's reach without the torque growing.
+#[test]
+fn the_realistic_experiment_through_the_fmus_meets_its_bar() {
+    let spec = Scenario::from_file(&repo().join("scenarios/realistic.toml")).unwrap();
+    assert_eq!(spec.backend, Backend::Fmu);
+    assert!(!spec.sensor.is_ideal() && spec.estimator.velocities && spec.estimator.force_rate);
+    let out = simulate(&spec, fmus());
+    assert!(out.error.is_none(), "{:?}", out.error);
+    let s = &out.summary;
+    eprintln!(
+        "realistic: free {:.3} mm, compliance {:?}, ripple {:?} N.m, joint 2 beyond its drive {:.3} s",
+        1e3 * s.free_error,
+        s.compliance.iter().map(|c| c.ratio).collect::<Vec<_>>(),
+        s.ripple,
+        s.saturated_joint[1]
+    );
+    assert!(s.free_error < 1.5e-3, "free tracking {:e} m", s.free_error);
+    assert_eq!(s.compliance.len(), 2);
+    for c in &s.compliance {
+        assert!((c.ratio - 1.0).abs() < 0.05, "{c:?}");
+    }
+    assert_eq!(s.saturated_time, 0.0);
+    // The noise costs torque ripple, two orders above the ideal run's, and bounded.
+    assert!(
+        s.ripple.iter().all(|&r| r > 0.02 && r < 0.3),
+        "{:?}",
+        s.ripple
+    );
+    // At rest at P_f after t_f: no push, 2 s past t_f.
+    let rest = RunSpec {
+        duration: 7.0,
+        push: flexjoint::closed_loop::Push::none(),
+        ..spec.clone()
+    };
+    let out = simulate(&rest, fmus());
+    assert!(out.error.is_none(), "{:?}", out.error);
+    let tail: Vec<&Record> = out.records.iter().filter(|r| r.t >= 6.0).collect();
+    let worst = |a: f64, b: f64| {
+        tail.iter()
+            .filter(|r| r.t >= a && r.t < b)
+            .map(|r| r.dp()[0].hypot(r.dp()[1]))
+            .fold(0.0, f64::max)
+    };
+    let peak_u = |a: f64, b: f64| {
+        tail.iter()
+            .filter(|r| r.t >= a && r.t < b)
+            .map(|r| r.u[0].abs().max(r.u[1].abs()))
+            .fold(0.0, f64::max)
+    };
+    let (e1, e2) = (worst(6.0, 6.5), worst(6.5, 7.0));
+    let (u1, u2) = (peak_u(6.0, 6.5), peak_u(6.5, 7.0));
+    eprintln!("realistic at rest: max |dP| {e1:.2e}, {e2:.2e} m; max |u| {u1:.3}, {u2:.3} N.m");
+    // One link count is 2 pi / 4096 = 1.5 mrad, about 0.5 mm at the tip.
+    assert!(e1 < 1.5e-3 && e2 < 1.5e-3, "{e1:e}, {e2:e}");
+    assert!(
+        u2 < 1.5 * u1 + 0.05 && u2 < 1.0,
+        "the torque grows at rest: {u1} -> {u2}"
+    );
+}
+
+/// The paper scenario keeps the paper's numbers (u_max 25 N.m) and reports the time joint 2
+/// spends beyond its drive's 0.82 N.m under the 3 N push; with the drives' limits as u_max (the
+/// controller FMU's default) the same span is clipped.
+#[test]
+fn the_paper_scenario_reports_joint_2_beyond_its_drive() {
+    let mut spec = Scenario::from_file(&repo().join("scenarios/paper.toml")).unwrap();
+    spec.backend = Backend::Reference;
+    let out = simulate(&spec, Path::new("unused"));
+    let s = &out.summary;
+    assert_eq!(s.saturated_time, 0.0);
+    assert_eq!(s.saturated_joint[0], 0.0);
+    assert!(!s.clipped_at_drive[1]);
+    let spans = &s.saturated_spans[1];
+    eprintln!(
+        "paper: joint 2 beyond its drive {:.3} s: {spans:?}",
+        s.saturated_joint[1]
+    );
+    assert!(
+        s.saturated_joint[1] > 0.2 && s.saturated_joint[1] < 0.5,
+        "{}",
+        s.saturated_joint[1]
+    );
+    // Under the 3 N push (1 to 2.5 s), and nowhere else.
+    assert!(
+        spans.iter().all(|sp| sp.start > 1.0 && sp.end < 2.5),
+        "{spans:?}"
+    );
+    let mut text = Vec::new();
+    s.print(&mut text).unwrap();
+    assert!(String::from_utf8(text)
+        .unwrap()
+        .contains("joint 2 beyond its drive"));
+    spec.controller.u_max = flexjoint::control::DRIVE_LIMITS;
+    let clipped = simulate(&spec, Path::new("unused")).summary;
+    assert!(clipped.clipped_at_drive[1] && clipped.saturated_time > 0.2);
+    assert!(clipped.saturated_spans[1]
+        .iter()
+        .any(|sp| sp.start > 1.0 && sp.start < 1.5));
 }

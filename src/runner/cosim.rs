@@ -4,10 +4,11 @@
 
 use super::results::Record;
 use super::scenario::RunSpec;
+use crate::closed_loop::gains_at;
 use crate::closed_loop::Coupling;
-use crate::control::{ControllerParams, Path};
+use crate::control::{ControllerParams, EstimatorParams, Gains, Path};
 use crate::model::ArmParams;
-use crate::plant::PlantParams;
+use crate::plant::{PlantParams, SensorParams};
 use fmi::fmi2::import::Fmi2Import;
 use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
 use fmi::traits::FmiImport;
@@ -65,6 +66,53 @@ pub fn controller_parameters(c: &ControllerParams) -> Vec<(String, Value)> {
         out.push(("t_f".into(), Value::Real(line.t_f)));
     }
     pair(&mut out, "u_max", c.u_max);
+    out
+}
+
+/// The controller FMU's tunable gains (for a gain schedule while stepping).
+pub fn gain_parameters(g: &Gains) -> Vec<(String, Value)> {
+    let mut out = Vec::new();
+    pair(&mut out, "D_d", g.d_d);
+    pair(&mut out, "K_d", g.k_d);
+    pair(&mut out, "K_tau", g.k_tau);
+    pair(&mut out, "K_theta", g.k_theta);
+    out
+}
+
+/// The controller FMU's estimator and gain-filter parameters, where they differ from the
+/// defaults (so that a run without them sets what it always set).
+pub fn online_parameters(e: &EstimatorParams, gain_time_constant: f64) -> Vec<(String, Value)> {
+    let mut out = Vec::new();
+    if *e != EstimatorParams::default() {
+        out.push(("estimate_velocities".into(), Value::Boolean(e.velocities)));
+        out.push(("estimate_dF".into(), Value::Boolean(e.force_rate)));
+        out.push(("estimator_cutoff_link".into(), Value::Real(e.cutoff_link)));
+        out.push(("estimator_cutoff_motor".into(), Value::Real(e.cutoff_motor)));
+        out.push(("estimator_cutoff_dF".into(), Value::Real(e.cutoff_force)));
+    }
+    if gain_time_constant != crate::control::DEFAULT_GAIN_TIME_CONSTANT {
+        out.push(("gain_time_constant".into(), Value::Real(gain_time_constant)));
+    }
+    out
+}
+
+/// The plant FMU's sensor parameters, where the sensors are not ideal.
+pub fn sensor_parameters(s: &SensorParams) -> Vec<(String, Value)> {
+    let mut out = Vec::new();
+    if *s == SensorParams::ideal() {
+        return out;
+    }
+    pair(&mut out, "enc_link", s.link_counts);
+    pair(&mut out, "enc_motor", s.motor_counts);
+    out.push((
+        "velocity_from_counts".into(),
+        Value::Boolean(s.velocity_from_counts),
+    ));
+    out.push(("F_noise".into(), Value::Real(s.force_noise)));
+    pair(&mut out, "F_bias", s.force_bias);
+    out.push(("F_bandwidth".into(), Value::Real(s.force_bandwidth)));
+    out.push(("sensor_delay".into(), Value::Boolean(s.delay)));
+    out.push(("sensor_seed".into(), Value::Integer(s.seed as u32 as i32)));
     out
 }
 
@@ -264,8 +312,11 @@ pub const PLANT_OUT_TO_CONTROLLER: [&str; 10] = [
     "F[1]",
     "F[2]",
 ];
-/// The controller's measured inputs, named as the plant's outputs (`dF` is left at 0: unknown).
+/// The controller's measured inputs, named as the plant's outputs.
 pub const CONTROLLER_IN: [&str; 10] = PLANT_OUT_TO_CONTROLLER;
+/// The plant's measured force rate, which the runner also feeds to the controller's input of
+/// the same name (0 where the sensor gives none: unknown to the law).
+pub const FORCE_RATE: [&str; 2] = ["dF[1]", "dF[2]"];
 const CONTROLLER_OUT: [&str; 11] = [
     "u[1]", "u[2]", "p_d[1]", "p_d[2]", "tau_d[1]", "tau_d[2]", "e_tau[1]", "e_tau[2]", "V",
     "p[1]", "p[2]",
@@ -289,32 +340,49 @@ fn run_into(
     let start = std::time::Instant::now();
     let mut ctl = Slave::load(&fmu_dir.join("ImpedanceController.fmu"), "controller")?;
     let mut plant = Slave::load(&fmu_dir.join("FlexibleJointArm.fmu"), "plant")?;
-    ctl.setup(&controller_parameters(&spec.controller), spec.duration)?;
-    plant.setup(&plant_parameters(&spec.plant), spec.duration)?;
+    let mut ctl_params = controller_parameters(&spec.controller);
+    ctl_params.extend(online_parameters(&spec.estimator, spec.gain_time_constant));
+    let mut plant_params = plant_parameters(&spec.plant);
+    plant_params.extend(sensor_parameters(&spec.sensor));
+    ctl.setup(&ctl_params, spec.duration)?;
+    plant.setup(&plant_params, spec.duration)?;
     ctl.exit_init()?;
     plant.exit_init()?;
 
     let mut plant_out: Vec<&str> = PLANT_OUT_TO_CONTROLLER.to_vec();
+    plant_out.extend(FORCE_RATE);
     plant_out.extend(["p[1]", "p[2]"]);
     let plant_out = plant.vrs(&plant_out)?;
     let plant_in = plant.vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])?;
-    let ctl_in = ctl.vrs(&CONTROLLER_IN)?;
+    let mut ctl_in: Vec<&str> = CONTROLLER_IN.to_vec();
+    ctl_in.extend(FORCE_RATE);
+    let ctl_in = ctl.vrs(&ctl_in)?;
     let ctl_out = ctl.vrs(&CONTROLLER_OUT)?;
     let saturated = ctl.vrs(&["saturated"])?[0];
     *setup = start.elapsed().as_secs_f64();
 
     let n = (spec.duration / spec.step).round() as usize;
     records.reserve(n);
-    let mut y = [0.0; 12];
+    let mut y = [0.0; 14];
     let mut c = [0.0; 11];
     let mut previous_u: Option<[f64; 2]> = None;
+    let base = spec.controller.gains;
+    let mut targets = base;
     for k in 0..n {
         let t = k as f64 * spec.step;
+        // A gain schedule's new targets are tunable parameters set at their communication point.
+        let now = gains_at(&base, &spec.gain_schedule, t);
+        if now != targets {
+            for (name, value) in gain_parameters(&now) {
+                ctl.set(&name, value)?;
+            }
+            targets = now;
+        }
         let (f_ext, _) = spec.push.at(t);
         // The push is the plant's input at t; its sensor output F depends on it directly.
         plant.put(&plant_in[2..], &f_ext, t)?;
         plant.get(&plant_out, &mut y, t)?;
-        ctl.put(&ctl_in, &y[..10], t)?;
+        ctl.put(&ctl_in, &y[..12], t)?;
         ctl.get(&ctl_out, &mut c, t)?;
         let u = [c[0], c[1]];
         let applied = match spec.coupling {
@@ -330,7 +398,7 @@ fn run_into(
             theta_m: [y[4], y[5]],
             dtheta_m: [y[6], y[7]],
             f: [y[8], y[9]],
-            p: [y[10], y[11]],
+            p: [y[12], y[13]],
             f_ext,
             u,
             p_d: [c[2], c[3]],

@@ -48,6 +48,10 @@ pub fn simulate(spec: &RunSpec, fmu_dir: &Path) -> RunOutput {
                 h: spec.step,
                 duration: spec.duration,
                 force_rate: false,
+                sensor: spec.sensor,
+                estimator: spec.estimator,
+                gain_time_constant: spec.gain_time_constant,
+                gain_schedule: spec.gain_schedule.clone(),
             };
             let (samples, err) = closed_loop::run_partial(&cfg);
             (
@@ -117,6 +121,19 @@ pub fn run_and_report(
     {
         for w in w {
             writeln!(text, "  warning: {w}")?;
+        }
+    }
+    // The sampled-data check once more for each scheduled set of gains (the FMU logs it when
+    // the smoothed gains cross a class).
+    for step in &spec.gain_schedule {
+        let params = crate::control::ControllerParams {
+            gains: step.gains,
+            ..spec.controller.clone()
+        };
+        if let Ok(c) = crate::control::Controller::new(params) {
+            for w in c.sampling_check(spec.step) {
+                writeln!(text, "  warning from t = {} s (gain schedule): {w}", step.t)?;
+            }
         }
     }
     out.summary.print(&mut text)?;

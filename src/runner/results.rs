@@ -3,6 +3,7 @@
 
 use super::scenario::RunSpec;
 use crate::closed_loop::Sample;
+use crate::control::DRIVE_LIMITS;
 use std::io::Write;
 
 /// One communication point: the plant's outputs, the controller's outputs, the push.
@@ -178,6 +179,13 @@ pub struct Compliance {
     pub ratio: f64,
 }
 
+/// A span of time with a joint's torque limit active.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Span {
+    pub start: f64,
+    pub end: f64,
+}
+
 /// What the main job prints.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
@@ -185,8 +193,24 @@ pub struct Summary {
     pub free_error: f64,
     pub compliance: Vec<Compliance>,
     pub peak_u: [f64; 2],
-    /// Time with a torque limit active (s).
+    /// Time with a torque limit active on either joint (s).
     pub saturated_time: f64,
+    /// Of that, the time while no force acted: a loop chattering between its limits, not a
+    /// drive too weak for a push (s).
+    pub saturated_free: f64,
+    /// Time with each joint's torque at its drive's limit ([`DRIVE_LIMITS`], or u_max where
+    /// that is lower): the time that joint saturates on the robot (s), and when: the spans of
+    /// consecutive samples. With u_max above the drives (the paper's numbers) the controller
+    /// does not clip there; the robot's drive would.
+    pub saturated_joint: [f64; 2],
+    pub saturated_spans: [Vec<Span>; 2],
+    /// The limits those are counted against (N·m).
+    pub drive_limit: [f64; 2],
+    /// Whether the controller's u_max clips at them (else only the robot's drive would).
+    pub clipped_at_drive: [bool; 2],
+    /// Torque ripple of each joint: the RMS of u minus its centred moving average over
+    /// [`Summary::RIPPLE_WINDOW`] samples (N·m): what sensor noise and quantization add.
+    pub ripple: [f64; 2],
     pub peak_deflection: [f64; 2],
     pub steps: usize,
     /// False when the run ended early (an FMU or the law refused).
@@ -196,26 +220,66 @@ pub struct Summary {
 impl Summary {
     /// After a force ends, the return transient is not counted as tracking error.
     pub const SETTLE: f64 = 1.0;
+    /// Samples of the moving average the ripple is measured against (21 ms at 1 ms).
+    pub const RIPPLE_WINDOW: usize = 21;
+    /// Samples over which the measured force is averaged for the compliance target when the
+    /// sensor is noisy (50 ms at 1 ms); one sample when it is not.
+    pub const FORCE_WINDOW: usize = 50;
 
     pub fn of(spec: &RunSpec, records: &[Record]) -> Self {
+        // A force acts when a push is applied or the sensor reads more than its bias and six
+        // standard deviations of its noise (a wall's contact).
+        let bias = spec.sensor.force_bias;
+        let threshold = 1e-9 + 6.0 * spec.sensor.force_noise;
+        let sensed = |r: &Record| [r.f[0] - bias[0], r.f[1] - bias[1]];
         let mut last_force = f64::NEG_INFINITY;
         let mut free_error: f64 = 0.0;
         let mut peak_u = [0.0f64; 2];
         let mut peak_deflection = [0.0f64; 2];
         let mut saturated = 0usize;
-        for r in records {
-            if r.f[0].hypot(r.f[1]) > 1e-9 {
+        let mut saturated_free = 0usize;
+        let mut saturated_joint = [0usize; 2];
+        let mut saturated_spans: [Vec<Span>; 2] = [Vec::new(), Vec::new()];
+        let u_max = spec.controller.u_max;
+        let limit: [f64; 2] = std::array::from_fn(|i| u_max[i].min(DRIVE_LIMITS[i]));
+        for (k, r) in records.iter().enumerate() {
+            let f = sensed(r);
+            if f[0].hypot(f[1]) > threshold || r.f_ext[0].hypot(r.f_ext[1]) > 1e-9 {
                 last_force = r.t;
-            } else if r.t - last_force >= Self::SETTLE {
-                free_error = free_error.max(r.dp()[0].hypot(r.dp()[1]));
+            } else {
+                saturated_free += usize::from(r.saturated);
+                if r.t - last_force >= Self::SETTLE {
+                    free_error = free_error.max(r.dp()[0].hypot(r.dp()[1]));
+                }
             }
             for i in 0..2 {
                 peak_u[i] = peak_u[i].max(r.u[i].abs());
                 peak_deflection[i] = peak_deflection[i].max(r.deflection()[i].abs());
+                // The limit clips to exactly ±u_max, so a joint at its limit is the one clipped.
+                if r.u[i].abs() >= limit[i] {
+                    saturated_joint[i] += 1;
+                    let spans = &mut saturated_spans[i];
+                    let continues = k > 0
+                        && spans
+                            .last()
+                            .is_some_and(|s| (s.end - records[k - 1].t).abs() < 1e-12);
+                    match spans.last_mut() {
+                        Some(s) if continues => s.end = r.t,
+                        _ => spans.push(Span {
+                            start: r.t,
+                            end: r.t,
+                        }),
+                    }
+                }
             }
             saturated += usize::from(r.saturated);
         }
         let k_d = spec.controller.gains.k_d;
+        let window = if spec.sensor.force_noise > 0.0 {
+            Self::FORCE_WINDOW
+        } else {
+            1
+        };
         let compliance = spec
             .push
             .segments
@@ -223,12 +287,21 @@ impl Summary {
             .filter_map(|seg| {
                 let ramp = seg.ramp.min(0.5 * (seg.end - seg.start));
                 let t = seg.end - ramp - spec.step;
-                let rec = records.iter().rev().find(|r| r.t <= t)?;
-                let expected = [rec.f[0] / k_d[0], rec.f[1] / k_d[1]];
+                let at = records.iter().rposition(|r| r.t <= t)?;
+                let rec = &records[at];
+                let from = at + 1 - window.min(at + 1);
+                let part = &records[from..=at];
+                let n = part.len() as f64;
+                let force: [f64; 2] = if window == 1 {
+                    sensed(rec)
+                } else {
+                    std::array::from_fn(|i| part.iter().map(|r| sensed(r)[i]).sum::<f64>() / n)
+                };
+                let expected = [force[0] / k_d[0], force[1] / k_d[1]];
                 let e = expected[0].hypot(expected[1]);
                 (e > 0.0).then(|| Compliance {
                     t: rec.t,
-                    force: rec.f,
+                    force,
                     dp: rec.dp(),
                     expected,
                     ratio: rec.dp()[0].hypot(rec.dp()[1]) / e,
@@ -241,6 +314,12 @@ impl Summary {
             compliance,
             peak_u,
             saturated_time: saturated as f64 * spec.step,
+            saturated_free: saturated_free as f64 * spec.step,
+            saturated_joint: saturated_joint.map(|n| n as f64 * spec.step),
+            saturated_spans,
+            drive_limit: limit,
+            clipped_at_drive: std::array::from_fn(|i| u_max[i] <= DRIVE_LIMITS[i]),
+            ripple: ripple(records),
             peak_deflection,
             steps: records.len(),
             diverged: records.len() < expected_steps,
@@ -275,6 +354,43 @@ impl Summary {
             "  peak torque:                 u1 {:.3} N.m, u2 {:.3} N.m; saturated {:.3} s",
             self.peak_u[0], self.peak_u[1], self.saturated_time
         )?;
+        for i in 0..2 {
+            let spans = &self.saturated_spans[i];
+            if spans.is_empty() {
+                continue;
+            }
+            let shown: Vec<String> = spans
+                .iter()
+                .take(3)
+                .map(|s| format!("{:.3}-{:.3} s", s.start, s.end))
+                .collect();
+            let more = if spans.len() > 3 {
+                format!(" and {} more", spans.len() - 3)
+            } else {
+                String::new()
+            };
+            let how = if self.clipped_at_drive[i] {
+                "saturated"
+            } else {
+                "beyond its drive"
+            };
+            writeln!(
+                out,
+                "  joint {} {how} ({:.2} N.m):   {:.3} s, from t = {:.3} s ({}{more})",
+                i + 1,
+                self.drive_limit[i],
+                self.saturated_joint[i],
+                spans[0].start,
+                shown.join(", ")
+            )?;
+        }
+        writeln!(
+            out,
+            "  torque ripple:               u1 {:.4} N.m, u2 {:.4} N.m (RMS about a {}-sample mean)",
+            self.ripple[0],
+            self.ripple[1],
+            Self::RIPPLE_WINDOW
+        )?;
         writeln!(
             out,
             "  peak spring deflection:      {:.2} mrad, {:.2} mrad",
@@ -286,4 +402,29 @@ impl Summary {
         }
         Ok(())
     }
+}
+
+/// The RMS of each torque about its centred moving average of [`Summary::RIPPLE_WINDOW`]
+/// samples (the ends, where the window does not fit, left out).
+pub fn ripple(records: &[Record]) -> [f64; 2] {
+    let w = Summary::RIPPLE_WINDOW;
+    let half = w / 2;
+    if records.len() < w {
+        return [0.0; 2];
+    }
+    std::array::from_fn(|i| {
+        let u: Vec<f64> = records.iter().map(|r| r.u[i]).collect();
+        let mut sum: f64 = u[..w].iter().sum();
+        let mut acc = 0.0;
+        let mut n = 0usize;
+        for k in half..u.len() - half {
+            if k > half {
+                sum += u[k + half] - u[k - half - 1];
+            }
+            let d = u[k] - sum / w as f64;
+            acc += d * d;
+            n += 1;
+        }
+        (acc / n as f64).sqrt()
+    })
 }

@@ -35,12 +35,33 @@
 //! end = 2.5
 //! force = [3.0, 0.0]
 //! ramp = 0.2              # raised-cosine ramps (s); 0 is a step
+//!
+//! [sensor]                # what the robot measures (src/plant/sensor.rs); ideal when absent
+//! enc_link = [4096, 4096]         # counts per revolution (0: ideal)
+//! enc_motor = [40960, 40960]      # counts per revolution after the gear
+//! velocity_from_counts = true     # velocities as differences of counts
+//! F_noise = 0.02                  # N, standard deviation per axis
+//! F_bias = [0.05, -0.05]          # N
+//! F_bandwidth = 200.0             # Hz, first-order low-pass (0: unlimited)
+//! delay = false                   # every reading one step late
+//! seed = 1
+//!
+//! [estimator]             # the controller estimates rates instead of taking them
+//! velocities = true
+//! dF = true
+//! cutoff_link = 30.0      # Hz, each channel's bandwidth (docs/control-law.md (31))
+//! cutoff_motor = 150.0
+//! cutoff_dF = 30.0
+//!
+//! [[gain_schedule]]       # new gain targets from t on, through the gain filter
+//! t = 2.0                 # (gains.time_constant, s, default 0.1; 0: at once)
+//! K_d = [100.0, 100.0]
 //! ```
 
-use crate::closed_loop::{Coupling, Push, PushSegment};
-use crate::control::{ControllerParams, CosineLine, Gains, Path};
-use crate::model::{positive, ArmParams, ParamError};
-use crate::plant::{PlantParams, Wall};
+use crate::closed_loop::{Coupling, GainStep, Push, PushSegment};
+use crate::control::{ControllerParams, CosineLine, EstimatorParams, Gains, Path, PAPER_U_MAX};
+use crate::model::{finite, non_negative, positive, ArmParams, ParamError};
+use crate::plant::{PlantParams, SensorParams, Wall};
 use serde::Deserialize;
 
 /// Which implementation runs the plant and the controller.
@@ -162,7 +183,56 @@ pub struct GainsSpec {
     pub k_tau: Option<[f64; 2]>,
     #[serde(rename = "K_theta")]
     pub k_theta: Option<[f64; 2]>,
+    /// Default: the paper's experiment's ([`PAPER_U_MAX`], far above the drives; the summary
+    /// reports where a joint goes beyond its drive).
     pub u_max: Option<[f64; 2]>,
+    /// The time constant of the filter through which changed gains reach the law (s).
+    pub time_constant: Option<f64>,
+}
+
+/// The sensors of the plant (src/plant/sensor.rs); a missing field is ideal.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorSpec {
+    pub enc_link: Option<[f64; 2]>,
+    pub enc_motor: Option<[f64; 2]>,
+    pub velocity_from_counts: Option<bool>,
+    #[serde(rename = "F_noise")]
+    pub f_noise: Option<f64>,
+    #[serde(rename = "F_bias")]
+    pub f_bias: Option<[f64; 2]>,
+    #[serde(rename = "F_bandwidth")]
+    pub f_bandwidth: Option<f64>,
+    pub delay: Option<bool>,
+    pub seed: Option<u32>,
+}
+
+/// The controller's estimator (docs/control-law.md (31)); off when absent.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorSpec {
+    pub velocities: Option<bool>,
+    #[serde(rename = "dF")]
+    pub df: Option<bool>,
+    pub cutoff_link: Option<f64>,
+    pub cutoff_motor: Option<f64>,
+    #[serde(rename = "cutoff_dF")]
+    pub cutoff_force: Option<f64>,
+}
+
+/// New gain targets from `t` on; a missing gain keeps its previous target.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainStepSpec {
+    pub t: f64,
+    #[serde(rename = "D_d")]
+    pub d_d: Option<[f64; 2]>,
+    #[serde(rename = "K_d")]
+    pub k_d: Option<[f64; 2]>,
+    #[serde(rename = "K_tau")]
+    pub k_tau: Option<[f64; 2]>,
+    #[serde(rename = "K_theta")]
+    pub k_theta: Option<[f64; 2]>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -212,6 +282,12 @@ pub struct Scenario {
     pub wall: Option<WallSpec>,
     /// `push = []` for none; missing: the default push of the main job.
     pub push: Option<Vec<PushSpec>>,
+    #[serde(default)]
+    pub sensor: SensorSpec,
+    #[serde(default)]
+    pub estimator: EstimatorSpec,
+    #[serde(default)]
+    pub gain_schedule: Vec<GainStepSpec>,
 }
 
 /// A scenario with every default filled in and validated.
@@ -225,6 +301,11 @@ pub struct RunSpec {
     pub backend: Backend,
     pub step: f64,
     pub duration: f64,
+    pub sensor: SensorParams,
+    pub estimator: EstimatorParams,
+    /// The controller's gain filter time constant (s).
+    pub gain_time_constant: f64,
+    pub gain_schedule: Vec<GainStep>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -296,7 +377,7 @@ impl Scenario {
             arm,
             gains,
             path: Path::Cosine(line),
-            u_max: g.u_max.unwrap_or([25.0; 2]),
+            u_max: g.u_max.unwrap_or(PAPER_U_MAX),
             ..ControllerParams::default()
         };
         controller.validate()?;
@@ -344,6 +425,58 @@ impl Scenario {
             },
         };
         push.validate()?;
+        let sp = &self.sensor;
+        let ideal = SensorParams::ideal();
+        let sensor = SensorParams {
+            link_counts: sp.enc_link.unwrap_or(ideal.link_counts),
+            motor_counts: sp.enc_motor.unwrap_or(ideal.motor_counts),
+            velocity_from_counts: sp.velocity_from_counts.unwrap_or(false),
+            force_noise: sp.f_noise.unwrap_or(0.0),
+            force_bias: sp.f_bias.unwrap_or([0.0; 2]),
+            force_bandwidth: sp.f_bandwidth.unwrap_or(0.0),
+            delay: sp.delay.unwrap_or(false),
+            seed: u64::from(sp.seed.unwrap_or(0)),
+        };
+        sensor.validate()?;
+        let off = EstimatorParams::default();
+        let estimator = EstimatorParams {
+            velocities: self.estimator.velocities.unwrap_or(off.velocities),
+            force_rate: self.estimator.df.unwrap_or(off.force_rate),
+            cutoff_link: self.estimator.cutoff_link.unwrap_or(off.cutoff_link),
+            cutoff_motor: self.estimator.cutoff_motor.unwrap_or(off.cutoff_motor),
+            cutoff_force: self.estimator.cutoff_force.unwrap_or(off.cutoff_force),
+        };
+        estimator.validate()?;
+        let gain_time_constant = g
+            .time_constant
+            .unwrap_or(crate::control::DEFAULT_GAIN_TIME_CONSTANT);
+        non_negative("gains.time_constant", gain_time_constant)?;
+        let mut gain_schedule: Vec<GainStep> = Vec::new();
+        let mut last = controller.gains;
+        for (k, e) in self.gain_schedule.iter().enumerate() {
+            finite(&format!("gain_schedule[{k}].t"), e.t)?;
+            if gain_schedule.last().is_some_and(|p| p.t > e.t) {
+                return Err(ParamError::new(
+                    format!("gain_schedule[{k}].t"),
+                    e.t,
+                    "must not be before the previous entry's",
+                ));
+            }
+            let gains = Gains {
+                d_d: e.d_d.unwrap_or(last.d_d),
+                k_d: e.k_d.unwrap_or(last.k_d),
+                k_tau: e.k_tau.unwrap_or(last.k_tau),
+                k_theta: e.k_theta.unwrap_or(last.k_theta),
+            };
+            ControllerParams {
+                gains,
+                ..controller.clone()
+            }
+            .validate()?;
+            last = gains;
+            gain_schedule.push(GainStep { t: e.t, gains });
+        }
+
         let step = self.step.unwrap_or(1e-3);
         let duration = self.duration.unwrap_or(5.0);
         positive("step", step)?;
@@ -360,6 +493,10 @@ impl Scenario {
             backend: self.backend,
             step,
             duration,
+            sensor,
+            estimator,
+            gain_time_constant,
+            gain_schedule,
         })
     }
 }

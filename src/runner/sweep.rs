@@ -100,6 +100,18 @@ fn set_path(root: &mut toml::Table, path: &str, value: toml::Value) -> Result<()
             .ok_or_else(|| format!("`{path}`: `{k}` is not a table"))?;
     }
     match index {
+        // A number for a pair sets both elements.
+        None if table
+            .get(last)
+            .and_then(|v| v.as_array())
+            .is_some_and(|a| a.len() == 2)
+            && !value.is_array() =>
+        {
+            table.insert(
+                last.to_string(),
+                toml::Value::Array(vec![value.clone(), value]),
+            );
+        }
         None => {
             table.insert(last.to_string(), value);
         }
@@ -123,7 +135,7 @@ fn complete_pairs(root: &mut toml::Table, fields: &[String]) {
     let d = RunSpec::default();
     let c = &d.controller;
     let a = &c.arm;
-    let pairs: [(&str, [f64; 2]); 13] = [
+    let pairs: [(&str, [f64; 2]); 16] = [
         ("gains.D_d", c.gains.d_d),
         ("gains.K_d", c.gains.k_d),
         ("gains.K_tau", c.gains.k_tau),
@@ -137,11 +149,12 @@ fn complete_pairs(root: &mut toml::Table, fields: &[String]) {
         ("controller.I_M", a.i_m),
         ("plant.b_m", d.plant.b_m),
         ("plant.theta_0", d.plant.theta_0),
+        ("sensor.enc_link", d.sensor.link_counts),
+        ("sensor.enc_motor", d.sensor.motor_counts),
+        ("sensor.F_bias", d.sensor.force_bias),
     ];
-    for f in fields {
-        let Some((base, _)) = f.rsplit_once('[') else {
-            continue;
-        };
+    for f in fields.iter().flat_map(|f| f.split(',').map(str::trim)) {
+        let base = f.rsplit_once('[').map_or(f, |(b, _)| b);
         let Some(&(_, default)) = pairs.iter().find(|(p, _)| *p == base) else {
             continue;
         };
@@ -152,6 +165,38 @@ fn complete_pairs(root: &mut toml::Table, fields: &[String]) {
         t.entry(last)
             .or_insert_with(|| toml::Value::Array(default.iter().map(|v| (*v).into()).collect()));
     }
+}
+
+/// Sets every field of `over` in `base`, merging tables so that `[set.gains]` with one field
+/// keeps the base scenario's other gains.
+fn merge(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// The values of one grid key for each of its fields: a key naming several fields
+/// (`"sensor.enc_link, sensor.enc_motor"`) takes a number for all or a list with one per field.
+fn grid_values(key: &str, v: &toml::Value) -> Result<Vec<Vec<f64>>, String> {
+    let n = key.split(',').count();
+    let bad = || format!("`{key}` must be a list of numbers, or of lists of {n} numbers");
+    let number = |x: &toml::Value| x.as_float().or_else(|| x.as_integer().map(|i| i as f64));
+    v.as_array()
+        .ok_or_else(bad)?
+        .iter()
+        .map(|x| match (number(x), x.as_array()) {
+            (Some(x), _) => Ok(vec![x; n]),
+            (None, Some(a)) if a.len() == n => {
+                a.iter().map(|y| number(y).ok_or_else(bad)).collect()
+            }
+            _ => Err(bad()),
+        })
+        .collect()
 }
 
 /// A TOML array of numbers (integers allowed) as f64.
@@ -217,15 +262,13 @@ impl Sweep {
             }
             None => toml::Table::new(),
         };
-        for (k, v) in &file.set {
-            base.insert(k.clone(), v.clone());
-        }
-        let (fields, rows): (Vec<String>, Vec<Vec<f64>>) = match (&file.grid, &file.random) {
+        merge(&mut base, &file.set);
+        let (fields, rows): (Vec<String>, Vec<Vec<Vec<f64>>>) = match (&file.grid, &file.random) {
             (Some(grid), None) => {
                 let fields: Vec<String> = grid.keys().cloned().collect();
-                let mut rows = vec![vec![]];
+                let mut rows: Vec<Vec<Vec<f64>>> = vec![vec![]];
                 for (field, values) in grid {
-                    let values = numbers(field, values).map_err(syntax)?;
+                    let values = grid_values(field, values).map_err(syntax)?;
                     if values.is_empty() {
                         return Err(syntax(format!("[grid] `{field}` has no values")));
                     }
@@ -234,7 +277,7 @@ impl Sweep {
                         .flat_map(|r| {
                             values.iter().map(move |v| {
                                 let mut r = r.clone();
-                                r.push(*v);
+                                r.push(v.clone());
                                 r
                             })
                         })
@@ -258,7 +301,7 @@ impl Sweep {
                     .map(|_| {
                         ranges
                             .iter()
-                            .map(|(lo, hi)| lo + (hi - lo) * rng.next_f64())
+                            .map(|(lo, hi)| vec![lo + (hi - lo) * rng.next_f64()])
                             .collect()
                     })
                     .collect();
@@ -277,13 +320,16 @@ impl Sweep {
             for coupling in &file.couplings {
                 let mut t = base.clone();
                 t.insert("coupling".into(), coupling.clone().into());
-                for (f, v) in fields.iter().zip(row) {
-                    set_path(&mut t, f, (*v).into()).map_err(syntax)?;
+                for (key, v) in fields.iter().zip(row) {
+                    for (f, x) in key.split(',').map(str::trim).zip(v) {
+                        set_path(&mut t, f, (*x).into()).map_err(syntax)?;
+                    }
                 }
                 let text = toml::to_string(&t).map_err(|e| syntax(e.to_string()))?;
                 let spec = Scenario::parse(&text, &shown, Some(name.clone()))?;
                 points.push(Point {
-                    values: row.clone(),
+                    // A key of several fields is shown by its first.
+                    values: row.iter().map(|v| v[0]).collect(),
                     coupling: coupling.clone(),
                     spec,
                 });
@@ -305,6 +351,11 @@ pub struct Row {
     pub compliance: Option<f64>,
     pub peak_u: [f64; 2],
     pub saturated_time: f64,
+    /// Each joint's time at its torque limit (s).
+    pub saturated_joint: [f64; 2],
+    /// Compliance of every push (|ΔP| / |K_d⁻¹F| at its plateau's end).
+    pub compliances: Vec<f64>,
+    pub ripple: [f64; 2],
     pub completed: bool,
     pub stable: bool,
 }
@@ -313,15 +364,19 @@ impl Row {
     fn of(point: Point, out: &RunOutput) -> Row {
         let s = &out.summary;
         let completed = out.error.is_none() && !s.diverged;
-        // Stable: the run completed, no torque limit was held for more than 1 % of the time,
+        // Stable: the run completed, no torque limit was held for more than 1 % of the time
+        // while no force acted (a push that asks more than a drive gives is no instability),
         // and the tip tracked within 5 mm while free.
         let stable =
-            completed && s.saturated_time <= 0.01 * point.spec.duration && s.free_error < 5e-3;
+            completed && s.saturated_free <= 0.01 * point.spec.duration && s.free_error < 5e-3;
         Row {
             free_error: s.free_error,
             compliance: s.compliance.first().map(|c| c.ratio),
             peak_u: s.peak_u,
             saturated_time: s.saturated_time,
+            saturated_joint: s.saturated_joint,
+            compliances: s.compliance.iter().map(|c| c.ratio).collect(),
+            ripple: s.ripple,
             completed,
             stable,
             point,
@@ -329,7 +384,8 @@ impl Row {
     }
 }
 
-/// Runs every point on all cores and writes `summary.csv` and `map.png` into `out_dir`.
+/// Runs every point on all cores and writes `summary.csv`, `map.png` (two fields) and
+/// `metrics.png` (one or two fields) into `out_dir`.
 pub fn run(
     sweep: &Sweep,
     fmu_dir: &Path,
@@ -373,6 +429,9 @@ pub fn run(
     if sweep.fields.len() == 2 {
         map(&out_dir.join("map.png"), sweep, &rows)?;
     }
+    if (1..=2).contains(&sweep.fields.len()) {
+        metrics(&out_dir.join("metrics.png"), sweep, &rows)?;
+    }
     let stable = rows.iter().filter(|r| r.stable).count();
     println!(
         "{}: {} runs, {} stable; {}",
@@ -399,6 +458,11 @@ fn write_csv(
             "peak_u1",
             "peak_u2",
             "saturated_s",
+            "saturated1_s",
+            "saturated2_s",
+            "ripple1",
+            "ripple2",
+            "compliance2_ratio",
             "completed",
             "stable",
         ]
@@ -413,6 +477,15 @@ fn write_csv(
         rec.push(format!("{:.4}", r.peak_u[0]));
         rec.push(format!("{:.4}", r.peak_u[1]));
         rec.push(format!("{:.3}", r.saturated_time));
+        rec.push(format!("{:.3}", r.saturated_joint[0]));
+        rec.push(format!("{:.3}", r.saturated_joint[1]));
+        rec.push(format!("{:.5}", r.ripple[0]));
+        rec.push(format!("{:.5}", r.ripple[1]));
+        rec.push(
+            r.compliances
+                .get(1)
+                .map_or(String::new(), |c| format!("{c:.4}")),
+        );
         rec.push(r.completed.to_string());
         rec.push(r.stable.to_string());
         w.write_record(&rec)?;
@@ -471,6 +544,119 @@ fn map(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::erro
                     Circle::new((r.point.values[0], r.point.values[1]), 9, color.filled())
                 }),
         )?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Four panels over the first field, one line per value of the second (and per coupling):
+/// tracking error while free, compliance of every push, torque ripple, and the time joint 2
+/// spends at its drive's limit (beyond it, where u_max is the paper's). A first field spanning
+/// more than a decade of positive values is drawn over its log2.
+fn metrics(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::error::Error>> {
+    use plotters::prelude::*;
+    type Metric = (&'static str, fn(&Row) -> Vec<f64>);
+    let panels: [Metric; 4] = [
+        ("tracking error while free (mm)", |r| {
+            vec![1e3 * r.free_error]
+        }),
+        ("compliance |dP| / |K_d^-1 F| (%)", |r| {
+            r.compliances.iter().map(|c| 100.0 * c).collect()
+        }),
+        ("torque ripple, RMS (N.m)", |r| r.ripple.to_vec()),
+        ("joint 2 at its drive's limit (s)", |r| {
+            vec![r.saturated_joint[1]]
+        }),
+    ];
+    let span = |v: &mut dyn Iterator<Item = f64>| {
+        v.filter(|x| x.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            })
+    };
+    let (lo, hi) = span(&mut rows.iter().map(|r| r.point.values[0]));
+    let log = lo > 0.0 && hi / lo > 10.0;
+    let x_of = |r: &Row| {
+        let v = r.point.values[0];
+        if log {
+            v.log2()
+        } else {
+            v
+        }
+    };
+    let (x0, x1) = span(&mut rows.iter().map(x_of));
+    let x_pad = 0.06 * (x1 - x0).max(1e-9);
+    let x_desc = if log {
+        format!("log2 {}", sweep.fields[0])
+    } else {
+        sweep.fields[0].clone()
+    };
+    let several_couplings = rows
+        .iter()
+        .any(|r| r.point.coupling != rows[0].point.coupling);
+    // The lines: one per (second field's value, coupling), in the order of the rows.
+    let mut lines: Vec<(Option<f64>, String)> = Vec::new();
+    for r in rows {
+        let key = (r.point.values.get(1).copied(), r.point.coupling.clone());
+        if !lines.contains(&key) {
+            lines.push(key);
+        }
+    }
+    let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    for (k, (area, (title, f))) in root.split_evenly((2, 2)).iter().zip(&panels).enumerate() {
+        let (y0, y1) = span(&mut rows.iter().flat_map(|r| f(r)));
+        let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.0, 1.0) };
+        let y_pad = 0.08 * (y1 - y0).max(1e-9);
+        let mut c = ChartBuilder::on(area)
+            .caption(format!("{}: {title}", sweep.name), ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0 - x_pad..x1 + x_pad, y0 - y_pad..y1 + y_pad)?;
+        c.configure_mesh().x_desc(x_desc.as_str()).draw()?;
+        for (n, (second, coupling)) in lines.iter().enumerate() {
+            let pts: Vec<&Row> = rows
+                .iter()
+                .filter(|r| {
+                    r.point.values.get(1).copied() == *second && &r.point.coupling == coupling
+                })
+                .collect();
+            let width = pts.first().map_or(0, |r| f(r).len());
+            for j in 0..width {
+                let color = Palette99::pick(n * width + j).to_rgba();
+                let line: Vec<(f64, f64)> = pts
+                    .iter()
+                    .filter_map(|r| f(r).get(j).map(|&y| (x_of(r), y)))
+                    .collect();
+                let which = match (k, width) {
+                    (1, 2) => [" push 1", " push 2"][j],
+                    (2, 2) => [" u1", " u2"][j],
+                    _ => "",
+                };
+                let label = format!(
+                    "{}{}{which}",
+                    second.map_or(String::new(), |v| format!("{} = {v}", sweep.fields[1])),
+                    if several_couplings {
+                        format!(" ({coupling})")
+                    } else {
+                        String::new()
+                    },
+                );
+                c.draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    });
+                c.draw_series(line.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
+            }
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()?;
     }
     root.present()?;
     Ok(())
