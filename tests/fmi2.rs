@@ -258,9 +258,12 @@ impl Drop for Fmu {
 
 impl Fmu {
     fn new(prefix: &str) -> Fmu {
+        Fmu::with_guid(prefix, &guid())
+    }
+
+    fn with_guid(prefix: &str, g: &CString) -> Fmu {
         let name = unique_name(prefix);
         let cname = CString::new(name.clone()).unwrap();
-        let g = guid();
         // SAFETY: valid strings and callbacks that outlive the instance.
         let c = unsafe {
             (api().instantiate)(
@@ -1566,4 +1569,76 @@ fn the_hil_adapter_has_exactly_the_plants_inputs_and_outputs() {
     let hil = interface(flexjoint::fmus::plant_hil::description());
     assert_eq!(plant.len(), 16);
     assert_eq!(plant, hil);
+}
+
+/// A refused fmi2SetFMUstate changes nothing (docs/status-policy.md): an image with a valid header
+/// and a corrupt model part is refused, and the instance goes on exactly as its twin that never
+/// saw it.
+#[test]
+fn a_refused_fmu_state_leaves_the_plant_as_it_was() {
+    let plant = fmus::by_identifier("FlexibleJointArm").unwrap();
+    let g = CString::new((plant.description)().guid.as_str()).unwrap();
+    let [a, b] = ["refused-a", "refused-b"].map(|n| {
+        let f = Fmu::with_guid(n, &g);
+        assert_eq!(f.setup(0.0), OK);
+        assert_eq!(f.enter_init(), OK);
+        assert_eq!(f.exit_init(), OK, "{:?}", logs_of(&f.name));
+        f
+    });
+    let u = fmus::plant::U;
+    let outputs: Vec<Vr> = (plant.description)().outputs().map(|v| v.vr).collect();
+    let mut t = 0.0;
+    let mut run = |n: usize, t: &mut f64| {
+        for k in 0..n {
+            let x = [0.3 * (k as f64 * 0.01).sin(), 0.1];
+            for f in [&a, &b] {
+                assert_eq!(f.set(&[u, u + 1], &x), OK);
+                assert_eq!(f.step(*t, 0.001), OK);
+            }
+            *t += 0.001;
+        }
+    };
+    run(40, &mut t);
+    let mut s: fmi2FMUstate = std::ptr::null_mut();
+    assert_eq!(a.get_state(&mut s), OK);
+    let mut size = 0;
+    // SAFETY: a state of this instance and an out pointer.
+    assert_eq!(unsafe { (api().state_size)(a.c, s, &mut size) }, OK);
+    let mut bytes = vec![0 as fmi2Byte; size];
+    // SAFETY: a buffer of `size` bytes.
+    assert_eq!(
+        unsafe { (api().serialize)(a.c, s, bytes.as_mut_ptr(), size) },
+        OK
+    );
+    run(10, &mut t);
+    // The image's framing stays intact; its last bytes, inside the plant's own part, do not.
+    for x in bytes.iter_mut().rev().take(16) {
+        *x = -1;
+    }
+    let mut bad: fmi2FMUstate = std::ptr::null_mut();
+    // SAFETY: a buffer of its length.
+    let des = unsafe { (api().deserialize)(a.c, bytes.as_ptr(), size, &mut bad) };
+    if des == OK {
+        assert_eq!(a.set_state(bad), ERROR, "a corrupt plant state is refused");
+        assert!(
+            a.last_log().contains("restore") || a.last_log().contains("state"),
+            "{}",
+            a.last_log()
+        );
+        assert_eq!(a.free_state(&mut bad), OK);
+    } else {
+        assert_eq!(des, ERROR);
+    }
+    assert_eq!(
+        a.get_ok(&outputs),
+        b.get_ok(&outputs),
+        "outputs after the refusal"
+    );
+    run(20, &mut t);
+    assert_eq!(
+        a.get_ok(&outputs),
+        b.get_ok(&outputs),
+        "the next steps run from the same state"
+    );
+    assert_eq!(a.free_state(&mut s), OK);
 }

@@ -1501,3 +1501,68 @@ fn directional_derivatives_equal_finite_differences_and_the_declared_dependencie
         g.last_log()
     );
 }
+
+/// A refused fmi3SetFMUState changes nothing (docs/status-policy.md): an image with a valid header
+/// and a corrupt model part is refused, and the instance goes on exactly as its twin that never
+/// saw it.
+#[test]
+fn a_refused_fmu_state_leaves_the_plant_as_it_was() {
+    let plant = fmus::by_identifier("FlexibleJointArm").unwrap();
+    let token = (plant.description)().guid.clone();
+    let [a, b] = [0, 1].map(|_| {
+        let f = Fmu::with_token(&token);
+        assert_eq!(f.enter_init(0.0), OK);
+        assert_eq!(f.exit_init(), OK, "{:?}", f.logs.lock());
+        f
+    });
+    let u = fmus::plant::U;
+    let outputs: Vec<Vr> = (plant.description)().outputs().map(|v| v.vr).collect();
+    let run = |n: usize, t: &mut f64| {
+        for k in 0..n {
+            let x = [0.3 * (k as f64 * 0.01).sin(), 0.1];
+            for f in [&a, &b] {
+                assert_eq!(f.set(&[u, u + 1], &x), OK);
+                assert_eq!(f.step(*t, 0.001).status, OK);
+            }
+            *t += 0.001;
+        }
+    };
+    let mut t = 0.0;
+    run(40, &mut t);
+    let mut s: fmi3FMUState = std::ptr::null_mut();
+    assert_eq!(a.get_state(&mut s), OK);
+    let mut size = 0;
+    // SAFETY: a state of this instance and an out pointer.
+    assert_eq!(unsafe { (api().state_size)(a.c, s, &mut size) }, OK);
+    let mut bytes = vec![0u8; size];
+    // SAFETY: a buffer of `size` bytes.
+    assert_eq!(
+        unsafe { (api().serialize)(a.c, s, bytes.as_mut_ptr(), size) },
+        OK
+    );
+    run(10, &mut t);
+    for x in bytes.iter_mut().rev().take(16) {
+        *x = 0xff;
+    }
+    let mut bad: fmi3FMUState = std::ptr::null_mut();
+    // SAFETY: a buffer of its length.
+    let des = unsafe { (api().deserialize)(a.c, bytes.as_ptr(), size, &mut bad) };
+    if des == OK {
+        assert_eq!(a.set_state(bad), ERROR, "a corrupt plant state is refused");
+        assert_eq!(a.free_state(&mut bad), OK);
+    } else {
+        assert_eq!(des, ERROR);
+    }
+    assert_eq!(
+        a.get_ok(&outputs),
+        b.get_ok(&outputs),
+        "outputs after the refusal"
+    );
+    run(20, &mut t);
+    assert_eq!(
+        a.get_ok(&outputs),
+        b.get_ok(&outputs),
+        "the next steps run from the same state"
+    );
+    assert_eq!(a.free_state(&mut s), OK);
+}
