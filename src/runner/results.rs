@@ -88,7 +88,8 @@ impl Record {
         "dP[2]",
     ];
 
-    fn row(&self) -> [f64; 27] {
+    /// The values of [`Record::COLUMNS`], in order (`saturated` as 0 or 1).
+    pub fn row(&self) -> [f64; 27] {
         let dp = self.dp();
         [
             self.t,
@@ -120,6 +121,26 @@ impl Record {
             dp[1],
         ]
     }
+
+    /// The inverse of [`Record::row`] (`dP` is derived from `p` and `p_d`, not read).
+    pub fn from_row(v: &[f64; 27]) -> Self {
+        Record {
+            t: v[0],
+            theta: [v[1], v[2]],
+            dtheta: [v[3], v[4]],
+            theta_m: [v[5], v[6]],
+            dtheta_m: [v[7], v[8]],
+            f: [v[9], v[10]],
+            p: [v[11], v[12]],
+            f_ext: [v[13], v[14]],
+            u: [v[15], v[16]],
+            p_d: [v[17], v[18]],
+            tau_d: [v[19], v[20]],
+            e_tau: [v[21], v[22]],
+            v: v[23],
+            saturated: v[24] != 0.0,
+        }
+    }
 }
 
 /// Writes the records as CSV with the FMU variable names as header.
@@ -147,22 +168,10 @@ pub fn read_csv(path: &std::path::Path) -> Result<Vec<Record>, Box<dyn std::erro
     for row in r.records() {
         let row = row?;
         let v: Vec<f64> = row.iter().map(str::parse).collect::<Result<_, _>>()?;
-        out.push(Record {
-            t: v[0],
-            theta: [v[1], v[2]],
-            dtheta: [v[3], v[4]],
-            theta_m: [v[5], v[6]],
-            dtheta_m: [v[7], v[8]],
-            f: [v[9], v[10]],
-            p: [v[11], v[12]],
-            f_ext: [v[13], v[14]],
-            u: [v[15], v[16]],
-            p_d: [v[17], v[18]],
-            tau_d: [v[19], v[20]],
-            e_tau: [v[21], v[22]],
-            v: v[23],
-            saturated: v[24] != 0.0,
-        });
+        let v: &[f64; 27] = v[..]
+            .try_into()
+            .map_err(|_| format!("{}: a row of {} values", path.display(), v.len()))?;
+        out.push(Record::from_row(v));
     }
     Ok(out)
 }

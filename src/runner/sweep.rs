@@ -61,6 +61,9 @@ pub struct Point {
     pub values: Vec<f64>,
     pub coupling: String,
     pub spec: RunSpec,
+    /// The point's scenario as TOML text, name included: `Scenario::parse` of it gives `spec`
+    /// again, so a point can be sent to another process (a Dask worker) and run there as here.
+    pub scenario: String,
 }
 
 /// A parsed sweep: its swept fields and every run.
@@ -196,18 +199,31 @@ impl SplitMix {
 impl Sweep {
     pub fn from_file(path: &Path) -> Result<Sweep, ScenarioError> {
         let shown = path.display().to_string();
-        let syntax = |message: String| ScenarioError::Syntax {
-            path: shown.clone(),
-            message,
-        };
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
             path: shown.clone(),
             source,
         })?;
-        let file: SweepFile = toml::from_str(&text).map_err(|e| syntax(e.to_string()))?;
+        let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+        Self::parse(&text, &shown, path.parent().unwrap_or(Path::new(".")), stem)
+    }
+
+    /// Parses a sweep file's text; `origin` names it in errors, `base` is read relative to `dir`,
+    /// and `default_name` names the sweep when the text does not.
+    pub fn parse(
+        text: &str,
+        origin: &str,
+        dir: &Path,
+        default_name: Option<String>,
+    ) -> Result<Sweep, ScenarioError> {
+        let shown = origin.to_string();
+        let syntax = |message: String| ScenarioError::Syntax {
+            path: shown.clone(),
+            message,
+        };
+        let file: SweepFile = toml::from_str(text).map_err(|e| syntax(e.to_string()))?;
         let mut base = match &file.base {
             Some(b) => {
-                let p = path.parent().unwrap_or(Path::new(".")).join(b);
+                let p = dir.join(b);
                 let t = std::fs::read_to_string(&p).map_err(|source| ScenarioError::Io {
                     path: p.display().to_string(),
                     source,
@@ -267,11 +283,15 @@ impl Sweep {
             _ => return Err(syntax("give exactly one of [grid] and [random]".into())),
         };
         complete_pairs(&mut base, &fields);
-        let name = file.name.clone().unwrap_or_else(|| {
-            path.file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "sweep".into())
-        });
+        let name = file
+            .name
+            .clone()
+            .or(default_name)
+            .unwrap_or_else(|| "sweep".into());
+        // A base without a name takes the sweep's, written into each point's text so that the
+        // text alone resolves to the same run.
+        base.entry("name")
+            .or_insert_with(|| toml::Value::String(name.clone()));
         let mut points = Vec::new();
         for row in &rows {
             for coupling in &file.couplings {
@@ -281,11 +301,12 @@ impl Sweep {
                     set_path(&mut t, f, (*v).into()).map_err(syntax)?;
                 }
                 let text = toml::to_string(&t).map_err(|e| syntax(e.to_string()))?;
-                let spec = Scenario::parse(&text, &shown, Some(name.clone()))?;
+                let spec = Scenario::parse(&text, &shown, None)?;
                 points.push(Point {
                     values: row.clone(),
                     coupling: coupling.clone(),
                     spec,
+                    scenario: text,
                 });
             }
         }
@@ -307,10 +328,13 @@ pub struct Row {
     pub saturated_time: f64,
     pub completed: bool,
     pub stable: bool,
+    /// Why the run ended early, as the runner says it (not in `summary.csv`).
+    pub error: Option<String>,
 }
 
 impl Row {
-    fn of(point: Point, out: &RunOutput) -> Row {
+    /// The row of a finished (or failed) run of `point`.
+    pub fn of(point: Point, out: &RunOutput) -> Row {
         let s = &out.summary;
         let completed = out.error.is_none() && !s.diverged;
         // Stable: the run completed, no torque limit was held for more than 1 % of the time,
@@ -324,9 +348,15 @@ impl Row {
             saturated_time: s.saturated_time,
             completed,
             stable,
+            error: out.error.clone(),
             point,
         }
     }
+}
+
+/// Runs one point of a sweep: what each worker thread, or a Dask task, does.
+pub fn run_point(point: &Point, fmu_dir: &Path) -> Row {
+    Row::of(point.clone(), &simulate(&point.spec, fmu_dir))
 }
 
 /// Runs every point on all cores and writes `summary.csv` and `map.png` into `out_dir`.
@@ -336,10 +366,26 @@ pub fn run(
     out_dir: &Path,
 ) -> Result<Vec<Row>, Box<dyn std::error::Error>> {
     std::fs::create_dir_all(out_dir)?;
+    let rows = run_all(sweep, fmu_dir);
+    let summary = write_outputs(sweep, &rows, out_dir)?;
+    let stable = rows.iter().filter(|r| r.stable).count();
+    println!(
+        "{}: {} runs, {} stable; {}",
+        sweep.name,
+        rows.len(),
+        stable,
+        summary.display()
+    );
+    Ok(rows)
+}
+
+/// Runs every point on all cores with a progress bar; the rows in the sweep's point order.
+pub fn run_all(sweep: &Sweep, fmu_dir: &Path) -> Vec<Row> {
     let n = sweep.points.len();
     let bar = ProgressBar::new(n as u64);
     bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} runs, {elapsed} (eta {eta})")?
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} runs, {elapsed} (eta {eta})")
+            .expect("the template is valid")
             .progress_chars("=> "),
     );
     bar.set_message(format!("sweep {}", sweep.name));
@@ -355,8 +401,7 @@ pub fn run(
                 let Some(point) = sweep.points.get(k) else {
                     break;
                 };
-                let out = simulate(&point.spec, fmu_dir);
-                let row = Row::of(point.clone(), &out);
+                let row = run_point(point, fmu_dir);
                 rows.lock()
                     .expect("no worker panics while holding the lock")[k] = Some(row);
                 bar.inc(1);
@@ -364,24 +409,26 @@ pub fn run(
         }
     });
     bar.finish();
-    let rows: Vec<Row> = rows
-        .into_inner()?
+    rows.into_inner()
+        .expect("no worker panics while holding the lock")
         .into_iter()
         .map(|r| r.expect("every point ran"))
-        .collect();
-    write_csv(&out_dir.join("summary.csv"), &sweep.fields, &rows)?;
+        .collect()
+}
+
+/// Writes `summary.csv` (and `map.png` for a sweep over two fields) into `out_dir`, which must
+/// exist; returns the CSV's path. The rows may come from [`run_all`] or from elsewhere (Dask).
+pub fn write_outputs(
+    sweep: &Sweep,
+    rows: &[Row],
+    out_dir: &Path,
+) -> Result<PathBuf, Box<dyn std::error::Error>> {
+    let csv = out_dir.join("summary.csv");
+    write_csv(&csv, &sweep.fields, rows)?;
     if sweep.fields.len() == 2 {
-        map(&out_dir.join("map.png"), sweep, &rows)?;
+        map(&out_dir.join("map.png"), sweep, rows)?;
     }
-    let stable = rows.iter().filter(|r| r.stable).count();
-    println!(
-        "{}: {} runs, {} stable; {}",
-        sweep.name,
-        rows.len(),
-        stable,
-        out_dir.join("summary.csv").display()
-    );
-    Ok(rows)
+    Ok(csv)
 }
 
 fn write_csv(
