@@ -18,9 +18,9 @@ if [ ${#need[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need[@]}"
 fi
 
-echo "== cargo fmt --check, clippy"
+echo "== cargo fmt --check, clippy (the root package and the Python extension)"
 cargo fmt --all -- --check
-cargo clippy --release --all-targets -- -D warnings
+cargo clippy --release --workspace --all-targets -- -D warnings
 
 echo "== Rust tests"
 cargo test --release
@@ -30,5 +30,10 @@ cargo run --release -- fmu
 echo "== Python environment (.venv)"
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/pip install -q --disable-pip-version-check -r python/requirements.txt
+# The package: its build backend packages the FMUs into it, then maturin builds the extension in
+# the shared target/ (reusing the build above) and the wheel, which pip installs. No build
+# isolation: maturin comes from .venv (requirements.txt), and nothing is fetched for the build.
+echo "== Python package (python/flexjoint)"
+.venv/bin/pip install -q --disable-pip-version-check --no-build-isolation --no-deps --force-reinstall ./python/flexjoint
 echo "== Python tests"
 .venv/bin/python -m pytest -q python/tests
