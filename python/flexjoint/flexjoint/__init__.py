@@ -413,7 +413,13 @@ def _dask_rows(client, name: str, points: Sequence[Point], fmu_dir, progress: bo
     if progress:
         from distributed import progress as dask_progress
 
-        dask_progress(futures)
+        # In a console this draws Dask's text bar until the tasks end; in a notebook it returns
+        # Dask's widget at once, which only shows when displayed (we are not a cell's last line).
+        bar = dask_progress(futures)
+        if bar is not None:
+            from IPython.display import display
+
+            display(bar)
     wait(futures)
     done = [f for f in futures if f.status == "finished"]
     results = dict(zip((f.key for f in done), client.gather(done)))

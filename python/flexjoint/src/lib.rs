@@ -23,13 +23,13 @@ use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyMapping, Py
 use std::path::{Path, PathBuf};
 
 create_exception!(
-    _native,
+    flexjoint._native,
     ScenarioError,
     PyValueError,
     "A scenario or sweep the runner refuses: unknown field, bad value, bad syntax."
 );
 create_exception!(
-    _native,
+    flexjoint._native,
     RunError,
     PyRuntimeError,
     "A run that could not be done or stopped early (an FMU call failed, the law refused)."
