@@ -76,8 +76,16 @@ def test_a_dask_sweep_gives_the_local_sweeps_rows(client, sweep):
     for a, b in zip(local, remote):
         same(a, b)
     assert all(r["error"] is None for r in remote)
-    # The runs ran on the workers, not here: each worker process saw some.
     assert remote.columns == local.columns
+    assert remote.to_pandas().equals(local.to_pandas())
+
+
+def test_a_task_can_return_the_signals_too(client):
+    points = flexjoint.sweep_points(GRID)[:4]
+    pairs = client.gather(client.map(flexjoint.run_point, points, signals=True, pure=False))
+    for point, (row, run) in zip(points, pairs):
+        same(row, flexjoint.run_point(point))
+        assert (run.data == flexjoint.run(point).data).all()
 
 
 def test_the_dask_sweep_writes_the_local_sweeps_files(client, tmp_path):

@@ -8,7 +8,6 @@ tests import the installed one, not the source folder.
 
 import csv
 import math
-import os
 import pathlib
 import subprocess
 import sys
@@ -32,7 +31,7 @@ SHORT = {
 
 def test_the_package_is_the_installed_wheel_not_the_source_folder():
     here = pathlib.Path(flexjoint.__file__).resolve()
-    assert "site-packages" in here.parts or os.environ.get("FLEXJOINT_EDITABLE"), here
+    assert "site-packages" in here.parts, here
 
 
 @pytest.mark.parametrize("version", [2, 3])
@@ -256,3 +255,17 @@ def test_a_bad_sweep_is_refused_before_any_run():
 def test_the_command_line_lists_the_fmus():
     done = subprocess.run([sys.executable, "-m", "flexjoint", "fmu"], capture_output=True, text=True, check=True)
     assert "ImpedanceController.fmu" in done.stdout and "FlexibleJointImpedance.ssp" in done.stdout
+
+
+def test_a_sweep_point_runs_alone_with_its_signals():
+    points = flexjoint.sweep_points(
+        {"couplings": ["delayed"], "set": {"duration": 0.3, "push": []}, "grid": {"gains.K_theta[2]": [2.0, 7.0]}}
+    )
+    row, run = flexjoint.run_point(points[1], signals=True)
+    alone = flexjoint.run_point(points[1])
+    assert math.isnan(row.pop("compliance_ratio")) and math.isnan(alone.pop("compliance_ratio"))  # no push
+    assert row == alone
+    assert run.name == "sweep" and len(run) == 300
+    np.testing.assert_array_equal(flexjoint.run(points[1]).data, run.data)
+    # K_theta[2] = 7 behind the delay: the motor loop of joint 2 chatters between its limits.
+    assert not row["stable"] and run.summary["peak_u"][1] == pytest.approx(25.0)

@@ -189,6 +189,11 @@ def _scenario_arg(scenario: Optional[Source]):
     return os.fspath(scenario)
 
 
+def _run_point_signals(point, fmu_dir) -> tuple:
+    raw = _native.run_point(point.scenario, _fmus_for(point.backend, fmu_dir), True)
+    return _row(point, raw), Run(raw["run"])
+
+
 def run(
     scenario: Optional[Source] = None,
     *,
@@ -199,8 +204,8 @@ def run(
     """Runs a scenario through the Rust runner and returns its signals and summary.
 
     ``scenario``: a TOML file's path, a dict with the same fields (unknown ones are refused, as in
-    a file), or None for the paper's experiment (the main job). Every field is optional and
-    defaults to the paper's experiment (README, "Scenarios and sweeps").
+    a file), a sweep's :class:`Point`, or None for the paper's experiment (the main job). Every
+    field is optional and defaults to the paper's experiment (README, "Scenarios and sweeps").
 
     ``out``: also write results.csv, the figures and summary.txt into this folder, and print the
     summary, as ``cargo run --release -- run`` does.
@@ -210,6 +215,15 @@ def run(
     ``error``. A scenario the runner refuses raises :class:`ScenarioError`; a missing file
     ``FileNotFoundError``.
     """
+    if isinstance(scenario, Point):
+        if out is not None:
+            raise ValueError("run(point, out=...): a sweep point runs without files; use result.figures(out)")
+        result = _run_point_signals(scenario, fmu_dir)[1]
+        if check and result.error is not None:
+            err = RunError(f"the run stopped early: {result.error}")
+            err.run = result
+            raise err
+        return result
     arg = _scenario_arg(scenario)
     backend = _native.check_scenario(arg)["backend"]
     out_dir = None if out is None else os.fspath(out)
@@ -296,20 +310,25 @@ def _failed_row(point: Point, why: str) -> dict:
     return _row(point, results)
 
 
-def run_point(point: Point, fmu_dir: Optional[Union[str, os.PathLike]] = None) -> dict:
+def run_point(point: Point, fmu_dir: Optional[Union[str, os.PathLike]] = None, signals: bool = False):
     """Runs one sweep point and returns its summary row: the task of a Dask sweep.
 
     A run that fails is a row like any other, with ``completed`` False and the runner's message in
     ``error``; so is a failure around it (no FMUs on this worker, a panic), so that one bad run
-    never ends a sweep.
+    never ends a sweep. With ``signals=True`` it returns ``(row, run)``, the :class:`Run` of the
+    same simulation (None if it could not start), e.g.
+    ``client.map(flexjoint.run_point, points, signals=True)``.
     """
     try:
+        if signals:
+            return _run_point_signals(point, fmu_dir)
         folder = _fmus_for(point.backend, fmu_dir)
         return _row(point, _native.run_point(point.scenario, folder))
     except (KeyboardInterrupt, SystemExit):
         raise
     except BaseException as e:  # noqa: BLE001  (a Rust panic arrives as pyo3's PanicException)
-        return _failed_row(point, f"{type(e).__name__}: {e}")
+        row = _failed_row(point, f"{type(e).__name__}: {e}")
+        return (row, None) if signals else row
 
 
 class SweepResult:

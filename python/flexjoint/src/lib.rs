@@ -384,12 +384,15 @@ fn sweep_local<'py>(
 }
 
 /// Runs one point of a sweep, given by its scenario text (from `sweep_plan`): what a Dask task
-/// does. Returns the row's results.
+/// does. Returns the row's results; with `signals`, also the run (as `run` returns it) under
+/// the key `run`, from the same simulation.
 #[pyfunction]
+#[pyo3(signature = (scenario, fmu_dir, signals=false))]
 fn run_point<'py>(
     py: Python<'py>,
     scenario: &str,
     fmu_dir: PathBuf,
+    signals: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let spec = Scenario::parse(scenario, "sweep point", None).map_err(scenario_err)?;
     let point = sweep::Point {
@@ -398,8 +401,12 @@ fn run_point<'py>(
         spec,
         scenario: scenario.to_owned(),
     };
-    let row = py.detach(|| sweep::run_point(&point, &fmu_dir));
-    result_dict(py, &row)
+    let out = py.detach(|| rs::simulate(&point.spec, &fmu_dir));
+    let d = result_dict(py, &Row::of(point.clone(), &out))?;
+    if signals {
+        d.set_item("run", run_dict(py, &point.spec, &out)?)?;
+    }
+    Ok(d)
 }
 
 fn get<'py, T>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<T>
