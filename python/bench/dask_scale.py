@@ -53,12 +53,15 @@ def main():
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--duration", type=float, default=0.2, help="simulated seconds per run")
     ap.add_argument("--workers", type=int, default=2, help="worker processes of the LocalCluster")
+    ap.add_argument("--rounds", type=int, default=2, help="alternating rounds; the best of each is kept")
+    ap.add_argument("--batch", type=int, default=10, help="runs per task of the batched Dask sweep")
     args = ap.parse_args()
     from distributed import Client, LocalCluster
 
     sweep = sweep_of(args.runs, args.duration)
     points = flexjoint.sweep_points(sweep)
-    print(f"machine: {os.cpu_count()} cores, load {load()}; {len(points)} runs of {args.duration} s at 1 ms through the FMUs")
+    n = len(points)
+    print(f"machine: {os.cpu_count()} cores, load {load()}; {n} runs of {args.duration} s at 1 ms through the FMUs")
 
     # One run alone, on one core, in this process: in all, and its two parts as the runner times
     # them (loading the two FMUs: unzip, load the library, instantiate; then the steps).
@@ -72,48 +75,52 @@ def main():
         steps.append(run.wall_time)
     one = statistics.median(t)
     print(
-        f"one run alone:            {1e3 * one:7.1f} ms (median of {len(sample)}): "
+        f"one run alone:             {1e3 * one:6.1f} ms (median of {len(sample)}): "
         f"{1e3 * statistics.median(setup):.1f} ms loading the FMUs, {1e3 * statistics.median(steps):.1f} ms stepping"
     )
 
-    t0 = time.perf_counter()
-    local = flexjoint.sweep(sweep, progress=False)
-    wall_local = time.perf_counter() - t0
-    print(f"local threads:            {len(points) / wall_local:7.1f} runs/s ({wall_local:.1f} s), load {load()}")
-
     cluster = LocalCluster(
-        n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
+        n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL
     )
     client = Client(cluster)
+    best = {}
     try:
         client.wait_for_workers(args.workers)
         client.gather(client.map(flexjoint.run_point, points[:4], pure=False))  # import flexjoint on the workers
-        t0 = time.perf_counter()
-        remote = flexjoint.sweep(sweep, client, progress=False)
-        wall_dask = time.perf_counter() - t0
-        print(
-            f"LocalCluster, {args.workers} procs:  {len(points) / wall_dask:7.1f} runs/s ({wall_dask:.1f} s), load {load()}"
-        )
-        assert [r["run"] for r in remote] == [r["run"] for r in local]
-        mismatched = sum(
-            any(a[k] != b[k] and a[k] == a[k] for k in a) for a, b in zip(local, remote)
-        )
-        assert mismatched == 0, f"{mismatched} rows differ between the local and the Dask sweep"
-
-        n = 1000
-        t0 = time.perf_counter()
-        client.gather(client.map(noop, range(n), pure=False))
-        wall_noop = time.perf_counter() - t0
-        beyond = wall_dask * args.workers / len(points) - one
-        print(f"Dask, a task doing nothing: {1e3 * wall_noop / n:5.2f} ms per task ({n / wall_noop:.0f} tasks/s)")
-        print(f"Dask, per run beyond the run: {1e3 * beyond:5.1f} ms per task per worker")
-        print(
-            f"efficiency: local {one * len(points) / (os.cpu_count() * wall_local):.0%}, "
-            f"Dask {one * len(points) / (args.workers * wall_dask):.0%} of {args.workers} cores busy with runs"
-        )
+        local = None
+        for r in range(1, args.rounds + 1):
+            for label, call in (
+                ("local threads", lambda: flexjoint.sweep(sweep, progress=False)),
+                (f"Dask, {args.workers} procs", lambda: flexjoint.sweep(sweep, client, progress=False)),
+                (
+                    f"Dask, {args.batch} runs/task",
+                    lambda: flexjoint.sweep(sweep, client, progress=False, batch=args.batch),
+                ),
+            ):
+                t0 = time.perf_counter()
+                result = call()
+                wall = time.perf_counter() - t0
+                if local is None:
+                    local = result.to_pandas()
+                assert result.to_pandas().equals(local), f"{label}: rows differ from the local sweep's"
+                best[label] = max(best.get(label, 0.0), n / wall)
+                print(f"round {r}: {label:20s} {n / wall:6.1f} runs/s ({wall:5.1f} s), load {load()}")
+        walls = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            client.gather(client.map(noop, range(1000), pure=False))
+            walls.append((time.perf_counter() - t0) / 1000)
+        per_task = min(walls)
     finally:
         client.close()
         cluster.close()
+    print(f"best of {args.rounds} rounds (rows equal in every one):")
+    for label, rate in best.items():
+        print(f"  {label:20s} {rate:6.1f} runs/s, {rate * one / args.workers:4.0%} of {args.workers} cores in runs")
+    print(
+        f"Dask, a task doing nothing (best of 3 x 1000): {1e3 * per_task:.2f} ms per task "
+        f"({1 / per_task:.0f} tasks/s, scheduler, client and workers on these {os.cpu_count()} cores)"
+    )
 
 
 if __name__ == "__main__":

@@ -78,6 +78,9 @@ def test_a_dask_sweep_gives_the_local_sweeps_rows(client, sweep):
     assert all(r["error"] is None for r in remote)
     assert remote.columns == local.columns
     assert remote.to_pandas().equals(local.to_pandas())
+    # Several runs per task: the same rows.
+    batched = flexjoint.sweep(sweep, client, progress=False, batch=5)
+    assert batched.to_pandas().equals(local.to_pandas())
 
 
 def test_a_task_can_return_the_signals_too(client):

@@ -39,6 +39,7 @@ __all__ = [
     "sweep",
     "sweep_points",
     "run_point",
+    "run_points",
     "Point",
     "SweepResult",
     "ScenarioError",
@@ -391,6 +392,7 @@ def sweep(
     out: Optional[Union[str, os.PathLike]] = None,
     fmu_dir: Optional[Union[str, os.PathLike]] = None,
     progress: bool = True,
+    batch: int = 1,
 ) -> SweepResult:
     """Runs a sweep (a TOML file or a dict with the same fields) and returns its summary table.
 
@@ -403,7 +405,11 @@ def sweep(
 
     ``out``: also write summary.csv and map.png there, as the command line does.
     ``fmu_dir``: FMUs other than the package's (on a cluster: a path valid on every worker).
+    ``batch``: runs per Dask task (default 1). Short runs on many workers spend a larger share
+    in Dask's per-task cost; a few runs per task amortize it (the rows are the same).
     """
+    if batch < 1:
+        raise ValueError(f"batch must be at least 1, not {batch!r}")
     name, fields, points = _plan(sweep)
     arg = _sweep_arg(sweep)
     out_dir = None if out is None else os.fspath(out)
@@ -413,22 +419,28 @@ def sweep(
         results = _native.sweep_local(arg, folder, out_dir)
         rows = [_row(p, r) for p, r in zip(points, results)]
     else:
-        rows = _dask_rows(client, name, points, fmu_dir, progress)
+        rows = _dask_rows(client, name, points, fmu_dir, progress, batch)
         if out_dir is not None:
             _native.write_sweep_outputs(arg, rows, out_dir)
     return SweepResult(name, fields, rows, out_dir)
 
 
-def _dask_rows(client, name: str, points: Sequence[Point], fmu_dir, progress: bool) -> list:
+def run_points(points: Sequence[Point], fmu_dir: Optional[Union[str, os.PathLike]] = None) -> list:
+    """Runs several sweep points one after the other: the task of a batched Dask sweep."""
+    return [run_point(p, fmu_dir) for p in points]
+
+
+def _dask_rows(client, name: str, points: Sequence[Point], fmu_dir, progress: bool, batch: int) -> list:
     from distributed import wait
 
     if not points:
         return []
     # Keys unique to this call: a sweep run twice computes twice, and a row is found by its index.
     token = uuid.uuid4().hex[:8]
-    keys = [f"flexjoint-{name}-{token}-{p.index}" for p in points]
     folder = None if fmu_dir is None else os.fspath(fmu_dir)
-    futures = client.map(run_point, points, fmu_dir=folder, key=keys, pure=False)
+    chunks = [list(points[k : k + batch]) for k in range(0, len(points), batch)]
+    keys = [f"flexjoint-{name}-{token}-{c[0].index}" for c in chunks]
+    futures = client.map(run_points, chunks, fmu_dir=folder, key=keys, pure=False)
     if progress:
         from distributed import progress as dask_progress
 
@@ -443,9 +455,9 @@ def _dask_rows(client, name: str, points: Sequence[Point], fmu_dir, progress: bo
     done = [f for f in futures if f.status == "finished"]
     results = dict(zip((f.key for f in done), client.gather(done)))
     rows = []
-    for point, future in zip(points, futures):
+    for chunk, future in zip(chunks, futures):
         if future.key in results:
-            rows.append(results[future.key])
+            rows.extend(results[future.key])
         else:
             # The task itself never raises (run_point reports failures in its row): this is Dask
             # giving up on it, e.g. KilledWorker after the task took down several workers.
@@ -453,5 +465,5 @@ def _dask_rows(client, name: str, points: Sequence[Point], fmu_dir, progress: bo
                 why = repr(future.exception())
             except BaseException as e:  # noqa: BLE001  (cancelled futures raise here)
                 why = repr(e)
-            rows.append(_failed_row(point, f"the Dask task failed: {why}"))
+            rows.extend(_failed_row(p, f"the Dask task failed: {why}") for p in chunk)
     return rows

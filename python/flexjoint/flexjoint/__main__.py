@@ -29,6 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sweep", help="run a sweep file: locally, or on a Dask cluster with --dask")
     s.add_argument("sweep")
     s.add_argument("--out", help="output folder; default out/sweep-<name>")
+    s.add_argument("--batch", type=int, default=1, help="runs per Dask task (default 1)")
     s.add_argument(
         "--dask",
         metavar="ADDRESS",
@@ -73,7 +74,7 @@ def _sweep(args) -> int:
         client = Client(args.dask)
         print(f"sweep {name} on {args.dask}: {len(client.scheduler_info()['workers'])} workers", flush=True)
     try:
-        result = flexjoint.sweep(args.sweep, client, out=out, fmu_dir=args.fmu_dir)
+        result = flexjoint.sweep(args.sweep, client, out=out, fmu_dir=args.fmu_dir, batch=args.batch)
     finally:
         if client is not None:
             client.close()
