@@ -1588,7 +1588,7 @@ fn a_refused_fmu_state_leaves_the_plant_as_it_was() {
     let u = fmus::plant::U;
     let outputs: Vec<Vr> = (plant.description)().outputs().map(|v| v.vr).collect();
     let mut t = 0.0;
-    let mut run = |n: usize, t: &mut f64| {
+    let run = |n: usize, t: &mut f64| {
         for k in 0..n {
             let x = [0.3 * (k as f64 * 0.01).sin(), 0.1];
             for f in [&a, &b] {
