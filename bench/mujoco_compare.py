@@ -1,24 +1,31 @@
 #!/usr/bin/env python3
-"""Rapier plant against MuJoCo on the same work (issue 4): the paper loop's torques and pushes,
-recorded on the exact reference plant, replayed open loop into each simulator for 5 s at 1 ms
-communication steps; error against the reference state at every communication point, and cost.
+"""Rapier plant against MuJoCo on the same work (issues 4 and 17): the paper loop's torques and
+pushes, recorded on the exact reference plant, replayed open loop into each simulator for 5 s at
+1 ms communication steps; error against the reference state at every communication point, and
+cost. MuJoCo's Euler and RK4 and the Rapier plant are measured in one run, so their costs compare;
+then each is set against the others at equal accuracy and at equal cost.
 
-    .venv/bin/pip install -r python/requirements.txt   # fmpy, ..., mujoco
-    .venv/bin/python bench/mujoco_compare.py
+    python3 -m venv /tmp/venv-mj && /tmp/venv-mj/bin/pip install mujoco numpy
+    /tmp/venv-mj/bin/python bench/mujoco_compare.py [--baseline DIR]
 
 The torques and the Rapier figures come from `cargo run --release --example replay`
-(examples/replay.rs). The arm maps exactly onto MuJoCo as two hinges in series per joint, both in
+(examples/replay.rs). `--baseline DIR` adds the rows of the Rapier plant of another checkout (say
+the parent commit's, exported to DIR), measured in the same run, at its own default substeps. The
+arm maps exactly onto MuJoCo as two hinges in series per joint, both in
 the link's body about the same axis: a motor hinge with `armature` = I_M (its angle is theta_m),
 then a deflection hinge with `stiffness` = K (its angle is theta - theta_m, so the spring torque is
 K (theta_m - theta)); the link's inertia then sees theta = motor + deflection, the armature only the
-motor angle, which is CONTROL.md's reduced model. u drives the motor hinges; the push F_ext is two
-site actuators at the tip measured in a world-fixed reference site (a force along world x and y).
-The arm parameters are CONTROL.md's defaults, as in ArmParams::default().
+motor angle, which is the reduced model of paper eq. 1-2 (docs/control-law.md). u drives the motor
+hinges; the push F_ext is two site actuators at the tip measured in a world-fixed reference site (a
+force along world x and y). The arm parameters are the defaults of ArmParams::default().
 """
 
+import argparse
 import csv
 import math
+import os
 import pathlib
+import platform
 import subprocess
 import sys
 import tempfile
@@ -41,10 +48,10 @@ I_M = (0.0635, 0.0030)
 THETA_0 = (0.0, math.pi / 2)
 
 
-def cargo_example(*args):
+def cargo_example(*args, repo=REPO):
     done = subprocess.run(
         ["cargo", "run", "--release", "--quiet", "--example", "replay", "--", *args],
-        cwd=REPO, capture_output=True, text=True, check=False,
+        cwd=repo, capture_output=True, text=True, check=False,
     )
     if done.returncode != 0:
         sys.exit(done.stderr)
@@ -116,7 +123,46 @@ def replay_mujoco(rows, timestep, integrator):
     return err, elapsed / len(rows) * 1e6
 
 
+def rapier_rows(repo, substeps, label):
+    out = cargo_example("rapier", *map(str, substeps), repo=repo)
+    rows = []
+    for line in out.splitlines()[1:]:
+        n, e1, e2, e3, cost = line.split(",")
+        rows.append((f"{label} {n} substeps", np.array([float(e1), float(e2), float(e3)]),
+                     float(cost)))
+    return rows
+
+
+def loglog(x, y, at):
+    """y at x = at on the log-log line through the two points nearest in x (extrapolated beyond
+    the ends: MuJoCo's errors are a power of its step)."""
+    lx, ly = np.log(x), np.log(y)
+    order = np.argsort(lx)
+    lx, ly = lx[order], ly[order]
+    i = int(np.clip(np.searchsorted(lx, math.log(at)), 1, len(lx) - 1))
+    slope = (ly[i] - ly[i - 1]) / (lx[i] - lx[i - 1])
+    return math.exp(ly[i - 1] + slope * (math.log(at) - lx[i - 1]))
+
+
+def machine():
+    cpu = "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()}, load {load:.2f}; mujoco {mujoco.__version__}"
+
+
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--baseline", type=pathlib.Path,
+                        help="another checkout whose Rapier plant is measured in the same run")
+    args = parser.parse_args()
+    print(machine())
     with tempfile.TemporaryDirectory() as tmp:
         path = pathlib.Path(tmp) / "torques.csv"
         cargo_example("torques", str(path))
@@ -125,47 +171,51 @@ def main():
             next(reader)
             rows = np.array([[float(x) for x in row] for row in reader])
 
-    results = []
-    for integrator, steps in (("Euler", (1e-3, 5e-4, 2e-4, 1e-4, 5e-5)), ("RK4", (1e-3, 5e-4))):
-        for dt in steps:
+    # Build everything before timing anything.
+    default = int(cargo_example("default-substeps"))
+    if args.baseline:
+        base_default = int(cargo_example("default-substeps", repo=args.baseline))
+
+    steps = {"Euler": (1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5), "RK4": (1e-3, 5e-4, 2.5e-4)}
+    mujoco_rows = []
+    for integrator, dts in steps.items():
+        for dt in dts:
             best = None
-            for _ in range(3):
+            for _ in range(5):
                 err, cost = replay_mujoco(rows, dt, integrator)
                 if best is None or cost < best[1]:
                     best = (err, cost)
-            results.append((f"MuJoCo {integrator} {dt * 1e3:g} ms", *best))
+            mujoco_rows.append((integrator, dt, *best))
+    results = [(f"MuJoCo {i} {dt * 1e3:g} ms", err, cost) for i, dt, err, cost in mujoco_rows]
+    sweep = sorted({1, 2, 4, default})
+    rapier = rapier_rows(REPO, sweep, "Rapier plant")
+    results += rapier
+    if args.baseline:
+        results += rapier_rows(args.baseline, [base_default], "Rapier plant, baseline,")
 
-    default = int(cargo_example("default-substeps"))
-    sweep = sorted({1, 2, default, 2 * default, 4 * default})
-    out = cargo_example("rapier", *map(str, sweep))
-    rapier = {}
-    for line in out.splitlines()[1:]:
-        n, e1, e2, e3, cost = line.split(",")
-        rapier[int(n)] = (np.array([float(e1), float(e2), float(e3)]), float(cost))
-        results.append((f"Rapier plant {n} substeps", rapier[int(n)][0], float(cost)))
-
-    print("replay of the paper loop's torques (5 s, 1 ms steps) against the exact reference")
-    print(f"{'simulator':28} {'max|Δθ| rad':>12} {'max|Δ(θM−θ)|':>13} {'max|Δθ̇| rad/s':>14}"
+    print("\nreplay of the paper loop's torques (5 s, 1 ms steps) against the exact reference")
+    print(f"{'simulator':38} {'max|Δθ| rad':>12} {'max|Δ(θM−θ)|':>13} {'max|Δθ̇| rad/s':>14}"
           f" {'µs / 1 ms':>10} {'× real time':>11}")
     for name, err, cost in results:
-        print(f"{name:28} {err[0]:12.3e} {err[1]:13.3e} {err[2]:14.3e} {cost:10.2f} {1e3 / cost:11.1f}")
+        print(f"{name:38} {err[0]:12.3e} {err[1]:13.3e} {err[2]:14.3e} {cost:10.2f}"
+              f" {1e3 / cost:11.1f}")
 
-    err_r, cost_r = rapier[default]
-    print(f"\nRapier plant at its default {default} substeps against each MuJoCo run"
-          " (ratio < 1: Rapier better / cheaper)")
-    print(f"{'MuJoCo run':28} {'error ratio Δθ':>15} {'cost ratio':>11}")
-    for name, err, cost in results:
-        if name.startswith("MuJoCo"):
-            print(f"{name:28} {err_r[0] / err[0]:15.3g} {cost_r / cost:11.3g}")
-
-    # Equal accuracy: the cost MuJoCo's Euler needs to reach the Rapier default's max |Δθ|
-    # (its error is first order in the step, so interpolate on log-log).
-    euler = [(cost, err[0]) for name, err, cost in results if name.startswith("MuJoCo Euler")]
-    costs, errs = np.log([c for c, _ in euler]), np.log([e for _, e in euler])
-    order = np.argsort(errs)
-    needed = math.exp(np.interp(math.log(err_r[0]), errs[order], costs[order]))
-    print(f"\nMuJoCo Euler at the Rapier default's accuracy ({err_r[0]:.2e} rad): about"
-          f" {needed:.1f} µs per 1 ms step; Rapier {cost_r:.1f} µs (ratio {cost_r / needed:.2f})")
+    name_r, err_r, cost_r = next(r for r in rapier if r[0] == f"Rapier plant {default} substeps")
+    print(f"\n{name_r} (the default): max |Δθ| {err_r[0]:.2e} rad at {cost_r:.1f} µs per 1 ms")
+    for integrator in steps:
+        runs = [(cost, err[0]) for i, _, err, cost in mujoco_rows if i == integrator]
+        costs = np.array([c for c, _ in runs])
+        errs = np.array([e for _, e in runs])
+        at_accuracy = loglog(errs, costs, err_r[0])
+        at_cost = loglog(costs, errs, cost_r)
+        note = ("" if errs.min() <= err_r[0] <= errs.max()
+                else " (extrapolated on its measured order)")
+        note_c = ("" if costs.min() <= cost_r <= costs.max()
+                  else " (extrapolated)")
+        print(f"  MuJoCo {integrator:5}: at equal accuracy about {at_accuracy:.1f} µs per 1 ms"
+              f" (Rapier / MuJoCo cost {cost_r / at_accuracy:.2f}){note};"
+              f" at equal cost about {at_cost:.2e} rad (Rapier / MuJoCo error"
+              f" {err_r[0] / at_cost:.3g}){note_c}")
 
 
 if __name__ == "__main__":

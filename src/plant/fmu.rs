@@ -177,7 +177,9 @@ fn build_description() -> ModelDescription {
         b.variable(fixed_parameter(
             "substeps",
             Value::Integer(plant.substeps as i32),
-            "Rapier physics steps per communication step (accuracy against cost), 1 to 100000",
+            "RK4 steps per millisecond (accuracy against cost), 1 to 100000: a step of length h \
+             takes ceil(h / (1 ms / substeps)) equal RK4 steps, each split where the wall's \
+             contact switches, so no internal step exceeds 1 ms / substeps",
         )),
         SUBSTEPS,
         "substeps",
@@ -252,9 +254,11 @@ I_M theta_m'' + K (theta_m - q) + b_m theta_m' = u
 F = F_contact + F_ext,   F_contact = max(0, wall_k d - wall_c v.n) n
 </pre>
 <p>d is the penetration depth of the end-effector ball into the wall as Rapier's narrow phase
-reports it, n the wall's outward normal, v the tip velocity. The physics steps (substeps per
-communication step) form a leapfrog for the springs; u and F_ext are held over the step. Outputs
-depend on the state only, except F, which includes F_ext at the same communication point.</p>
+reports it, n the wall's outward normal, v the tip velocity. The state advances by classical RK4
+whose stage accelerations Rapier computes (substeps RK4 steps per millisecond, at least one per
+communication step), each step split where the contact switches; u and F_ext are held over the
+step. Outputs depend on the state only, except F, which includes F_ext at the same communication
+point.</p>
 "#;
 
 fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
@@ -338,14 +342,13 @@ impl Model for PlantFmu {
         let f_ext = ctx.values.real2(F_EXT);
         let time = ctx.time;
         let plant = self.plant()?;
-        plant.step(u, f_ext, h);
-        let x = plant.state().to_array();
-        if !x.iter().all(|v| v.is_finite()) {
-            return Err(status(format!(
-                "the arm's state is no longer finite after the step from t = {time} s \
-                 (u = {u:?} N.m, F_ext = {f_ext:?} N): take smaller steps or more substeps"
-            )));
-        }
+        // The plant is left at t: the master may restore a state or change the inputs and retry.
+        plant.try_step(u, f_ext, h).map_err(|e| {
+            ModelError::discard(
+                "logStatusDiscard",
+                format!("the step from t = {time} s was not taken: {e}"),
+            )
+        })?;
         Ok(StepOutcome::Complete)
     }
 

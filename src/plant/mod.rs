@@ -5,6 +5,7 @@ pub mod fmu;
 pub mod rapier;
 pub mod reference;
 pub mod replay;
+mod rk4;
 
 pub use rapier::RapierPlant;
 pub use reference::ReferencePlant;
@@ -49,15 +50,37 @@ impl Wall {
     }
 
     /// The penalty contact force acting on the robot for a penetration `depth` and a velocity
-    /// `v` of the contact point: `F = max(0, k d − c v·n) n`; it never pulls.
+    /// `v` of the contact point: `F = max(0, k d − c v·n) n` where `d > 0`, else 0; it never
+    /// pulls.
     pub fn force_at_depth(&self, depth: f64, v: [f64; 2]) -> [f64; 2] {
-        if depth <= 0.0 {
-            return [0.0; 2];
+        if self.contact_function(depth, v) > 0.0 {
+            self.force_in_contact(depth, v)
+        } else {
+            [0.0; 2]
         }
+    }
+
+    /// The penalty law without its clamps, `(k d − c v·n) n`: what the wall applies while in
+    /// contact. The plants hold the contact mode over each integration step and split the step
+    /// where the mode switches, so that no RK4 stage sees the jump at touch-down (the damping
+    /// term at zero depth) or the kink at lift-off; a stage slightly past a switch then sees
+    /// this law continued, not the clamp.
+    pub fn force_in_contact(&self, depth: f64, v: [f64; 2]) -> [f64; 2] {
         let n = self.unit_normal();
         let vn = v[0] * n[0] + v[1] * n[1];
-        let mag = (self.k * depth - self.c * vn).max(0.0);
+        let mag = self.k * depth - self.c * vn;
         [mag * n[0], mag * n[1]]
+    }
+
+    /// The contact function `g = min(k d, k d − c v·n)` (N): positive exactly where
+    /// [`Self::force_at_depth`] pushes, and continuous in the state, so that its zeros are the
+    /// contact switches (touch-down at `d = 0`, lift-off where the clamp `k d − c v·n` reaches
+    /// 0) that the plants locate.
+    pub fn contact_function(&self, depth: f64, v: [f64; 2]) -> f64 {
+        let n = self.unit_normal();
+        let vn = v[0] * n[0] + v[1] * n[1];
+        let kd = self.k * depth;
+        kd.min(kd - self.c * vn)
     }
 
     /// The contact force on a point at p moving at v.
@@ -85,7 +108,10 @@ pub struct PlantParams {
     /// Motor viscous friction `b_m` (N·m·s/rad); the law does not model it.
     pub b_m: [f64; 2],
     pub wall: Option<Wall>,
-    /// Integration steps per communication step, `substeps`.
+    /// `substeps`: RK4 steps per millisecond, the plant's accuracy against its cost. A step of
+    /// length h takes ⌈h / (1 ms / substeps)⌉ equal RK4 steps (at least one), so that no
+    /// internal step exceeds 1 ms / substeps whatever h is. The reference plant, the oracle,
+    /// takes at least [`reference::MIN_SUBSTEPS`] per millisecond.
     pub substeps: u32,
     /// Rotor 2 carried by link 1 (the complete model of the physical arm); Rapier plant only.
     pub rotor2_on_link1: bool,
@@ -98,7 +124,9 @@ impl Default for PlantParams {
             theta_0: [0.0, std::f64::consts::FRAC_PI_2],
             b_m: [0.0; 2],
             wall: None,
-            substeps: 5,
+            // One RK4 step per millisecond already puts the Rapier plant within 1e-9 rad of the
+            // exact model on the paper's replay (tests/plant.rs).
+            substeps: 1,
             rotor2_on_link1: false,
         }
     }
@@ -123,6 +151,35 @@ impl PlantParams {
         }
         Ok(())
     }
+}
+
+/// Why a plant step was not taken; the plant is left where the step started.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StepError {
+    #[error("communicationStepSize = {0} s: a step must be positive and finite")]
+    Length(f64),
+    #[error("the held inputs are not finite: u = {u:?} N·m, F_ext = {f_ext:?} N")]
+    Inputs { u: [f64; 2], f_ext: [f64; 2] },
+    #[error(
+        "a step of {h} s takes {steps:.3e} RK4 steps at substeps = {substeps}, more than the \
+         {max:.0e} a step may take: take shorter communication steps or fewer substeps"
+    )]
+    TooLong {
+        h: f64,
+        substeps: u32,
+        steps: f64,
+        max: f64,
+    },
+    #[error(
+        "the arm's state would no longer be finite within {h} s of t = {t} s (u = {u:?} N·m, \
+         F_ext = {f_ext:?} N): the inputs are beyond what the model can integrate"
+    )]
+    NonFinite {
+        t: f64,
+        h: f64,
+        u: [f64; 2],
+        f_ext: [f64; 2],
+    },
 }
 
 /// The state of the reduced flexible-joint model.

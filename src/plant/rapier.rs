@@ -4,40 +4,48 @@
 //! torsional spring that this module applies itself, and the end effector a ball collider that
 //! touches a wall made of colliders.
 //!
-//! Why it is built this way (issue 4, measured on Rapier 0.36):
+//! Why it is built this way (issues 4 and 17, measured on Rapier 0.36):
 //!
 //! - Rapier's joint motors and multibody springs are implicit and add numerical damping
-//!   (ζ ≈ ω·h/2): they are not the springs of CONTROL.md's model. The spring torques
-//!   `τ = K (θ_M − q)` (paper eq. 1–2) are therefore applied to both sides as body torques,
-//!   recomputed before every physics step, with `num_solver_iterations = 1` so that Rapier does not
-//!   hold them across internal substeps (that injects energy). The multibody's default joint
-//!   damping (0.1 per angular dof) is removed for the same reason.
-//! - A physics step of Rapier is symplectic Euler: `v⁺ = v + dt a(q, v)`, `q⁺ = q + dt v⁺`. Read
-//!   with the velocity living half a step behind the positions, that is the leapfrog (Störmer–Verlet,
-//!   a Strang kick-drift-kick splitting whose consecutive half-kicks merged), second order for the
-//!   forces that depend on positions, as the springs do. Two things keep the plant's outputs on that
-//!   order, at no extra physics step: the first physics step of a communication step kicks with the
-//!   mean of the previous and the new held inputs (each input then acts exactly over its own
-//!   interval), and the velocities reported at a communication point are the stored half-step
-//!   velocity plus half the last kick.
-//! - Rapier treats the velocity-dependent forces of a multibody (Coriolis, centrifugal)
-//!   semi-implicitly, at the end-of-step velocity: a first-order error that dominates the link
-//!   angles. Each physics step therefore starts from the stored velocity minus half the last kick,
-//!   which moves that evaluation near the middle of the step, and gives the half kick back to the
-//!   velocities and positions afterwards. Measured on the replayed paper loop, this divides the
-//!   error by 2.7; the link angles stay first order (the deflections are far below their budget).
-//!   Friction and contact damping use the same half-kick velocity estimate.
-//! - The contact is a penalty spring-damper ([`super::Wall::force_at_depth`]) on the penetration depth that
-//!   Rapier's narrow phase reports for the tip ball against the wall block, not Rapier's rigid
-//!   contact (the tip collider is in no solver group): the wall then has a physical stiffness and
-//!   the sensor force is smooth. The narrow phase runs at the start of a physics step, so before the
-//!   next one its depth is advanced along the contact normal by the tip's motion since; for a flat
-//!   wall and a ball that is exact.
+//!   (ζ ≈ ω·h/2): they are not the springs of the model (paper eq. 1–2, docs/control-law.md
+//!   "Plant model"). The spring torques `τ = K (θ_M − q)` are therefore applied to both sides as
+//!   body torques, and the multibody's default joint damping (0.1 per angular dof) is removed.
+//! - Rapier's time step does not integrate. A physics step of length dt returns accelerations
+//!   biased by O(dt): `Multibody::update_mass_matrix` adds dt times the linearised
+//!   Coriolis/centrifugal matrix to the mass matrix it solves with. Every scheme built on that
+//!   step (substeps, splittings, torque placement, Richardson) stays first order in the link
+//!   angles. Rapier is kept as the engine of the bodies, the multibody joint, its mass matrix
+//!   and Coriolis terms, the colliders and the narrow phase, but as the evaluator of the
+//!   dynamics only: each stage of a classical RK4 step (src/plant/rk4.rs) puts its state into
+//!   the bodies, applies the torques, takes one physics step of [`EVALUATION_STEP`] and reads
+//!   `Multibody::generalized_acceleration`, which matches eq. 1–2 to 1e-12 (tests/plant.rs).
+//!   The stage state is then put back: what that tiny step integrated is discarded, and the
+//!   velocities are those of the communication point, with no leapfrog bookkeeping.
+//! - The contact is a penalty spring-damper ([`super::Wall::force_at_depth`]) on the penetration
+//!   depth that Rapier's narrow phase reports for the tip ball against the wall block, not
+//!   Rapier's rigid contact (the tip collider is in no solver group): the wall then has a
+//!   physical stiffness and the sensor force is smooth. The narrow phase detects at the poses
+//!   where the last physics step left the colliders, not where the bodies have since been put;
+//!   its depth is therefore brought to the current pose along the contact normal by the tip's
+//!   motion since (exact for a flat wall and a ball). The force jumps at touch-down, so the
+//!   contact mode is held over each step and the step is split where it switches
+//!   (src/plant/rk4.rs).
 
-use super::{ArmState, PlantParams};
+use super::rk4::{self, Flow, State};
+use super::{ArmState, PlantParams, StepError};
 use crate::model::ParamError;
 use rapier2d_f64::prelude::*;
 use serde::{Deserialize, Serialize};
+
+/// Length of the physics step that evaluates the dynamics (s). Rapier's accelerations are biased
+/// by O(dt) (the augmented mass matrix), so it is tiny: at 1e-12 s the bias is at the round-off
+/// of the RK4 state; 1e-9 s already costs 1e-8 rad on the paper's replay (measured). It must be
+/// positive: a zero-length step skips the dynamics.
+pub const EVALUATION_STEP: f64 = 1e-12;
+
+/// The most RK4 steps one communication step may take (about 20 min of computing): a step
+/// asking for more is refused, not run for hours.
+pub const MAX_INTERNAL_STEPS: f64 = 1e8;
 
 /// Radius of the end-effector ball (m). The wall block is set back by this much, so the ball
 /// touches it exactly when the tip point P reaches the wall plane of [`Wall`].
@@ -63,17 +71,13 @@ struct Handles {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 struct Own {
     time: f64,
-    /// The stored velocities are those of the communication point (after `new` or `set_state`),
-    /// not half a physics step behind: the next kick covers half a step.
-    synchronous: bool,
-    prev_u: [f64; 2],
-    prev_f_ext: [f64; 2],
-    /// Velocity change of the last physics step per unit kick, in the order of `Handles::dofs`.
-    dv: [f64; 4],
-    /// Tip position when the narrow phase last ran (the start of the last physics step).
+    /// Tip collider's position when the narrow phase last ran (the start of the last physics
+    /// step).
     tip_at_detection: [f64; 2],
     /// Angles of the grounded rotors, unwrapped (a body's rotation only knows them modulo 2π).
     rotor_angle: [f64; 2],
+    /// The wall's contact mode, held over each RK4 step (src/plant/rk4.rs).
+    contact: bool,
 }
 
 /// What a serialized snapshot holds.
@@ -125,10 +129,12 @@ impl RapierPlant {
         let arm = &params.arm;
         let mut world = PhysicsWorld::new();
         let ip = &mut world.integration_parameters;
+        // One solver pass: the accelerations are read at the step's start (docs of
+        // `generalized_acceleration`), and more passes would only cost.
         ip.num_solver_iterations = 1;
         // The penalty contact needs the depth of the current pose, never recycled points.
         ip.contact_recycling = false;
-        // Nothing here is fast enough to tunnel; CCD would only shorten steps.
+        // Nothing moves in an evaluation step; CCD would only cost.
         ip.max_ccd_substeps = 0;
 
         let body = |b: RigidBodyBuilder| b.can_sleep(false).build();
@@ -247,12 +253,9 @@ impl RapierPlant {
             world,
             own: Own {
                 time: 0.0,
-                synchronous: true,
-                prev_u: [0.0; 2],
-                prev_f_ext: [0.0; 2],
-                dv: [0.0; 4],
                 tip_at_detection: [0.0; 2],
                 rotor_angle: [0.0; 2],
+                contact: false,
             },
             params,
         };
@@ -286,29 +289,13 @@ impl RapierPlant {
         })
     }
 
-    /// Generalized velocities as Rapier stores them (half a physics step behind, once stepped).
-    fn stored_velocities(&self) -> [f64; 4] {
+    /// Generalized velocities q̇1, q̇2, θ̇_M1, θ̇_M2 as Rapier holds them.
+    fn velocities(&self) -> [f64; 4] {
         let v = self.multibody().generalized_velocity();
         std::array::from_fn(|i| match self.h.dofs[i] {
             Some((_, k)) => v[k],
             None => self.world.bodies[self.h.rotors[i - 2]].angvel(),
         })
-    }
-
-    /// Angles of the grounded rotors' bodies, in (−π, π].
-    fn rotor_body_angles(&self) -> [f64; 2] {
-        self.h
-            .rotors
-            .map(|r| self.world.bodies[r].rotation().angle())
-    }
-
-    /// Velocities at the positions' time: the stored ones plus half the last kick.
-    fn velocities(&self) -> [f64; 4] {
-        let w = self.stored_velocities();
-        if self.own.synchronous {
-            return w;
-        }
-        std::array::from_fn(|i| w[i] + 0.5 * self.own.dv[i])
     }
 
     /// The state in the names of the reduced model (θ_M2 relative to link 1 on the complete model).
@@ -323,9 +310,20 @@ impl RapierPlant {
         }
     }
 
-    /// Sets the state; the velocities are taken as those of the current instant.
+    /// Sets the state, the velocities those of the current instant, and the contact mode that
+    /// this state has.
     pub fn set_state(&mut self, s: &ArmState) {
-        let target = [s.q[0], s.q[1], s.theta_m[0], s.theta_m[1]];
+        self.put_state(&s.to_array());
+        self.detect_here();
+        self.own.contact = rk4::contact_at(&mut Held::at_rest(self), &s.to_array());
+    }
+
+    /// Puts a state (in the order of [`ArmState::to_array`]) into the multibody and the rotor
+    /// bodies, and moves the bodies to it; the colliders stay where the last physics step left
+    /// them.
+    fn put_state(&mut self, x: &State) {
+        let target = [x[0], x[1], x[4], x[5]];
+        let v = [x[2], x[3], x[6], x[7]];
         let now = self.coords();
         let h = self.h;
         let mb = self
@@ -333,17 +331,18 @@ impl RapierPlant {
             .multibody_joints
             .get_multibody_mut(h.multibody)
             .expect("the arm's multibody");
-        let mut disp = vec![0.0; mb.ndofs()];
-        let mut vel = vec![0.0; mb.ndofs()];
-        let v = [s.qd[0], s.qd[1], s.dtheta_m[0], s.dtheta_m[1]];
+        // At most the 4 arm dofs (the ground is fixed).
+        let mut disp = [0.0; 4];
+        let mut vel = [0.0; 4];
         for i in 0..4 {
             if let Some((_, k)) = h.dofs[i] {
                 disp[k] = target[i] - now[i];
                 vel[k] = v[i];
             }
         }
-        mb.apply_displacements(&disp);
-        mb.generalized_velocity_mut().copy_from_slice(&vel);
+        let n = mb.ndofs();
+        mb.apply_displacements(&disp[..n]);
+        mb.generalized_velocity_mut().copy_from_slice(&vel[..n]);
         mb.forward_kinematics(&self.world.bodies, false);
         mb.update_rigid_bodies(&mut self.world.bodies, true);
         for i in 2..4 {
@@ -354,54 +353,21 @@ impl RapierPlant {
                 self.own.rotor_angle[i - 2] = target[i];
             }
         }
-        // A zero-length step moves the colliders and runs the narrow phase at the new pose.
+    }
+
+    /// Makes the narrow phase detect at the current pose: the tip collider is put on its body
+    /// (a user change, which the narrow phase follows) and a zero-length step runs the
+    /// detection only.
+    fn detect_here(&mut self) {
+        let co = &self.world.colliders[self.h.tip];
+        let on_body = *self.world.bodies[self.h.links[1]].position()
+            * *co
+                .position_wrt_parent()
+                .expect("the tip collider rides on link 2");
+        self.world.colliders[self.h.tip].set_position(on_body);
         self.world.integration_parameters.dt = 0.0;
         self.world.step();
-        self.own.synchronous = true;
-        self.own.dv = [0.0; 4];
-        self.own.prev_u = [0.0; 2];
-        self.own.prev_f_ext = [0.0; 2];
         self.own.tip_at_detection = self.tip_collider();
-    }
-
-    /// Adds `dv` to the generalized velocities and `dq` to the joint coordinates of the
-    /// multibody, in the order of `Handles::dofs`; a grounded rotor has no velocity-dependent
-    /// force, so shifting it would change nothing and it is left alone. The bodies follow the
-    /// coordinates at the start of the next physics step, or at [`Self::sync_bodies`]; between
-    /// physics steps they lag by the tiny `dq`.
-    fn shift(&mut self, dv: [f64; 4], dq: [f64; 4]) {
-        let h = self.h;
-        let mb = self
-            .world
-            .multibody_joints
-            .get_multibody_mut(h.multibody)
-            .expect("the arm's multibody");
-        let mut v = mb.generalized_velocity_mut();
-        for (dof, dv) in h.dofs.iter().zip(dv) {
-            if let Some((_, k)) = dof {
-                v[*k] += dv;
-            }
-        }
-        if dq != [0.0; 4] {
-            let mut disp = [0.0; 4];
-            for (dof, dq) in h.dofs.iter().zip(dq) {
-                if let Some((_, k)) = dof {
-                    disp[*k] = dq;
-                }
-            }
-            mb.apply_displacements(&disp);
-        }
-    }
-
-    /// Moves the bodies (and so the colliders) to the joint coordinates.
-    fn sync_bodies(&mut self) {
-        let mb = self
-            .world
-            .multibody_joints
-            .get_multibody_mut(self.h.multibody)
-            .expect("the arm's multibody");
-        mb.forward_kinematics(&self.world.bodies, false);
-        mb.update_rigid_bodies(&mut self.world.bodies, true);
     }
 
     /// Where the narrow phase sees the tip: the centre of the tip collider.
@@ -474,23 +440,18 @@ impl RapierPlant {
         [fc[0] + f_ext[0], fc[1] + f_ext[1]]
     }
 
-    /// Applies the torques and forces of one physics step: `state_weight` scales those that
-    /// depend on the state (springs, friction, contact), `u` and `f_ext` are already weighted.
-    fn apply_forces(&mut self, state_weight: f64, u: [f64; 2], f_ext: [f64; 2]) {
+    /// Applies the generalized forces of paper eq. 1–2 (docs/control-law.md, "Plant model") at
+    /// the bodies' state: the springs K (θ_M − q) on both sides, u and the motor friction b_m θ̇_M
+    /// on the rotors, and J(q)ᵀ F as the force `fc + f_ext` at the tip.
+    fn apply_forces(&mut self, u: [f64; 2], f_ext: [f64; 2], fc: [f64; 2]) {
         let arm = self.params.arm;
         let x = self.coords();
         let v = self.velocities();
-        let fc = self.contact_force();
         let tip = self.tip();
-        // Generalized forces on q1, q2, θ_M1, θ_M2 (CONTROL.md, "Plant model").
         let tau = [arm.k[0] * (x[2] - x[0]), arm.k[1] * (x[3] - x[1])];
-        let motor = |i: usize| u[i] + state_weight * (-tau[i] - self.params.b_m[i] * v[2 + i]);
-        let q = [
-            state_weight * tau[0],
-            state_weight * tau[1],
-            motor(0),
-            motor(1),
-        ];
+        let motor = |i: usize| u[i] - tau[i] - self.params.b_m[i] * v[2 + i];
+        // Generalized forces on q1, q2, θ_M1, θ_M2.
+        let q = [tau[0], tau[1], motor(0), motor(1)];
         // A generalized force on a revolute joint is a torque on its child and the opposite on
         // its parent (nothing on the ground).
         let [link1, link2] = self.h.links;
@@ -510,67 +471,115 @@ impl RapierPlant {
             rb.reset_torques(false);
             rb.add_torque(t, true);
         }
-        let f = Vector::new(
-            state_weight * fc[0] + f_ext[0],
-            state_weight * fc[1] + f_ext[1],
-        );
+        let f = Vector::new(fc[0] + f_ext[0], fc[1] + f_ext[1]);
         self.world.bodies[link2].add_force_at_point(f, Vector::new(tip[0], tip[1]), true);
-        self.world.gravity = Vector::new(0.0, -state_weight * arm.g);
+        self.world.gravity = Vector::new(0.0, -arm.g);
     }
 
-    /// Advances by h with u and f_ext held, in `substeps` physics steps.
-    pub fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
-        let n = self.params.substeps;
-        let dt = h / n as f64;
-        self.world.integration_parameters.dt = dt;
-        let mean = |a: [f64; 2], b: [f64; 2]| [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])];
-        for k in 0..n {
-            let (weight, u_k, f_k) = if k > 0 {
-                (1.0, u, f_ext)
-            } else if self.own.synchronous {
-                // A half kick: from the communication point to the middle of the physics step.
-                (0.5, mean([0.0; 2], u), mean([0.0; 2], f_ext))
-            } else {
-                // The last half of the previous inputs' interval, then the first half of these.
-                (
-                    1.0,
-                    mean(self.own.prev_u, u),
-                    mean(self.own.prev_f_ext, f_ext),
-                )
-            };
-            self.apply_forces(weight, u_k, f_k);
-            // Rapier's multibody step treats the velocity-dependent forces (Coriolis, centrifugal)
-            // semi-implicitly: it evaluates them at the end-of-step velocity, a first-order error
-            // that dominates everything else here. Stepping from the stored velocity minus half
-            // the last kick moves that evaluation to the middle, the communication-point velocity
-            // of the leapfrog; the half kick is given back to the velocities and to the positions
-            // afterwards, so the springs' kick-drift sequence is untouched.
-            let half: [f64; 4] = if self.own.synchronous {
-                [0.0; 4]
-            } else {
-                self.own.dv.map(|d| 0.5 * d)
-            };
-            let before = self.stored_velocities();
-            self.shift(half.map(|d| -d), [0.0; 4]);
-            self.own.tip_at_detection = self.tip_collider();
-            let turned = self.rotor_body_angles();
-            self.world.step();
-            let turns = self.rotor_body_angles();
-            for i in 0..2 {
-                // One physics step turns a rotor by far less than π.
-                let d = turns[i] - turned[i];
-                let wrapped = d - std::f64::consts::TAU * (d / std::f64::consts::TAU).round();
-                self.own.rotor_angle[i] += wrapped;
+    /// ẋ at `x` as Rapier computes it, u and f_ext held and the contact mode `contact` held:
+    /// one physics step of [`EVALUATION_STEP`] from x, whose step-start accelerations are read.
+    /// The bodies are left at x plus that step's tiny motion, which the caller puts over.
+    fn rate(&mut self, x: &State, u: [f64; 2], f_ext: [f64; 2], contact: bool) -> State {
+        self.put_state(x);
+        let fc = match (&self.params.wall, contact) {
+            // The narrow phase's depth of the last detection, brought to x: read it before this
+            // step's detection moves it.
+            (Some(wall), true) => self
+                .contact_depth()
+                .map_or([0.0; 2], |d| wall.force_in_contact(d, self.tip_velocity())),
+            _ => [0.0; 2],
+        };
+        self.apply_forces(u, f_ext, fc);
+        self.own.tip_at_detection = self.tip_collider();
+        self.world.integration_parameters.dt = EVALUATION_STEP;
+        self.world.step();
+        let a = self.multibody().generalized_acceleration();
+        let acc: [f64; 4] = std::array::from_fn(|i| match self.h.dofs[i] {
+            Some((_, k)) => a[k],
+            None => {
+                // A grounded rotor is a free body turning about its centre: I_M θ̈_M = torque
+                // (paper eq. 2), in Rapier's own inverse inertia.
+                let rb = &self.world.bodies[self.h.rotors[i - 2]];
+                rb.user_torque() * rb.mass_properties().effective_world_inv_inertia
             }
-            self.shift(half, half.map(|d| d * dt));
-            let after = self.stored_velocities();
-            self.own.dv = std::array::from_fn(|i| (after[i] - before[i]) / weight);
-            self.own.synchronous = false;
+        });
+        [x[2], x[3], acc[0], acc[1], x[6], x[7], acc[2], acc[3]]
+    }
+
+    /// ẋ at the current state, u and f_ext held, as the RK4 stages of [`Self::step`] see it:
+    /// Rapier's accelerations (the check that they are paper eq. 1–2, tests/plant.rs). The
+    /// state is left as it was.
+    pub fn rate_at_state(&mut self, u: [f64; 2], f_ext: [f64; 2]) -> ArmState {
+        let x = self.state().to_array();
+        let dx = self.rate(&x, u, f_ext, self.own.contact);
+        self.put_state(&x);
+        ArmState::from_array(dx)
+    }
+
+    /// Advances by h with u and f_ext held (see [`Self::try_step`]). A step that cannot be taken
+    /// leaves the plant where it was, and is logged: callers whose inputs may be out of range
+    /// call [`Self::try_step`].
+    pub fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
+        if let Err(e) = self.try_step(u, f_ext, h) {
+            log::error!("Rapier plant at t = {} s: {e}", self.own.time);
         }
-        self.sync_bodies();
-        self.own.prev_u = u;
-        self.own.prev_f_ext = f_ext;
+    }
+
+    /// Advances by h with u and f_ext held, in ⌈h / (1 ms / substeps)⌉ equal RK4 steps (at least
+    /// one; none longer than 1 ms / substeps), each split where the wall's contact switches
+    /// (src/plant/rk4.rs). On an error the plant is left where the step started.
+    pub fn try_step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) -> Result<(), StepError> {
+        if !(h.is_finite() && h > 0.0) {
+            return Err(StepError::Length(h));
+        }
+        if !u.iter().chain(&f_ext).all(|v| v.is_finite()) {
+            return Err(StepError::Inputs { u, f_ext });
+        }
+        let substeps = self.params.substeps;
+        let n = rk4::internal_steps(h, substeps);
+        if n > MAX_INTERNAL_STEPS {
+            return Err(StepError::TooLong {
+                h,
+                substeps,
+                steps: n,
+                max: MAX_INTERNAL_STEPS,
+            });
+        }
+        let dt = h / n;
+        let start = self.state().to_array();
+        let mut x = start;
+        let mut contact = self.own.contact;
+        let mut flow = Held {
+            plant: self,
+            u,
+            f_ext,
+        };
+        let mut k = 0.0;
+        let mut done = true;
+        while k < n {
+            if rk4::step(&mut flow, &mut x, &mut contact, dt).is_none() {
+                done = false;
+                break;
+            }
+            k += 1.0;
+        }
+        if !done {
+            // The stages stopped at the first non-finite value, before it reached Rapier.
+            let contact = self.own.contact;
+            self.put_state(&start);
+            self.detect_here();
+            self.own.contact = contact;
+            return Err(StepError::NonFinite {
+                t: self.own.time,
+                h,
+                u,
+                f_ext,
+            });
+        }
+        self.put_state(&x);
+        self.own.contact = contact;
         self.own.time += h;
+        Ok(())
     }
 
     /// Total mechanical energy (no contact energy): CONTROL.md's model energy, plus on the
@@ -614,5 +623,37 @@ impl RapierPlant {
         self.world = world;
         self.own = s.own;
         Ok(())
+    }
+}
+
+/// The Rapier plant's flow with the inputs of a step held.
+struct Held<'a> {
+    plant: &'a mut RapierPlant,
+    u: [f64; 2],
+    f_ext: [f64; 2],
+}
+
+impl<'a> Held<'a> {
+    fn at_rest(plant: &'a mut RapierPlant) -> Self {
+        Held {
+            plant,
+            u: [0.0; 2],
+            f_ext: [0.0; 2],
+        }
+    }
+}
+
+impl Flow for Held<'_> {
+    fn rate(&mut self, x: &State, contact: bool) -> Option<State> {
+        Some(self.plant.rate(x, self.u, self.f_ext, contact))
+    }
+
+    fn contact_function(&mut self, x: &State) -> Option<f64> {
+        let wall = self.plant.params.wall?;
+        self.plant.put_state(x);
+        // No manifold: the tip is farther from the wall than the prediction distance (2 cm).
+        Some(self.plant.contact_depth().map_or(f64::NEG_INFINITY, |d| {
+            wall.contact_function(d, self.plant.tip_velocity())
+        }))
     }
 }

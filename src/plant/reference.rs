@@ -1,24 +1,38 @@
-//! The exact reference plant: Spong's reduced model (CONTROL.md, "Plant model") integrated by
-//! classical RK4 at a fixed internal step, inputs held over each communication step.
+//! The exact reference plant: Spong's reduced model (paper eq. 1–2, docs/control-law.md "Plant
+//! model") integrated by classical RK4, inputs held over each communication step, each step split
+//! where the wall's contact switches (src/plant/rk4.rs). It is the oracle of the Rapier plant,
+//! whose accuracy is about 1e-9 rad at one RK4 step per millisecond: the reference must be far
+//! below that, so it never takes fewer than [`MIN_SUBSTEPS`] per millisecond.
 
+use super::rk4::{self, Flow, State};
 use super::{ArmState, PlantParams};
 use crate::model::{ParamError, Vec2};
+
+/// RK4 steps per millisecond the reference takes at least (more if `substeps` asks): at 0.2 ms it
+/// is within 1e-11 rad of itself at 40 per millisecond on the paper's replay, with or without the
+/// wall (measured; the wall only since the steps are split at its switches).
+pub const MIN_SUBSTEPS: u32 = 5;
 
 #[derive(Debug, Clone)]
 pub struct ReferencePlant {
     params: PlantParams,
     state: ArmState,
     time: f64,
+    /// The wall's contact mode, held over each step (src/plant/rk4.rs).
+    contact: bool,
 }
 
 impl ReferencePlant {
     pub fn new(params: PlantParams) -> Result<Self, ParamError> {
         params.validate()?;
-        Ok(ReferencePlant {
+        let mut plant = ReferencePlant {
             state: ArmState::at_rest(params.theta_0),
             params,
             time: 0.0,
-        })
+            contact: false,
+        };
+        plant.set_state(plant.state);
+        Ok(plant)
     }
 
     pub fn params(&self) -> &PlantParams {
@@ -29,6 +43,7 @@ impl ReferencePlant {
     }
     pub fn set_state(&mut self, state: ArmState) {
         self.state = state;
+        self.contact = rk4::contact_at(&mut Held::at_rest(self), &state.to_array());
     }
     pub fn time(&self) -> f64 {
         self.time
@@ -56,16 +71,26 @@ impl ReferencePlant {
         self.params.arm.tip(&Vec2(self.state.q)).0
     }
 
-    /// Paper eq. 1–2 as a first-order system.
-    fn derivative(&self, x: &ArmState, u: [f64; 2], f_ext: [f64; 2]) -> ArmState {
+    /// Paper eq. 1–2 as a first-order system (docs/control-law.md, "Plant model"), with the
+    /// wall's force by the held contact mode: [`super::Wall::force_in_contact`] or none.
+    fn derivative(&self, x: &ArmState, u: [f64; 2], f_ext: [f64; 2], contact: bool) -> ArmState {
         let arm = &self.params.arm;
-        let fc = self.contact_force(x);
+        let fc = match (&self.params.wall, contact) {
+            (Some(wall), true) => {
+                let q = Vec2(x.q);
+                let v = arm.jacobian(&q) * Vec2(x.qd);
+                wall.force_in_contact(wall.depth(arm.tip(&q).0), v.0)
+            }
+            _ => [0.0; 2],
+        };
         let f = Vec2([fc[0] + f_ext[0], fc[1] + f_ext[1]]);
         let q = Vec2(x.q);
         let qd = Vec2(x.qd);
         let th = Vec2(x.theta_m);
         let thd = Vec2(x.dtheta_m);
+        // Paper eq. 1: M q̈ + C q̇ + g = K (θ_M − q) + Jᵀ F.
         let qdd = arm.link_acceleration(&q, &qd, &th, &f);
+        // Paper eq. 2, with the plant's motor friction: I_M θ̈_M = u − K (θ_M − q) − b_m θ̇_M.
         let thdd = arm.motor_acceleration(&q, &th, &thd, &Vec2(u), self.params.b_m);
         ArmState {
             q: x.qd,
@@ -75,31 +100,30 @@ impl ReferencePlant {
         }
     }
 
-    /// Advances by h with u and f_ext held, in `substeps` RK4 steps.
+    /// Advances by h with u and f_ext held, in ⌈h / (1 ms / max(substeps, [`MIN_SUBSTEPS`]))⌉
+    /// equal RK4 steps, each split where the wall's contact switches.
     pub fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
-        let n = self.params.substeps;
-        let dt = h / n as f64;
-        let axpy = |x: &ArmState, k: &ArmState, a: f64| {
-            let (xa, ka) = (x.to_array(), k.to_array());
-            ArmState::from_array(std::array::from_fn(|i| xa[i] + a * ka[i]))
+        let n = rk4::internal_steps(h, self.params.substeps.max(MIN_SUBSTEPS));
+        let dt = h / n;
+        let mut x = self.state.to_array();
+        let mut contact = self.contact;
+        let mut flow = Held {
+            plant: self,
+            u,
+            f_ext,
         };
-        for _ in 0..n {
-            let x = self.state;
-            let k1 = self.derivative(&x, u, f_ext);
-            let k2 = self.derivative(&axpy(&x, &k1, 0.5 * dt), u, f_ext);
-            let k3 = self.derivative(&axpy(&x, &k2, 0.5 * dt), u, f_ext);
-            let k4 = self.derivative(&axpy(&x, &k3, dt), u, f_ext);
-            let (xa, a1, a2, a3, a4) = (
-                x.to_array(),
-                k1.to_array(),
-                k2.to_array(),
-                k3.to_array(),
-                k4.to_array(),
-            );
-            self.state = ArmState::from_array(std::array::from_fn(|i| {
-                xa[i] + dt / 6.0 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i])
-            }));
+        // Out of the finite range the reference has nothing to hold on to: its state turns
+        // non-finite, as the model's would, and a caller sees it in the state.
+        let mut k = 0.0;
+        while k < n {
+            if rk4::step(&mut flow, &mut x, &mut contact, dt).is_none() {
+                x = [f64::NAN; 8];
+                break;
+            }
+            k += 1.0;
         }
+        self.state = ArmState::from_array(x);
+        self.contact = contact;
         self.time += h;
     }
 
@@ -107,5 +131,39 @@ impl ReferencePlant {
     pub fn energy(&self) -> f64 {
         let s = &self.state;
         self.params.arm.energy(s.q, s.qd, s.theta_m, s.dtheta_m)
+    }
+}
+
+/// The reference plant's flow with the inputs of a step held.
+struct Held<'a> {
+    plant: &'a ReferencePlant,
+    u: [f64; 2],
+    f_ext: [f64; 2],
+}
+
+impl<'a> Held<'a> {
+    fn at_rest(plant: &'a ReferencePlant) -> Self {
+        Held {
+            plant,
+            u: [0.0; 2],
+            f_ext: [0.0; 2],
+        }
+    }
+}
+
+impl Flow for Held<'_> {
+    fn rate(&mut self, x: &State, contact: bool) -> Option<State> {
+        let dx = self
+            .plant
+            .derivative(&ArmState::from_array(*x), self.u, self.f_ext, contact);
+        Some(dx.to_array())
+    }
+
+    fn contact_function(&mut self, x: &State) -> Option<f64> {
+        let wall = self.plant.params.wall.as_ref()?;
+        let arm = &self.plant.params.arm;
+        let q = Vec2([x[0], x[1]]);
+        let v = arm.jacobian(&q) * Vec2([x[2], x[3]]);
+        Some(wall.contact_function(wall.depth(arm.tip(&q).0), v.0))
     }
 }

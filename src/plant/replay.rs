@@ -29,6 +29,8 @@ pub struct ReplayReport {
     pub max_deflection: f64,
     /// max over time and joints of |θ̇ − θ̇_ref| (rad/s).
     pub max_dtheta: f64,
+    /// max over time and axes of |F − F_ref| (N), the sensor force (wall contact plus push).
+    pub max_force: f64,
     /// Communication steps replayed.
     pub steps: usize,
     /// Wall-clock time of the plant's steps alone (s).
@@ -52,6 +54,7 @@ pub fn replay(params: PlantParams, samples: &[Sample], h: f64) -> Result<ReplayR
         max_theta: 0.0,
         max_deflection: 0.0,
         max_dtheta: 0.0,
+        max_force: 0.0,
         steps: samples.len(),
         seconds: 0.0,
     };
@@ -63,6 +66,10 @@ pub fn replay(params: PlantParams, samples: &[Sample], h: f64) -> Result<ReplayR
             report.max_theta = report.max_theta.max((x.q[i] - r.theta[i]).abs());
             report.max_deflection = report.max_deflection.max(defl.abs());
             report.max_dtheta = report.max_dtheta.max((x.qd[i] - r.dtheta[i]).abs());
+        }
+        let f = plant.sensor_force(s.f_ext);
+        for i in 0..2 {
+            report.max_force = report.max_force.max((f[i] - r.f[i]).abs());
         }
     };
     let mut elapsed = std::time::Duration::ZERO;
