@@ -136,6 +136,11 @@ impl RapierPlant {
         ip.contact_recycling = false;
         // Nothing moves in an evaluation step; CCD would only cost.
         ip.max_ccd_substeps = 0;
+        // No constraint is solved (the arm's joints are the multibody's coordinates, the contact
+        // is a penalty force): the solver's inner passes only cost (1.4 % of the instructions of
+        // a step, measured; no result changes).
+        ip.num_internal_pgs_iterations = 0;
+        ip.num_internal_stabilization_iterations = 0;
 
         let body = |b: RigidBodyBuilder| b.can_sleep(false).build();
         let ground = world.bodies.insert(body(RigidBodyBuilder::fixed()));
@@ -259,6 +264,14 @@ impl RapierPlant {
             },
             params,
         };
+        // A grounded rotor's acceleration is its torque times its inverse inertia, which its body
+        // holds: the evaluation steps need not carry it (4.6 % of the instructions of a step,
+        // measured), so its body is disabled and only holds the rotor's state.
+        for i in 2..4 {
+            if plant.h.dofs[i].is_none() {
+                plant.world.bodies[plant.h.rotors[i - 2]].set_enabled(false);
+            }
+        }
         plant.set_state(&ArmState::at_rest(params.theta_0));
         Ok(plant)
     }
@@ -322,6 +335,15 @@ impl RapierPlant {
     /// bodies, and moves the bodies to it; the colliders stay where the last physics step left
     /// them.
     fn put_state(&mut self, x: &State) {
+        self.put(x, false)
+    }
+
+    /// [`Self::put_state`], or for an RK4 stage (`stage`) only what an evaluation step and the
+    /// plant's forces read: the multibody's coordinates, velocities and forward kinematics. The
+    /// bodies then follow in the evaluation step's own forward kinematics, and the grounded
+    /// rotors, which take no part in it, keep their state for the end of the step (3.4 % of the
+    /// instructions of a step, measured).
+    fn put(&mut self, x: &State, stage: bool) {
         let target = [x[0], x[1], x[4], x[5]];
         let v = [x[2], x[3], x[6], x[7]];
         let now = self.coords();
@@ -344,6 +366,9 @@ impl RapierPlant {
         mb.apply_displacements(&disp[..n]);
         mb.generalized_velocity_mut().copy_from_slice(&vel[..n]);
         mb.forward_kinematics(&self.world.bodies, false);
+        if stage {
+            return;
+        }
         mb.update_rigid_bodies(&mut self.world.bodies, true);
         for i in 2..4 {
             if h.dofs[i].is_none() {
@@ -378,18 +403,27 @@ impl RapierPlant {
 
     /// The tip position P (the centre of the end-effector ball), from link 2's pose.
     pub fn tip(&self) -> [f64; 2] {
-        let rb = &self.world.bodies[self.h.links[1]];
-        let p = rb
-            .position()
+        let p = self
+            .link2_pose()
             .transform_point(Vector::new(self.params.arm.l[1], 0.0));
         [p.x, p.y]
+    }
+
+    /// Link 2's pose as the multibody's forward kinematics left it.
+    fn link2_pose(&self) -> Pose {
+        let id = self.h.dofs[1].expect("link 2 is a multibody link").0;
+        *self
+            .multibody()
+            .link(id)
+            .expect("arm link")
+            .local_to_world()
     }
 
     /// The tip velocity Ṗ from the joint rates and the joint positions of the bodies.
     pub fn tip_velocity(&self) -> [f64; 2] {
         let v = self.velocities();
         let p = self.tip();
-        let j2 = self.world.bodies[self.h.links[1]].translation();
+        let j2 = self.link2_pose().translation;
         // ω × r in the plane: ω (−r_y, r_x); link 2 turns at q̇1 + q̇2 about joint 2, joint 2
         // at q̇1 about the origin.
         let w12 = v[0] + v[1];
@@ -441,15 +475,12 @@ impl RapierPlant {
     }
 
     /// Applies the generalized forces of paper eq. 1–2 (docs/control-law.md, "Plant model") at
-    /// the bodies' state: the springs K (θ_M − q) on both sides, u and the motor friction b_m θ̇_M
-    /// on the rotors, and J(q)ᵀ F as the force `fc + f_ext` at the tip.
-    fn apply_forces(&mut self, u: [f64; 2], f_ext: [f64; 2], fc: [f64; 2]) {
+    /// the state x, which the multibody holds: the springs K (θ_M − q) on both sides, u and the
+    /// motor friction b_m θ̇_M on the rotors, and J(q)ᵀ F as the force `fc + f_ext` at the tip.
+    fn apply_forces(&mut self, x: &State, u: [f64; 2], f_ext: [f64; 2], fc: [f64; 2]) {
         let arm = self.params.arm;
-        let x = self.coords();
-        let v = self.velocities();
-        let tip = self.tip();
-        let tau = [arm.k[0] * (x[2] - x[0]), arm.k[1] * (x[3] - x[1])];
-        let motor = |i: usize| u[i] - tau[i] - self.params.b_m[i] * v[2 + i];
+        let tau = [arm.k[0] * (x[4] - x[0]), arm.k[1] * (x[5] - x[1])];
+        let motor = |i: usize| u[i] - tau[i] - self.params.b_m[i] * x[6 + i];
         // Generalized forces on q1, q2, θ_M1, θ_M2.
         let q = [tau[0], tau[1], motor(0), motor(1)];
         // A generalized force on a revolute joint is a torque on its child and the opposite on
@@ -472,7 +503,14 @@ impl RapierPlant {
             rb.add_torque(t, true);
         }
         let f = Vector::new(fc[0] + f_ext[0], fc[1] + f_ext[1]);
-        self.world.bodies[link2].add_force_at_point(f, Vector::new(tip[0], tip[1]), true);
+        let pose = self.link2_pose();
+        let tip = pose.transform_point(Vector::new(arm.l[1], 0.0));
+        let rb = &mut self.world.bodies[link2];
+        // J(q)ᵀ F as a force at the centre of mass and its moment about it, at the pose of the
+        // forward kinematics (the body's own pose follows in the evaluation step).
+        let com = pose.transform_point(rb.mass_properties().local_mprops.local_com);
+        rb.add_force(f, true);
+        rb.add_torque((tip - com).perp_dot(f), true);
         self.world.gravity = Vector::new(0.0, -arm.g);
     }
 
@@ -480,7 +518,7 @@ impl RapierPlant {
     /// one physics step of [`EVALUATION_STEP`] from x, whose step-start accelerations are read.
     /// The bodies are left at x plus that step's tiny motion, which the caller puts over.
     fn rate(&mut self, x: &State, u: [f64; 2], f_ext: [f64; 2], contact: bool) -> State {
-        self.put_state(x);
+        self.put(x, true);
         let fc = match (&self.params.wall, contact) {
             // The narrow phase's depth of the last detection, brought to x: read it before this
             // step's detection moves it.
@@ -489,7 +527,7 @@ impl RapierPlant {
                 .map_or([0.0; 2], |d| wall.force_in_contact(d, self.tip_velocity())),
             _ => [0.0; 2],
         };
-        self.apply_forces(u, f_ext, fc);
+        self.apply_forces(x, u, f_ext, fc);
         self.own.tip_at_detection = self.tip_collider();
         self.world.integration_parameters.dt = EVALUATION_STEP;
         self.world.step();
@@ -650,7 +688,7 @@ impl Flow for Held<'_> {
 
     fn contact_function(&mut self, x: &State) -> Option<f64> {
         let wall = self.plant.params.wall?;
-        self.plant.put_state(x);
+        self.plant.put(x, true);
         // No manifold: the tip is farther from the wall than the prediction distance (2 cm).
         Some(self.plant.contact_depth().map_or(f64::NEG_INFINITY, |d| {
             wall.contact_function(d, self.plant.tip_velocity())
