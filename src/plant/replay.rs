@@ -68,8 +68,8 @@ pub fn replay(params: PlantParams, samples: &[Sample], h: f64) -> Result<ReplayR
             report.max_dtheta = report.max_dtheta.max((x.qd[i] - r.dtheta[i]).abs());
         }
         let f = plant.sensor_force(s.f_ext);
-        for i in 0..2 {
-            report.max_force = report.max_force.max((f[i] - r.f[i]).abs());
+        for (f, f_ref) in f.iter().zip(&r.f) {
+            report.max_force = report.max_force.max((f - f_ref).abs());
         }
     };
     let mut elapsed = std::time::Duration::ZERO;
