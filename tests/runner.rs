@@ -340,11 +340,12 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
         let same_plan = (a.p_d[0] - b.p_d[0]).abs().max((a.p_d[1] - b.p_d[1]).abs());
         assert!(same_plan < 1e-9, "the planned path differs at t = {}", a.t);
     }
-    // The Rapier plant's stated accuracy is 5e-4 rad on the links open loop; closed loop, the
-    // tip of the two runs stays within 20 µm, the torques within 1e-3 N.m.
+    // The Rapier plant's stated accuracy is 1e-8 rad on the links open loop (tests/plant.rs);
+    // closed loop, the tip of the two runs stays within 10 nm, the torques within 1e-6 N.m
+    // (measured 6e-10 m and 6e-9 N.m).
     eprintln!("main job: max |p_fmu - p_ref| = {dp:.3e} m, max |u_fmu - u_ref| = {du:.3e} N.m");
-    assert!(dp < 2e-5, "max |p_fmu - p_ref| = {dp:e} m");
-    assert!(du < 1e-3, "max |u_fmu - u_ref| = {du:e} N.m");
+    assert!(dp < 1e-8, "max |p_fmu - p_ref| = {dp:e} m");
+    assert!(du < 1e-6, "max |u_fmu - u_ref| = {du:e} N.m");
     let summary = flexjoint::runner::results::Summary::of(&spec, &fmu);
     assert!(
         summary.free_error < 1e-3,

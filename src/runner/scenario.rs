@@ -137,7 +137,7 @@ pub struct PlantSpec {
     pub b_m: Option<[f64; 2]>,
     /// Initial link angles (rad).
     pub theta_0: Option<[f64; 2]>,
-    /// Physics steps per communication step.
+    /// RK4 steps per millisecond of the plant (src/plant/mod.rs, `PlantParams::substeps`).
     pub substeps: Option<u32>,
     /// Rotor 2 carried by link 1 (the physical arm's complete model; Rapier plant).
     pub rotor2_on_link1: Option<bool>,
