@@ -206,17 +206,25 @@ def main():
         runs = [(cost, err[0]) for i, _, err, cost in mujoco_rows if i == integrator]
         costs = np.array([c for c, _ in runs])
         errs = np.array([e for _, e in runs])
-        at_accuracy = loglog(errs, costs, err_r[0])
-        at_cost = loglog(costs, errs, cost_r)
-        note = ("" if errs.min() <= err_r[0] <= errs.max()
-                else " (extrapolated on its measured order)")
-        note_c = ("" if costs.min() <= cost_r <= costs.max()
-                  else " (extrapolated)")
-        print(f"  MuJoCo {integrator:5}: at equal accuracy about {at_accuracy:.1f} µs per 1 ms"
-              f" (Rapier / MuJoCo cost {cost_r / at_accuracy:.2f}){note};"
-              f" at equal cost about {at_cost:.2e} rad (Rapier / MuJoCo error"
-              f" {err_r[0] / at_cost:.3g}){note_c}")
-
+        coarsest = int(np.argmax(errs))
+        # MuJoCo steps at most once per 1 ms communication step: its coarsest run is its
+        # cheapest, and reaches any error above its own.
+        if err_r[0] >= errs[coarsest]:
+            accuracy = (f"its 1 ms step is already as accurate ({errs[coarsest]:.2e} rad) at"
+                        f" {costs[coarsest]:.1f} µs")
+            at_accuracy = costs[coarsest]
+        else:
+            at_accuracy = loglog(errs, costs, err_r[0])
+            extrapolated = "" if errs.min() <= err_r[0] else ", extrapolated on its order"
+            accuracy = f"about {at_accuracy:.4g} µs{extrapolated}"
+        if cost_r <= costs[coarsest]:
+            cost = (f"its cheapest run (1 ms steps) costs {costs[coarsest]:.1f} µs for"
+                    f" {errs[coarsest]:.2e} rad")
+        else:
+            at_cost = loglog(costs, errs, cost_r)
+            cost = f"about {at_cost:.2e} rad (Rapier / MuJoCo error {err_r[0] / at_cost:.3g})"
+        print(f"  MuJoCo {integrator:5}: at equal accuracy {accuracy}"
+              f" (Rapier / MuJoCo cost {cost_r / at_accuracy:.3g}); at equal cost {cost}")
 
 if __name__ == "__main__":
     main()

@@ -156,7 +156,7 @@ impl PlantParams {
 /// Why a plant step was not taken; the plant is left where the step started.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum StepError {
-    #[error("communicationStepSize = {0} s: a step must be positive and finite")]
+    #[error("a step of {0} s: a step must be positive and finite")]
     Length(f64),
     #[error("the held inputs are not finite: u = {u:?} N·m, F_ext = {f_ext:?} N")]
     Inputs { u: [f64; 2], f_ext: [f64; 2] },

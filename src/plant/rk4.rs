@@ -85,8 +85,11 @@ fn hermite(x0: &State, x1: &State, dt: f64, s: f64) -> State {
     x
 }
 
-/// Where in (0, dt] the contact function of the step's interpolant first takes the other mode's
-/// sign, by bisection (the function has a kink at lift-off, and costs no physics step).
+/// Where in (0, dt] the contact function of the step's interpolant takes the other mode's sign,
+/// by bisection between the step's start (this mode) and its end (the other): robust at the
+/// kink of lift-off, and it costs no evaluation of the flow. A step (1 ms at most by default) is
+/// short against the period of the arm bouncing on the wall's spring, so it
+/// holds one switch; should it hold more, [`step`] finds them one after the other.
 fn locate(f: &mut impl Flow, x0: &State, x1: &State, dt: f64, contact: bool) -> f64 {
     let (mut lo, mut hi) = (0.0, dt);
     for _ in 0..LOCATE_ITERATIONS {
