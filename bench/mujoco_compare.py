@@ -105,7 +105,7 @@ def replay_mujoco(rows, timestep, integrator):
     mujoco.mj_forward(model, data)
     nstep = int(round(H / timestep))
     err = np.zeros(3)
-    elapsed = 0.0
+    times = []
     for r in rows:
         qp, qv = data.qpos, data.qvel
         theta = np.array([qp[0] + qp[1], qp[2] + qp[3]])
@@ -119,8 +119,17 @@ def replay_mujoco(rows, timestep, integrator):
         data.ctrl[:] = r[1:5]
         t0 = time.perf_counter()
         mujoco.mj_step(model, data, nstep=nstep)
-        elapsed += time.perf_counter() - t0
-    return err, elapsed / len(rows) * 1e6
+        times.append(time.perf_counter() - t0)
+    return err, undisturbed_mean(times) * 1e6
+
+
+def undisturbed_mean(times):
+    """The mean over the 1 ms steps a busy machine did not interrupt, as the Rust replays measure
+    it (src/plant/replay.rs, `undisturbed_mean`): a step slower than 5 times the median is left
+    out."""
+    t = np.sort(np.asarray(times))
+    median = t[len(t) // 2]
+    return float(t[t <= 5.0 * median].mean())
 
 
 def rapier_rows(repo, substeps, label):
@@ -193,7 +202,8 @@ def main():
     if args.baseline:
         results += rapier_rows(args.baseline, [base_default], "Rapier plant, baseline,")
 
-    print("\nreplay of the paper loop's torques (5 s, 1 ms steps) against the exact reference")
+    print("\nreplay of the paper loop's torques (5 s, 1 ms steps) against the exact reference;"
+          " cost: the mean 1 ms step over the steps the machine did not interrupt, best of 5")
     print(f"{'simulator':38} {'max|Δθ| rad':>12} {'max|Δ(θM−θ)|':>13} {'max|Δθ̇| rad/s':>14}"
           f" {'µs / 1 ms':>10} {'× real time':>11}")
     for name, err, cost in results:

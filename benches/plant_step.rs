@@ -16,7 +16,8 @@ use std::time::Instant;
 
 const H: f64 = 1e-3;
 /// Timed runs of every replay, taken round-robin so that a busy spell of the machine spreads
-/// over all rows; the fastest counts.
+/// over all rows; the fastest counts (each run's cost is its undisturbed mean step,
+/// `flexjoint::plant::replay::undisturbed_mean`).
 const RUNS: usize = 7;
 
 fn wall_params() -> PlantParams {
@@ -36,7 +37,7 @@ fn replays(base: PlantParams, samples: &[Sample], substeps: &[u32]) -> Vec<Repla
                 ..base
             };
             let r = replay(params, samples, H).expect("valid plant");
-            if b.is_none_or(|b| r.seconds < b.seconds) {
+            if b.is_none_or(|b| r.undisturbed < b.undisturbed) {
                 *b = Some(r);
             }
         }
@@ -52,7 +53,7 @@ fn print_table(title: &str, reports: &[ReplayReport], force: bool) {
     println!();
     println!("{title}");
     println!(
-        "{:>9} {:>12} {:>6} {:>17} {:>6} {:>14} {:>12} {:>10} {:>11}",
+        "{:>9} {:>12} {:>6} {:>17} {:>6} {:>14} {:>12} {:>10} {:>11} {:>14}",
         "substeps",
         "max|Δθ| rad",
         "order",
@@ -61,7 +62,8 @@ fn print_table(title: &str, reports: &[ReplayReport], force: bool) {
         "max|Δθ̇| rad/s",
         if force { "max|ΔF| N" } else { "" },
         "µs / 1 ms",
-        "× real time"
+        "× real time",
+        "µs, all steps"
     );
     for (k, r) in reports.iter().enumerate() {
         let (o1, o2) = match k.checked_sub(1).map(|j| &reports[j]) {
@@ -82,7 +84,7 @@ fn print_table(title: &str, reports: &[ReplayReport], force: bool) {
             String::new()
         };
         println!(
-            "{:>9} {:>12.3e} {:>6} {:>17.3e} {:>6} {:>14.3e} {:>12} {:>10.2} {:>11.1}{mark}",
+            "{:>9} {:>12.3e} {:>6} {:>17.3e} {:>6} {:>14.3e} {:>12} {:>10.2} {:>11.1} {:>14.2}{mark}",
             r.substeps,
             r.max_theta,
             o1,
@@ -90,14 +92,16 @@ fn print_table(title: &str, reports: &[ReplayReport], force: bool) {
             o2,
             r.max_dtheta,
             f,
-            r.per_step() * 1e6,
-            H / r.per_step()
+            r.undisturbed * 1e6,
+            H / r.undisturbed,
+            r.per_step() * 1e6
         );
     }
 }
 
 /// One step of `span` against `span / 1 ms` steps, both from `start` with u and F_ext held:
-/// the largest state difference, and the cost of each per simulated millisecond (best of 3).
+/// the largest state difference, and the cost of each per simulated millisecond (wall clock of
+/// the whole span, best of 3: on a busy machine, preemptions included).
 fn long_step(params: PlantParams, start: &ArmState, u: [f64; 2], span: f64) -> (f64, f64, f64) {
     let run = |h: f64| {
         let mut best = (f64::INFINITY, ArmState::default());

@@ -15,7 +15,8 @@
 //! (the wall case of `benches/plant_step.rs`), with the reference's sensor force `f1, f2` at t
 //! appended: the data to replay into another build of the plant.
 //! `rapier` prints `substeps, max_dtheta, max_deflection, max_ddtheta, us_per_step` (rad, rad,
-//! rad/s, µs per 1 ms step, best of three runs) for the same replay.
+//! rad/s, µs per 1 ms step, best of three runs) for the same replay; the cost is the mean step
+//! over the steps the machine did not interrupt (`flexjoint::plant::replay::undisturbed_mean`).
 
 use flexjoint::closed_loop::{self, LoopConfig};
 use flexjoint::plant::replay::{paper_experiment, paper_samples, replay};
@@ -80,7 +81,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 for _ in 0..3 {
                     let r = replay(PlantParams { substeps, ..params }, &samples, H)?;
                     if best.is_none_or(|b: flexjoint::plant::replay::ReplayReport| {
-                        r.seconds < b.seconds
+                        r.undisturbed < b.undisturbed
                     }) {
                         best = Some(r);
                     }
@@ -92,7 +93,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     r.max_theta,
                     r.max_deflection,
                     r.max_dtheta,
-                    r.per_step() * 1e6
+                    r.undisturbed * 1e6
                 );
             }
         }

@@ -18,9 +18,11 @@
 //!   and Coriolis terms, the colliders and the narrow phase, but as the evaluator of the
 //!   dynamics only: each stage of a classical RK4 step (src/plant/rk4.rs) puts its state into
 //!   the bodies, applies the torques, takes one physics step of [`EVALUATION_STEP`] and reads
-//!   `Multibody::generalized_acceleration`, which matches eq. 1–2 to 1e-12 (tests/plant.rs).
-//!   The stage state is then put back: what that tiny step integrated is discarded, and the
-//!   velocities are those of the communication point, with no leapfrog bookkeeping.
+//!   `Multibody::generalized_acceleration`, which matches eq. 1–2 to 2e-12 of the largest
+//!   acceleration (tests/plant.rs). The stage state is then put back: what that tiny step
+//!   integrated is discarded, and the velocities are those of the communication point, with no
+//!   leapfrog bookkeeping. A physics step costs the same whatever its length, so the cost is
+//!   four of them per RK4 step.
 //! - The contact is a penalty spring-damper ([`super::Wall::force_at_depth`]) on the penetration
 //!   depth that Rapier's narrow phase reports for the tip ball against the wall block, not
 //!   Rapier's rigid contact (the tip collider is in no solver group): the wall then has a

@@ -35,6 +35,9 @@ pub struct ReplayReport {
     pub steps: usize,
     /// Wall-clock time of the plant's steps alone (s).
     pub seconds: f64,
+    /// Mean wall-clock time of a step over the steps the machine did not interrupt (s): see
+    /// [`undisturbed_mean`].
+    pub undisturbed: f64,
 }
 
 impl ReplayReport {
@@ -42,6 +45,21 @@ impl ReplayReport {
     pub fn per_step(&self) -> f64 {
         self.seconds / self.steps as f64
     }
+}
+
+/// The mean of per-step times over the steps that a busy machine did not interrupt. On a shared
+/// machine a replay of a few tens of milliseconds is always preempted, but a step of about 10 µs
+/// rarely is: a step slower than 5 times the median was interrupted and is left out (the dearest
+/// step of a plant, one split at a contact switch, costs about 3 medians). On a quiet machine
+/// this is the mean.
+pub fn undisturbed_mean(times: &[f64]) -> f64 {
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let Some(&median) = sorted.get(sorted.len() / 2) else {
+        return 0.0;
+    };
+    let kept: Vec<f64> = sorted.into_iter().filter(|&t| t <= 5.0 * median).collect();
+    kept.iter().sum::<f64>() / kept.len() as f64
 }
 
 /// Replays the samples' applied torques and pushes into a Rapier plant of these parameters (the
@@ -57,6 +75,7 @@ pub fn replay(params: PlantParams, samples: &[Sample], h: f64) -> Result<ReplayR
         max_force: 0.0,
         steps: samples.len(),
         seconds: 0.0,
+        undisturbed: 0.0,
     };
     let mut compare = |plant: &RapierPlant, s: &Sample| {
         let x = plant.state();
@@ -72,13 +91,14 @@ pub fn replay(params: PlantParams, samples: &[Sample], h: f64) -> Result<ReplayR
             report.max_force = report.max_force.max((f - f_ref).abs());
         }
     };
-    let mut elapsed = std::time::Duration::ZERO;
+    let mut times = Vec::with_capacity(samples.len());
     for s in samples {
         compare(&plant, s);
         let t0 = std::time::Instant::now();
         plant.step(s.applied, s.f_ext, h);
-        elapsed += t0.elapsed();
+        times.push(t0.elapsed().as_secs_f64());
     }
-    report.seconds = elapsed.as_secs_f64();
+    report.seconds = times.iter().sum();
+    report.undisturbed = undisturbed_mean(&times);
     Ok(report)
 }
