@@ -34,7 +34,7 @@ import time
 import mujoco
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 H = 1e-3
 
 # docs/control-law.md defaults (src/model/mod.rs, ArmParams::default).
