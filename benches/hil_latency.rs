@@ -1,20 +1,33 @@
-//! HIL link latency and driver timing on loopback.
+//! The HIL link and the driver's timing on loopback, measured against the machine itself.
 //!
-//! Prints the round trip of a Ping through the driver's loop (p50, p99, p99.9), then runs the
-//! paper's experiment through the link with the driver (the simulated Rapier robot) at 1 kHz and prints the driver's period
-//! jitter (wake-up lateness after each absolute deadline) and missed deadlines.
+//! In one run, idle and then with two busy CPU loops (two threads spinning at normal priority):
 //!
-//! Short by default so that CI stays cheap; `HIL_BENCH_SECS=30 cargo bench --bench hil_latency`
-//! runs the 30 s measurement (the closed loop repeats the 5 s experiment).
+//! - the floor: a bare loop with the driver's own wait (the hybrid wait: asleep to the deadline
+//!   minus the spin margin, spinning the rest), set up as the driver sets itself up (SCHED_FIFO,
+//!   memory locked), and its wake-up lateness after each absolute deadline and missed deadlines;
+//! - the driver with the MAC (HMAC-SHA-256, the default) and without it (`--insecure`): the
+//!   round trip of a Ping through its loop, then the paper's experiment through the link in a
+//!   closed loop (the simulated Rapier robot at 1 kHz), with the driver's lateness, missed
+//!   deadlines, and what it did about them (held periods, late commands, watchdog trips);
+//! - the cost of the MAC itself per datagram (tag and verify).
+//!
+//! Short by default so that CI stays cheap: `HIL_BENCH_SECS=10 cargo bench --bench hil_latency`
+//! runs 10 s per measurement (about 70 s in all). `HIL_BENCH_SPIN_US` sets the spin margin
+//! (default the driver's), `HIL_BENCH_CPU` pins the driver and the bare loop to a CPU.
 
 use flexjoint::control::{Controller, ControllerParams, Inputs};
-use flexjoint::hil::driver::{self, DriverConfig};
+use flexjoint::hil::auth::Auth;
+use flexjoint::hil::driver::{self, BareLoop, DriverConfig, DEFAULT_SPIN_US};
 use flexjoint::hil::os::try_realtime;
+use flexjoint::hil::protocol::{self, Body, Header, Measurement, MAX_DATAGRAM};
 use flexjoint::hil::sim::SimRobot;
 use flexjoint::hil::{AdapterConfig, HilAdapter, StepStatus};
 use flexjoint::plant::{PlantParams, RapierPlant};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
 use std::time::Duration;
 
+/// p-th percentile of sorted nanoseconds, in µs.
 fn percentile(sorted: &[u64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -23,52 +36,193 @@ fn percentile(sorted: &[u64], p: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)] as f64 * 1e-3
 }
 
-fn main() {
-    let secs: f64 = std::env::var("HIL_BENCH_SECS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3.0);
-    let pings: usize = if secs >= 30.0 { 30_000 } else { 3_000 };
+#[derive(Default, Clone, Copy)]
+struct Pcts {
+    p50: f64,
+    p99: f64,
+    p999: f64,
+    max: f64,
+}
+
+fn pcts(mut v: Vec<u64>) -> Pcts {
+    v.sort_unstable();
+    Pcts {
+        p50: percentile(&v, 50.0),
+        p99: percentile(&v, 99.0),
+        p999: percentile(&v, 99.9),
+        max: v.last().copied().unwrap_or(0) as f64 * 1e-3,
+    }
+}
+
+/// One row of the table.
+struct Row {
+    load: &'static str,
+    what: String,
+    lateness: Pcts,
+    periods: usize,
+    missed: u64,
+    rtt: Option<Pcts>,
+    closed_loop: String,
+}
+
+/// Two threads that spin while switched on, at normal priority: made before the bench asks
+/// for SCHED_FIFO, which threads would otherwise inherit.
+struct BusyLoops {
+    on: Vec<mpsc::Sender<bool>>,
+    spinning: Arc<AtomicBool>,
+}
+
+impl BusyLoops {
+    fn new(n: usize) -> BusyLoops {
+        let spinning = Arc::new(AtomicBool::new(false));
+        let on = (0..n)
+            .map(|_| {
+                let (tx, rx) = mpsc::channel::<bool>();
+                let spinning = spinning.clone();
+                std::thread::spawn(move || {
+                    while let Ok(true) = rx.recv() {
+                        let mut x = 0u64;
+                        while spinning.load(Ordering::Relaxed) {
+                            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                            std::hint::black_box(x);
+                        }
+                    }
+                });
+                tx
+            })
+            .collect();
+        BusyLoops { on, spinning }
+    }
+    fn set(&self, on: bool) {
+        self.spinning.store(on, Ordering::Relaxed);
+        if on {
+            for tx in &self.on {
+                let _ = tx.send(true);
+            }
+        }
+    }
+}
+
+/// The cost of the MAC per datagram: tagging a Measurement (the longest datagram at 1 kHz) and
+/// verifying a Command, each timed alone; p50 and p99 in µs.
+fn mac_cost(n: usize) -> [(f64, f64); 2] {
+    let auth = Auth::generate().unwrap();
+    let keys = auth.session_keys(&[1; 16], &[2; 16], 7);
+    let h = Header {
+        session: 7,
+        seq: 1,
+        send_ns: 1,
+        echo_ns: 1,
+    };
+    let mut buf = [0u8; MAX_DATAGRAM];
+    let cmd = Body::Command {
+        for_tick: 5,
+        u: [0.1, 0.2],
+        f_ext: [0.0; 2],
+    };
+    let len = protocol::encode(&h, &cmd, &keys.c2d, &mut buf);
+    let command = buf[..len].to_vec();
+    let m = Body::Measurement(Measurement::default());
+    let (mut tag, mut verify) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for _ in 0..n {
+        let t0 = protocol::monotonic_ns();
+        let len = protocol::encode(&h, &m, &keys.d2c, &mut buf);
+        let t1 = protocol::monotonic_ns();
+        std::hint::black_box(len);
+        let ok = protocol::verify(&command, &keys.c2d);
+        let t2 = protocol::monotonic_ns();
+        assert!(std::hint::black_box(ok));
+        tag.push(t1 - t0);
+        verify.push(t2 - t1);
+    }
+    // The same with the insecure link's CRC, to subtract what encoding costs anyway.
+    let mut crc = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t0 = protocol::monotonic_ns();
+        let len = protocol::encode(&h, &m, &protocol::MacKey::Crc, &mut buf);
+        crc.push(protocol::monotonic_ns() - t0);
+        std::hint::black_box(len);
+    }
+    let (t, v, c) = (pcts(tag), pcts(verify), pcts(crc));
+    println!(
+        "hil_latency: MAC cost per datagram ({n} of each): encode+tag of a Measurement p50 {:.2} µs, p99 {:.2} µs (encode+CRC p50 {:.2}, p99 {:.2}); verify of a Command p50 {:.2} µs, p99 {:.2} µs",
+        t.p50, t.p99, c.p50, c.p99, v.p50, v.p99
+    );
+    [(t.p50, t.p99), (v.p50, v.p99)]
+}
+
+struct Setup {
+    secs: f64,
+    pings: usize,
+    spin: Duration,
+    cpu: Option<usize>,
+}
+
+fn bare(load: &'static str, s: &Setup) -> Row {
+    let r = driver::bare_loop(&BareLoop {
+        period: Duration::from_millis(1),
+        spin: s.spin,
+        periods: (s.secs * 1000.0) as usize,
+        realtime: true,
+        cpu: s.cpu,
+        lock_memory: true,
+    })
+    .expect("bare loop");
+    Row {
+        load,
+        what: format!(
+            "bare loop (SCHED_FIFO {}, memory {})",
+            if r.host.realtime {
+                "granted"
+            } else {
+                "refused"
+            },
+            if r.host.memory_locked {
+                "locked"
+            } else {
+                "not locked"
+            }
+        ),
+        periods: r.lateness_ns.len(),
+        lateness: pcts(r.lateness_ns),
+        missed: r.missed,
+        rtt: None,
+        closed_loop: String::new(),
+    }
+}
+
+fn through_driver(load: &'static str, auth: Auth, s: &Setup) -> Row {
+    let secure = auth.is_secure();
     let cfg = DriverConfig {
         watchdog: Duration::from_millis(200),
+        auth: auth.clone(),
+        spin: s.spin,
+        cpu: s.cpu,
         ..DriverConfig::default()
     };
-    // The client thread asks for SCHED_FIFO too, as an HIL master on a real-time host would.
-    let client_rt = try_realtime(40);
     let robot = SimRobot::new(RapierPlant::new(PlantParams::default()).unwrap());
     let drv = driver::spawn(cfg, robot).expect("driver");
     let mut adapter = HilAdapter::connect(AdapterConfig {
         port: drv.addr().port(),
         timeout: Duration::from_millis(500),
         realtime: false,
-        ..AdapterConfig::default()
+        ..AdapterConfig::new(auth)
     })
     .expect("handshake");
 
-    let mut rtt: Vec<u64> = (0..pings)
+    let rtt: Vec<u64> = (0..s.pings)
         .filter_map(|_| adapter.ping().ok().map(|d| d.as_nanos() as u64))
         .collect();
-    rtt.sort_unstable();
-    println!(
-        "hil_latency: ping round trip through the driver loop (client SCHED_FIFO {}), {} of {} answered: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
-        if client_rt { "granted" } else { "refused" },
-        rtt.len(),
-        pings,
-        percentile(&rtt, 50.0),
-        percentile(&rtt, 99.0),
-        percentile(&rtt, 99.9),
-        rtt.last().copied().unwrap_or(0) as f64 * 1e-3
-    );
+    let answered = rtt.len();
 
     let controller = Controller::new(ControllerParams::default()).unwrap();
     let h = 1e-3;
     let before = drv.snapshot().counters;
     drv.clear_logs();
     drv.capture_lateness(true);
-    let steps = (secs / h).round() as usize;
+    let steps = (s.secs / h).round() as usize;
     let mut t = 0.0;
-    let mut warnings = 0usize;
-    let mut failures = 0usize;
+    let (mut noted, mut failed) = (0usize, 0usize);
     adapter.arm(0.0).expect("arm");
     for k in 0..steps {
         // The 5 s experiment repeats; re-arming restarts its time base.
@@ -89,9 +243,9 @@ fn main() {
         let u = controller.evaluate(t, &x).map(|o| o.u).unwrap_or([0.0; 2]);
         match adapter.do_step(t, h, u) {
             StepStatus::Ok => {}
-            StepStatus::Warning(_) => warnings += 1,
+            StepStatus::Noted(_) => noted += 1,
             StepStatus::Discard(_) | StepStatus::Error(_) => {
-                failures += 1;
+                failed += 1;
                 if adapter.arm(t).is_err() {
                     break;
                 }
@@ -101,26 +255,147 @@ fn main() {
     }
     drv.capture_lateness(false);
     let snap = drv.snapshot();
-    let mut late = snap.lateness_ns.clone();
-    late.sort_unstable();
     let c = snap.counters;
-    println!(
-        "hil_latency: driver period jitter over {} ticks ({:.1} s, SCHED_FIFO {}): lateness p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; missed deadlines {}",
-        late.len(),
-        late.len() as f64 * 1e-3,
-        if snap.realtime { "granted" } else { "refused" },
-        percentile(&late, 50.0),
-        percentile(&late, 99.0),
-        percentile(&late, 99.9),
-        late.last().copied().unwrap_or(0) as f64 * 1e-3,
-        c.missed_deadlines - before.missed_deadlines
-    );
-    println!(
-        "hil_latency: closed loop {steps} steps: {} commands applied, {} late, {} periods held, {} steps with a warning, {} failed steps",
+    let missed = c.missed_deadlines - before.missed_deadlines;
+    let closed_loop = format!(
+        "{steps} steps: {} commands applied, {} late, {} periods held ({} of them overslept: \
+         the {missed} missed deadlines, each held and counted), {} watchdog trips; {noted} steps \
+         noted (fmi2OK with a logHil line), {failed} failed",
         c.applied - before.applied,
         c.late - before.late,
         c.held - before.held,
-        warnings,
-        failures
+        missed,
+        c.faults - before.faults,
     );
+    let _ = adapter.close();
+    drop(drv);
+    Row {
+        load,
+        what: format!(
+            "driver, {} ({answered} of {} pings)",
+            if secure { "MAC" } else { "no MAC" },
+            s.pings
+        ),
+        periods: snap.lateness_ns.len(),
+        lateness: pcts(snap.lateness_ns),
+        missed,
+        rtt: Some(pcts(rtt)),
+        closed_loop,
+    }
+}
+
+fn machine() -> String {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = cpuinfo
+        .lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split(':').nth(1))
+        .unwrap_or("?")
+        .trim()
+        .to_owned();
+    let vm = cpuinfo.contains(" hypervisor");
+    let version = std::fs::read_to_string("/proc/version").unwrap_or_default();
+    let release = version.split_whitespace().nth(2).unwrap_or("?").to_owned();
+    let preempt = ["PREEMPT_RT", "PREEMPT_DYNAMIC", "PREEMPT"]
+        .into_iter()
+        .find(|p| version.contains(p))
+        .unwrap_or("no preemption flag");
+    format!(
+        "{model}, {} CPUs, {}Linux {release} {preempt}",
+        flexjoint::hil::os::available_cpus(),
+        if vm { "virtual machine, " } else { "" }
+    )
+}
+
+fn main() {
+    let secs: f64 = std::env::var("HIL_BENCH_SECS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3.0);
+    let spin_us: u64 = std::env::var("HIL_BENCH_SPIN_US")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(DEFAULT_SPIN_US);
+    let cpu: Option<usize> = std::env::var("HIL_BENCH_CPU")
+        .ok()
+        .and_then(|s| s.parse().ok());
+    let setup = Setup {
+        secs,
+        pings: if secs >= 10.0 { 10_000 } else { 3_000 },
+        spin: Duration::from_micros(spin_us),
+        cpu,
+    };
+    // Before any thread asks for SCHED_FIFO, so that these keep normal priority.
+    let busy = BusyLoops::new(2);
+    // The client thread asks for SCHED_FIFO too, as an HIL master on a real-time host would.
+    let client_rt = try_realtime(40);
+    println!(
+        "hil_latency: {}; spin margin {spin_us} µs, CPU {}, client SCHED_FIFO {}, {secs} s per measurement",
+        machine(),
+        cpu.map_or("not pinned".into(), |c| c.to_string()),
+        if client_rt { "granted" } else { "refused" },
+    );
+    mac_cost(100_000);
+
+    let mut rows = Vec::new();
+    for (load, on) in [("idle", false), ("two busy loops", true)] {
+        busy.set(on);
+        // Let the scheduler settle with the load.
+        std::thread::sleep(Duration::from_millis(200));
+        rows.push(bare(load, &setup));
+        rows.push(through_driver(load, Auth::generate().unwrap(), &setup));
+        rows.push(through_driver(load, Auth::Insecure, &setup));
+        busy.set(false);
+    }
+
+    println!("hil_latency: period lateness after each deadline (µs) and round trip of a Ping through the driver's loop (µs):");
+    println!("| load | loop | periods | lateness p50 | p99 | p99.9 | max | missed deadlines | RTT p50 | p99 | p99.9 |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        let l = r.lateness;
+        let rtt = r.rtt.map_or("| | |".to_owned(), |t| {
+            format!("{:.1} | {:.1} | {:.1}", t.p50, t.p99, t.p999)
+        });
+        println!(
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.0} | {} | {rtt} |",
+            r.load, r.what, r.periods, l.p50, l.p99, l.p999, l.max, r.missed
+        );
+    }
+    for r in &rows {
+        if !r.closed_loop.is_empty() {
+            println!(
+                "hil_latency: closed loop, {}, {}: {}",
+                r.load, r.what, r.closed_loop
+            );
+        }
+    }
+    for chunk in rows.chunks(3) {
+        let (b, mac, plain) = (&chunk[0], &chunk[1], &chunk[2]);
+        let within = |d: f64, f: f64| d <= (1.2 * f).max(f + 5.0);
+        for r in [mac, plain] {
+            println!(
+                "hil_latency: {}, {} against the bare loop: lateness p50 {:.1} vs {:.1} µs ({}), p99 {:.1} vs {:.1} µs ({}); missed deadlines {} vs {} ({})",
+                b.load,
+                r.what,
+                r.lateness.p50,
+                b.lateness.p50,
+                if within(r.lateness.p50, b.lateness.p50) { "within 1.2× or 5 µs" } else { "BEYOND 1.2× and 5 µs" },
+                r.lateness.p99,
+                b.lateness.p99,
+                if within(r.lateness.p99, b.lateness.p99) { "within 1.2× or 5 µs" } else { "BEYOND 1.2× and 5 µs" },
+                r.missed,
+                b.missed,
+                if r.missed <= b.missed { "no more" } else { "MORE" },
+            );
+        }
+        if let (Some(m), Some(p)) = (mac.rtt, plain.rtt) {
+            println!(
+                "hil_latency: {}: the MAC adds {:+.1} µs to the round trip at p50, {:+.1} µs at p99, {:+.1} µs at p99.9 (two tags and two verifications per round trip)",
+                b.load,
+                m.p50 - p.p50,
+                m.p99 - p.p99,
+                m.p999 - p.p999
+            );
+        }
+    }
 }

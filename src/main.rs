@@ -1,5 +1,5 @@
 //! The flexjoint command line: the main job (the paper's experiment), FMU packaging, scenarios,
-//! sweeps and the robot driver.
+//! sweeps, the robot driver and its key.
 
 use clap::{Parser, Subcommand};
 use flexjoint::runner::{self, scenario::RunSpec, scenario::Scenario, sweep::Sweep};
@@ -43,6 +43,8 @@ enum Command {
     },
     /// Run the robot-side driver of an HIL session (`--sim`: the simulated robot).
     Driver(flexjoint::hil::DriverArgs),
+    /// Write a new pre-shared key for the HIL link to PATH (mode 0600; never replaces a file).
+    Keygen { path: PathBuf },
 }
 
 fn main() -> ExitCode {
@@ -53,6 +55,7 @@ fn main() -> ExitCode {
         Some(Command::Run { scenario, out }) => run_file(&cli.fmu_dir, &scenario, out),
         Some(Command::Sweep { sweep, out }) => sweep_file(&cli.fmu_dir, &sweep, out),
         Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(args),
+        Some(Command::Keygen { path }) => flexjoint::hil::run_keygen(&path),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1517,12 +1517,13 @@ fn ten_thousand_instantiate_free_cycles_do_not_leak() {
     assert!(growth < 256 * 1024, "{line}");
 }
 
-/// docs/interface.md: the HIL adapter has exactly the plant's inputs and outputs, so a user swaps
+/// docs/interface.md: the HIL adapter has every input and output of the plant, so a user swaps
 /// one FMU for the other without rewiring. The two tables are written apart (their descriptions
 /// differ: a simulation, a robot); this holds them to the same names, value references, types,
-/// units, causalities, start values and output dependencies.
+/// units, causalities, start values and output dependencies. After them the adapter has its link
+/// diagnostics, outputs that depend on no input, so that nothing needs to wire them.
 #[test]
-fn the_hil_adapter_has_exactly_the_plants_inputs_and_outputs() {
+fn the_hil_adapter_has_every_input_and_output_of_the_plant_plus_its_link_diagnostics() {
     let interface = |d: &flexjoint::fmi::ModelDescription| {
         d.variables
             .iter()
@@ -1542,5 +1543,31 @@ fn the_hil_adapter_has_exactly_the_plants_inputs_and_outputs() {
     let plant = interface(flexjoint::fmus::plant::description());
     let hil = interface(flexjoint::fmus::plant_hil::description());
     assert_eq!(plant.len(), 16);
-    assert_eq!(plant, hil);
+    assert!(hil.len() > plant.len());
+    let (shared, diagnostics) = hil.split_at(plant.len());
+    assert_eq!(shared, &plant[..]);
+    let names: Vec<&str> = diagnostics.iter().map(|v| v.0.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "late_commands",
+            "held_periods",
+            "missed_deadlines",
+            "overruns",
+            "link_rtt"
+        ]
+    );
+    let last_plant_vr = plant.iter().map(|v| v.1).max().unwrap();
+    for (name, vr, causality, _, _, depends_on) in diagnostics {
+        assert_eq!(*causality, Causality::Output, "{name}");
+        assert!(
+            *vr > last_plant_vr,
+            "{name} comes after the plant's variables"
+        );
+        assert_eq!(
+            depends_on.as_deref(),
+            Some(&[][..]),
+            "{name} depends on no input"
+        );
+    }
 }

@@ -1,6 +1,8 @@
 //! The HIL link on loopback: the closed loop through the adapter and the simulated driver against
 //! the closed loop on the plant, faults injected by a UDP proxy, the driver's safety (watchdog,
-//! limits, e-stop, re-arming), a dead driver, a killed adapter process, and arbitrary bytes.
+//! limits, e-stop, re-arming), a dead driver, a killed adapter process, arbitrary bytes, and
+//! strangers: processes without the key (bound to 127.0.0.2) that try to open, hold, arm,
+//! command, release or disarm in every state, replay what the client sent, or forge tags.
 //!
 //! Every network wait is bounded; ports are chosen by the OS (bind to port 0). Timing is never
 //! asserted tightly: what the driver guarantees is checked on its own tick count, and wall-clock
@@ -9,10 +11,15 @@
 use flexjoint::closed_loop::{self, LoopConfig, Push};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
 use flexjoint::hil::adapter::{AdapterCounters, PlantOutputs};
-use flexjoint::hil::driver::{self, DriverConfig, DriverHandle, Snapshot};
+use flexjoint::hil::auth::{Auth, KeyPair, Psk};
+use flexjoint::hil::driver::{
+    self, DriverConfig, DriverHandle, Operator, RobotDriver, RobotError, RobotInfo, Sensors,
+    Snapshot,
+};
 use flexjoint::hil::os::try_realtime;
 use flexjoint::hil::protocol::{
-    self, Body, Datagram, DriverState, Fault, Header, Limits, Measurement, MAX_DATAGRAM,
+    self, estop, Body, Datagram, DriverState, Fault, Header, Kind, Limits, Measurement,
+    MAX_DATAGRAM,
 };
 use flexjoint::hil::sim::SimRobot;
 use flexjoint::hil::{AdapterConfig, HilAdapter, HilError, StepStatus};
@@ -34,6 +41,33 @@ fn wide_limits() -> Limits {
         u_max: [25.0, 25.0],
         du_max: [1e4, 1e4],
         deflection_max: [1.0, 1.0],
+        ..Limits::default()
+    }
+}
+
+/// The in-process drivers of these tests: the defaults, but at normal priority, sleeping to each
+/// deadline (no spin) and leaving the test process's memory unlocked: many drivers and test
+/// threads share 2 cores, and SCHED_FIFO drivers of tests that do not measure timing would make
+/// the paced closed loops, which ask for SCHED_FIFO themselves ([`paced_driver`]), miss their
+/// periods. The driver processes of the CLI tests run with the defaults, and the bench measures
+/// the spin.
+fn quiet() -> DriverConfig {
+    DriverConfig {
+        realtime: false,
+        spin: Duration::ZERO,
+        lock_memory: false,
+        ..DriverConfig::default()
+    }
+}
+
+/// The driver of a paced closed loop: SCHED_FIFO, wide limits, a long watchdog, the applied log.
+fn paced_driver() -> DriverConfig {
+    DriverConfig {
+        limits: wide_limits(),
+        watchdog: Duration::from_millis(500),
+        record_applied: 10_000,
+        realtime: true,
+        ..quiet()
     }
 }
 
@@ -83,14 +117,23 @@ fn max_distance(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-fn adapter_to(addr: SocketAddr, timeout_ms: u64) -> HilAdapter {
-    HilAdapter::connect(AdapterConfig {
+fn adapter_config(addr: SocketAddr, auth: &Auth, timeout_ms: u64) -> AdapterConfig {
+    AdapterConfig {
         host: addr.ip().to_string(),
         port: addr.port(),
         timeout: Duration::from_millis(timeout_ms),
         realtime: false,
-    })
-    .expect("handshake")
+        auth: auth.clone(),
+    }
+}
+
+fn adapter_to(addr: SocketAddr, auth: &Auth, timeout_ms: u64) -> HilAdapter {
+    HilAdapter::connect(adapter_config(addr, auth, timeout_ms)).expect("handshake")
+}
+
+/// An adapter connected to an in-process driver with the driver's key.
+fn adapter_of(d: &DriverHandle, timeout_ms: u64) -> HilAdapter {
+    adapter_to(d.addr(), d.auth(), timeout_ms)
 }
 
 fn inputs(y: &PlantOutputs) -> Inputs {
@@ -119,7 +162,7 @@ fn wait_for(d: &DriverHandle, limit: Duration, pred: impl Fn(&Snapshot) -> bool)
 #[derive(Default, Debug)]
 struct LoopStats {
     ok: usize,
-    warnings: usize,
+    notes: usize,
     discards: usize,
     errors: usize,
 }
@@ -146,7 +189,7 @@ fn run_through_link(
             .u;
         match adapter.do_step(t, H, u) {
             StepStatus::Ok => stats.ok += 1,
-            StepStatus::Warning(_) => stats.warnings += 1,
+            StepStatus::Noted(_) => stats.notes += 1,
             StepStatus::Discard(_) => stats.discards += 1,
             StepStatus::Error(e) => {
                 stats.errors += 1;
@@ -177,6 +220,15 @@ fn paced() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// The longest run of driver periods without a command of their own, and the tick it ended at.
+fn longest_hold(s: &Snapshot) -> (u64, u64) {
+    s.applied
+        .windows(2)
+        .map(|w| (w[1].tick.saturating_sub(w[0].tick + 1), w[1].tick))
+        .max()
+        .unwrap_or((0, 0))
+}
+
 /// Whether each of the `n` periods of a run got its own command, and no deadline was missed.
 fn on_time(s: &Snapshot, n: usize) -> bool {
     let ticks: std::collections::BTreeSet<u64> = s.applied.iter().map(|a| a.tick).collect();
@@ -193,13 +245,8 @@ fn on_time(s: &Snapshot, n: usize) -> bool {
 fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
     let _serial = paced();
     try_realtime(40);
-    let d = sim_driver(DriverConfig {
-        limits: wide_limits(),
-        watchdog: Duration::from_millis(500),
-        record_applied: 10_000,
-        ..DriverConfig::default()
-    });
-    let mut a = adapter_to(d.addr(), 1000);
+    let d = sim_driver(paced_driver());
+    let mut a = adapter_of(&d, 1000);
     a.arm(0.0).expect("arm");
     let push = Push::paper();
     let (tips, stats) = run_through_link(&mut a, &push, 5000, |_| {});
@@ -207,8 +254,8 @@ fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
     let direct = direct_rapier_loop(&push, tips.len());
     let worst = max_distance(&tips, &direct);
     eprintln!(
-        "link (Rapier robot) vs Rapier plant: max tip difference {worst:.3e} m over 5 s; {stats:?}; driver applied {}, held {}, late {}, missed deadlines {}",
-        snap.counters.applied, snap.counters.held, snap.counters.late, snap.counters.missed_deadlines
+        "link (Rapier robot) vs Rapier plant: max tip difference {worst:.3e} m over 5 s; {stats:?}; driver applied {}, held {}, late {}, missed deadlines {}, longest hold {:?}",
+        snap.counters.applied, snap.counters.held, snap.counters.late, snap.counters.missed_deadlines, longest_hold(&snap)
     );
     assert_eq!(stats.errors, 0, "no fault in a clean run");
     assert_eq!(snap.counters.torque_limited, 0);
@@ -229,13 +276,8 @@ fn closed_loop_through_the_link_reproduces_the_loop_on_the_plant() {
 fn closed_loop_through_the_link_with_the_reference_robot_reproduces_the_oracle_loop() {
     let _serial = paced();
     let realtime = try_realtime(40);
-    let d = reference_driver(DriverConfig {
-        limits: wide_limits(),
-        watchdog: Duration::from_millis(500),
-        record_applied: 10_000,
-        ..DriverConfig::default()
-    });
-    let mut a = adapter_to(d.addr(), 1000);
+    let d = reference_driver(paced_driver());
+    let mut a = adapter_of(&d, 1000);
     assert!(a.driver_info().virtual_push);
     a.arm(0.0).expect("arm");
     let push = Push::paper();
@@ -254,8 +296,8 @@ fn closed_loop_through_the_link_with_the_reference_robot_reproduces_the_oracle_l
         worst = worst.max(e);
     }
     eprintln!(
-        "link (reference robot) vs closed_loop::run: max tip difference {:.3e} m over 5 s; steps ok {}, warnings {}, discards {}, errors {}; driver applied {}, held {}, late {}, missed deadlines {}; SCHED_FIFO test {realtime}, driver {}",
-        worst, stats.ok, stats.warnings, stats.discards, stats.errors, snap.counters.applied,
+        "link (reference robot) vs closed_loop::run: max tip difference {:.3e} m over 5 s; steps ok {}, noted {}, discards {}, errors {}; driver applied {}, held {}, late {}, missed deadlines {}; SCHED_FIFO test {realtime}, driver {}",
+        worst, stats.ok, stats.notes, stats.discards, stats.errors, snap.counters.applied,
         snap.counters.held,
         snap.counters.late, snap.counters.missed_deadlines, snap.realtime
     );
@@ -283,35 +325,122 @@ fn closed_loop_through_the_link_with_the_reference_robot_reproduces_the_oracle_l
     );
 }
 
-/// A raw protocol client, for what the adapter never sends.
+/// A raw protocol client, for what the adapter never sends. It holds the key (or a wrong one),
+/// and keeps every datagram it sent, for replays.
 struct RawClient {
     sock: UdpSocket,
+    auth: Auth,
+    hello_keys: KeyPair,
     session: u32,
     seq: u32,
+    keys: Option<KeyPair>,
+    /// The Hello that opened the session, as sent.
+    hello: Vec<u8>,
+    /// Every datagram sent in the session, as sent.
+    sent: Vec<Vec<u8>>,
 }
 
 impl RawClient {
-    fn connect(addr: SocketAddr) -> RawClient {
-        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    /// A client socket on `local` (127.0.0.1:0, or 127.0.0.2:0 for a stranger) toward `addr`.
+    fn bind(local: &str, addr: SocketAddr, auth: &Auth) -> RawClient {
+        let sock = UdpSocket::bind(local).unwrap();
         sock.connect(addr).unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(50)))
+        sock.set_read_timeout(Some(Duration::from_millis(20)))
             .unwrap();
-        let mut c = RawClient {
+        RawClient {
             sock,
+            hello_keys: auth.hello_keys(),
+            auth: auth.clone(),
             session: 0,
             seq: 0,
+            keys: None,
+            hello: Vec::new(),
+            sent: Vec::new(),
+        }
+    }
+
+    /// A client with a session (handshake complete: the driver is Ready).
+    fn connect(addr: SocketAddr, auth: &Auth) -> RawClient {
+        let mut c = RawClient::bind("127.0.0.1:0", addr, auth);
+        c.open().unwrap_or_else(|e| panic!("no session: {e:?}"));
+        c
+    }
+
+    /// Hello → Welcome: the session offered, its keys adopted, not yet taken up. Returns the
+    /// driver's answer (Welcome or Refused), or None.
+    fn hello(&mut self) -> Option<Datagram> {
+        let nonce = flexjoint::hil::auth::nonce().unwrap();
+        let h = Header {
+            session: 0,
+            seq: 0,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns: 0,
         };
-        for attempt in 0..40u64 {
-            c.send_raw(Body::Hello { nonce: attempt }, 0);
-            if let Some(d) = c.recv_until(
-                Duration::from_millis(100),
-                |d| matches!(d.body, Body::Welcome { nonce, .. } if nonce == attempt),
-            ) {
-                c.session = d.header.session;
-                return c;
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&h, &Body::Hello { nonce }, &self.hello_keys.c2d, &mut buf);
+        self.hello = buf[..n].to_vec();
+        self.sock.send(&self.hello).unwrap();
+        let start = Instant::now();
+        let mut b = [0u8; 512];
+        while start.elapsed() < Duration::from_millis(200) {
+            let Ok(n) = self.sock.recv(&mut b) else {
+                continue;
+            };
+            let bytes = &b[..n];
+            let Ok(d) = protocol::decode(bytes) else {
+                continue;
+            };
+            match d.body {
+                Body::Welcome {
+                    client_nonce,
+                    driver_nonce,
+                    ..
+                } if client_nonce == nonce => {
+                    let keys =
+                        self.auth
+                            .session_keys(&client_nonce, &driver_nonce, d.header.session);
+                    assert!(
+                        protocol::verify(bytes, &keys.d2c),
+                        "the Welcome verifies with the session's keys"
+                    );
+                    self.session = d.header.session;
+                    self.keys = Some(keys);
+                    self.seq = 0;
+                    self.sent.clear();
+                    return Some(d);
+                }
+                Body::Refused { nonce: n, .. } if n == nonce => {
+                    assert!(protocol::verify(bytes, &self.hello_keys.d2c));
+                    return Some(d);
+                }
+                _ => {}
             }
         }
-        panic!("no Welcome");
+        None
+    }
+
+    /// Takes up the offered session with its first datagram (StatusRequest); the driver's answer.
+    fn confirm(&mut self) -> Option<Datagram> {
+        self.send(Body::StatusRequest);
+        self.recv_until(Duration::from_millis(300), |d| {
+            matches!(d.body, Body::Status { .. } | Body::Refused { .. })
+        })
+    }
+
+    fn open(&mut self) -> Result<(), Option<Fault>> {
+        for _ in 0..20 {
+            match self.hello().map(|d| d.body) {
+                Some(Body::Welcome { .. }) => {}
+                Some(Body::Refused { reason, .. }) => return Err(Some(reason)),
+                _ => continue,
+            }
+            match self.confirm().map(|d| d.body) {
+                Some(Body::Status { .. }) => return Ok(()),
+                Some(Body::Refused { reason, .. }) => return Err(Some(reason)),
+                _ => continue,
+            }
+        }
+        Err(None)
     }
 
     fn encode(&mut self, body: Body) -> Vec<u8> {
@@ -323,8 +452,11 @@ impl RawClient {
             echo_ns: 0,
         };
         let mut buf = [0u8; MAX_DATAGRAM];
-        let n = protocol::encode(&h, &body, &mut buf);
-        buf[..n].to_vec()
+        let key = &self.keys.as_ref().expect("a session").c2d;
+        let n = protocol::encode(&h, &body, key, &mut buf);
+        let b = buf[..n].to_vec();
+        self.sent.push(b.clone());
+        b
     }
 
     fn send(&mut self, body: Body) -> u32 {
@@ -333,24 +465,18 @@ impl RawClient {
         self.seq
     }
 
-    fn send_raw(&mut self, body: Body, seq: u32) {
-        let h = Header {
-            session: self.session,
-            seq,
-            send_ns: protocol::monotonic_ns(),
-            echo_ns: 0,
-        };
-        let mut buf = [0u8; MAX_DATAGRAM];
-        let n = protocol::encode(&h, &body, &mut buf);
-        self.sock.send(&buf[..n]).unwrap();
-    }
-
+    /// The next authentic datagram of the session that `pred` accepts.
     fn recv_until(&self, limit: Duration, pred: impl Fn(&Datagram) -> bool) -> Option<Datagram> {
         let start = Instant::now();
         let mut buf = [0u8; 512];
         while start.elapsed() < limit {
             if let Ok(n) = self.sock.recv(&mut buf) {
-                if let Ok(d) = protocol::decode(&buf[..n]) {
+                let key = match protocol::peek_session(&buf[..n]) {
+                    Some(0) => &self.hello_keys.d2c,
+                    Some(id) if id == self.session => &self.keys.as_ref().unwrap().d2c,
+                    _ => continue,
+                };
+                if let Ok(d) = protocol::open(&buf[..n], key) {
                     if pred(&d) {
                         return Some(d);
                     }
@@ -372,7 +498,7 @@ impl RawClient {
             if let Ok(Datagram {
                 body: Body::Measurement(m),
                 ..
-            }) = protocol::decode(&buf[..n])
+            }) = protocol::open(&buf[..n], &self.keys.as_ref().unwrap().d2c)
             {
                 newest = Some(m);
             }
@@ -394,34 +520,58 @@ impl RawClient {
         }
     }
 
-    fn arm(&mut self) {
-        self.send(Body::Arm);
+    /// Drops what is queued (the measurements of a silent stretch, which may fill the socket's
+    /// buffer and crowd out an answer).
+    fn drain(&self) {
+        self.sock.set_nonblocking(true).unwrap();
+        let mut buf = [0u8; 512];
+        while self.sock.recv(&mut buf).is_ok() {}
+        self.sock.set_nonblocking(false).unwrap();
+    }
+
+    /// Sends `body` and waits for the driver's Status or Refused.
+    fn request(&mut self, body: Body) -> Option<Body> {
+        self.drain();
+        self.send(body);
         self.recv_until(Duration::from_secs(2), |d| {
-            matches!(
-                d.body,
-                Body::Status {
-                    state: DriverState::Armed,
-                    ..
-                }
-            )
+            matches!(d.body, Body::Status { .. } | Body::Refused { .. })
         })
-        .expect("armed");
+        .map(|d| d.body)
+    }
+
+    fn arm(&mut self) {
+        match self.request(Body::Arm) {
+            Some(Body::Status {
+                state: DriverState::Armed,
+                ..
+            }) => {}
+            other => panic!("not armed: {other:?}"),
+        }
     }
 
     /// Sends `u` for the newest measurement, until the driver applies it (a loaded machine may
     /// make an attempt miss its period); returns the sequence number applied.
     fn apply(&mut self, d: &DriverHandle, u: [f64; 2]) -> u32 {
+        self.apply_with_push(d, u, [0.0; 2])
+    }
+
+    fn apply_with_push(&mut self, d: &DriverHandle, u: [f64; 2], f_ext: [f64; 2]) -> u32 {
+        // Sequence numbers restart in every session: look only at what is applied from now.
+        let from = d.snapshot().applied.len();
+        let applied = |s: &Snapshot, seq: u32| {
+            s.applied[from.min(s.applied.len())..]
+                .iter()
+                .any(|a| a.seq == seq)
+        };
         for _ in 0..50 {
             let m = self.measurement();
             let seq = self.send(Body::Command {
                 for_tick: m.tick,
                 u,
-                f_ext: [0.0; 2],
+                f_ext,
             });
-            let s = wait_for(d, Duration::from_millis(20), |s| {
-                s.applied.iter().any(|a| a.seq == seq)
-            });
-            if s.applied.iter().any(|a| a.seq == seq) {
+            let s = wait_for(d, Duration::from_millis(20), |s| applied(s, seq));
+            if applied(&s, seq) {
                 return seq;
             }
         }
@@ -435,14 +585,15 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
         u_max: [1.0, 0.5],
         du_max: [100.0, 50.0],
         deflection_max: [1.0, 1.0],
+        ..Limits::default()
     };
     let d = sim_driver(DriverConfig {
         limits,
         watchdog: Duration::from_millis(500),
         record_applied: 10_000,
-        ..DriverConfig::default()
+        ..quiet()
     });
-    let mut c = RawClient::connect(d.addr());
+    let mut c = RawClient::connect(d.addr(), d.auth());
 
     // Not armed: rejected.
     let m = c.measurement();
@@ -487,16 +638,13 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
         u: [0.0, 0.0],
         f_ext: [f64::INFINITY, 0.0],
     });
-    // Another session's id: foreign.
+    // Another session's id: unauthenticated (no key for it).
     let mut alien = c.encode(Body::Command {
         for_tick: m.tick,
         u: [0.3, 0.3],
         f_ext: [0.0; 2],
     });
     alien[8] ^= 0x55;
-    let n = alien.len();
-    let crc = protocol::checksum(&alien[..n - 4]);
-    alien[n - 4..].copy_from_slice(&crc.to_le_bytes());
     c.sock.send(&alien).unwrap();
     // A duplicate: the same datagram twice, the second dropped.
     let m = c.measurement();
@@ -512,13 +660,17 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
     wait_for(&d, Duration::from_secs(2), |s| {
         s.counters.late >= 1
             && s.counters.rejected >= 4
-            && s.counters.foreign >= 1
+            && s.counters.unauthenticated >= 1
             && s.counters.duplicate >= 1
     });
     std::thread::sleep(Duration::from_millis(20));
     let s = d.snapshot();
     let cn = s.counters;
-    assert_eq!((cn.rejected, cn.foreign, cn.duplicate), (4, 1, 1), "{cn:?}");
+    assert_eq!(
+        (cn.rejected, cn.unauthenticated, cn.duplicate),
+        (4, 1, 1),
+        "{cn:?}"
+    );
     // The first copy of the duplicate is applied, or late if a tick passed before it arrived.
     let dup_applied = s.applied.iter().filter(|a| a.seq == dup_seq).count() as u64;
     assert_eq!(cn.late - c0.late + dup_applied, 2, "{cn:?}");
@@ -565,9 +717,9 @@ fn watchdog_zeroes_the_torque_and_latches_until_rearmed() {
     let d = sim_driver(DriverConfig {
         watchdog,
         record_applied: 100_000,
-        ..DriverConfig::default()
+        ..quiet()
     });
-    let mut a = adapter_to(d.addr(), 500);
+    let mut a = adapter_of(&d, 500);
     a.arm(0.0).unwrap();
     let (_, stats) = run_through_link(&mut a, &Push::none(), 300, |_| {});
     assert_eq!(stats.errors, 0);
@@ -616,9 +768,9 @@ fn watchdog_zeroes_the_torque_and_latches_until_rearmed() {
 fn estop_latches_refuses_arming_until_released() {
     let d = sim_driver(DriverConfig {
         watchdog: Duration::from_millis(500),
-        ..DriverConfig::default()
+        ..quiet()
     });
-    let mut a = adapter_to(d.addr(), 500);
+    let mut a = adapter_of(&d, 500);
     a.arm(0.0).unwrap();
     run_through_link(&mut a, &Push::none(), 100, |_| {});
     a.estop();
@@ -637,13 +789,8 @@ fn estop_latches_refuses_arming_until_released() {
     assert_eq!(stats.errors, 0);
     assert_eq!(d.snapshot().state, DriverState::Armed);
 
-    // While armed, a second client is refused.
-    match HilAdapter::connect(AdapterConfig {
-        port: d.addr().port(),
-        timeout: Duration::from_millis(500),
-        realtime: false,
-        ..AdapterConfig::default()
-    }) {
+    // While the session is held, a second client, even with the key, is refused.
+    match HilAdapter::connect(adapter_config(d.addr(), d.auth(), 500)) {
         Err(HilError::Refused { reason, .. }) => assert_eq!(reason, Fault::Busy),
         Ok(_) => panic!("a second client took the armed robot"),
         Err(e) => panic!("{e}"),
@@ -658,9 +805,9 @@ fn deflection_beyond_its_limit_faults_the_driver() {
             ..Limits::default()
         },
         watchdog: Duration::from_millis(500),
-        ..DriverConfig::default()
+        ..quiet()
     });
-    let mut a = adapter_to(d.addr(), 500);
+    let mut a = adapter_of(&d, 500);
     a.arm(0.0).unwrap();
     let mut outcome = None;
     for k in 0..2000 {
@@ -675,7 +822,10 @@ fn deflection_beyond_its_limit_faults_the_driver() {
     }
     let msg = outcome.expect("the spring deflects beyond 0.02 rad under 0.8 N.m");
     assert!(msg.contains("deflection"), "{msg}");
-    let s = d.snapshot();
+    // The measurement may arrive before the driver has published the same tick.
+    let s = wait_for(&d, Duration::from_secs(1), |s| {
+        s.state == DriverState::Faulted
+    });
     assert_eq!(
         (s.state, s.fault, s.torque),
         (DriverState::Faulted, Fault::Deflection, [0.0; 2])
@@ -702,6 +852,10 @@ struct ProxyLog {
     measurements: HashMap<u64, Measurement>,
     to_driver: Injected,
     to_client: Injected,
+    /// Handshake datagrams (Hello, Welcome, and the first datagrams of offered sessions) seen:
+    /// a delayed or duplicated one may name a session that the other end has already left
+    /// behind, and is then unauthenticated there without being damaged.
+    handshake: u64,
 }
 
 /// A UDP proxy between one client and the driver that loses 10 %, duplicates, reorders,
@@ -786,6 +940,11 @@ fn start_proxy(driver: SocketAddr, seed: u64, long_delay: Duration) -> Proxy {
             for (to_driver, bytes) in incoming {
                 let mut lg = log2.lock().unwrap();
                 if let Ok(d) = protocol::decode(&bytes) {
+                    if matches!(d.body, Body::Hello { .. } | Body::Welcome { .. })
+                        || (to_driver && lg.measurements.is_empty())
+                    {
+                        lg.handshake += 1;
+                    }
                     match d.body {
                         Body::Command { for_tick, u, f_ext } => {
                             lg.commands.insert(d.header.seq, (for_tick, u, f_ext));
@@ -866,14 +1025,13 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
     let _serial = paced();
     try_realtime(40);
     let d = sim_driver(DriverConfig {
-        limits: wide_limits(),
         watchdog: Duration::from_millis(200),
         record_applied: 100_000,
-        ..DriverConfig::default()
+        ..paced_driver()
     });
     let timeout_ms = 100;
     let proxy = start_proxy(d.addr(), 0x9E37_79B9_7F4A_7C15, Duration::from_millis(250));
-    let mut a = adapter_to(proxy.addr, timeout_ms);
+    let mut a = adapter_to(proxy.addr, d.auth(), timeout_ms);
     a.arm(0.0).expect("arm through the faulty link");
     let mut seen: Vec<Measurement> = Vec::new();
     let (tips, stats) = run_through_link(&mut a, &Push::paper(), 2000, |a| {
@@ -920,11 +1078,22 @@ fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, see
         "injected toward the driver {:?}\ninjected toward the adapter {:?}\ndriver counters {c:?}\nadapter counters {ac:?}",
         lg.to_driver, lg.to_client
     );
-    // Every corrupted datagram was caught, on both sides, and nothing else was called corrupt.
-    assert_eq!(c.corrupt, lg.to_driver.corrupted, "driver's corrupt count");
-    assert_eq!(
-        ac.corrupt, lg.to_client.corrupted,
-        "adapter's corrupt count"
+    // Every corrupted datagram was caught, on both sides (too short, or a tag that does not
+    // verify), and nothing else was, but for handshake datagrams of a superseded attempt.
+    // A flipped version byte is told apart as another version's datagram.
+    let caught = c.corrupt + c.unauthenticated + c.bad_version;
+    assert!(
+        (lg.to_driver.corrupted..=lg.to_driver.corrupted + lg.handshake).contains(&caught),
+        "driver caught {caught} of {} corrupted ({} handshake datagrams)",
+        lg.to_driver.corrupted,
+        lg.handshake
+    );
+    let caught = ac.corrupt + ac.unauthenticated + ac.bad_version;
+    assert!(
+        (lg.to_client.corrupted..=lg.to_client.corrupted + lg.handshake).contains(&caught),
+        "adapter caught {caught} of {} corrupted ({} handshake datagrams)",
+        lg.to_client.corrupted,
+        lg.handshake
     );
     assert!(c.duplicate >= 1 && c.reordered >= 1 && c.late >= 1, "{c:?}");
     assert!(ac.duplicate >= 1 && ac.reordered >= 1, "{ac:?}");
@@ -964,25 +1133,95 @@ fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, see
     }
 }
 
-#[test]
-fn a_dead_driver_fails_the_step_within_the_timeout() {
-    let exe = env!("CARGO_BIN_EXE_flexjoint");
-    let mut child = std::process::Command::new(exe)
-        .args(["driver", "--sim", "--port", "0", "--status-every", "0"])
+/// A temporary folder of this test process, removed when dropped.
+struct TempDir(std::path::PathBuf);
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        let p = std::env::temp_dir().join(format!("flexjoint-hil-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+}
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// `flexjoint keygen` into `dir`: the key file's path and its key.
+fn keygen(dir: &TempDir) -> (std::path::PathBuf, Auth) {
+    let path = dir.0.join("hil.key");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .args(["keygen"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    (path.clone(), Auth::Key(Psk::from_file(&path).unwrap()))
+}
+
+/// `flexjoint driver` as a process, stdin piped (the operator's), and its address from its
+/// first start-up line.
+fn driver_process(args: &[&str]) -> (std::process::Child, SocketAddr, Vec<String>) {
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .arg("driver")
+        .args(args)
+        .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
         .spawn()
         .expect("driver process");
     let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
-    let addr: SocketAddr = line
+    let mut banner = Vec::new();
+    // The start-up lines end with the operator's.
+    while banner
+        .last()
+        .is_none_or(|l: &String| !l.contains("operator commands"))
+    {
+        let mut line = String::new();
+        if std::io::BufRead::read_line(&mut out, &mut line).unwrap() == 0 {
+            panic!("the driver ended during start-up: {banner:?}");
+        }
+        banner.push(line);
+    }
+    let addr: SocketAddr = banner[0]
         .split("udp://")
         .nth(1)
         .and_then(|s| s.split(',').next())
         .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("driver banner: {line:?}"));
+        .unwrap_or_else(|| panic!("driver banner: {banner:?}"));
+    // Keep reading its output, so that a full pipe never blocks it.
+    std::thread::spawn(move || for _ in std::io::BufRead::lines(out) {});
+    (child, addr, banner)
+}
+
+#[test]
+fn a_dead_driver_fails_the_step_within_the_timeout() {
+    let dir = TempDir::new("dead");
+    let (key, auth) = keygen(&dir);
+    let key = key.to_str().unwrap();
+    let (mut child, addr, banner) = driver_process(&[
+        "--sim",
+        "--key-file",
+        key,
+        "--port",
+        "0",
+        "--status-every",
+        "0",
+    ]);
+    // The start-up lines say how the loop runs: the key's fingerprint, the hybrid wait's
+    // margin, and whether memory is locked (as root it is; else the line says why not).
+    let text = banner.concat();
+    let Auth::Key(k) = &auth else { unreachable!() };
+    assert!(text.contains(&k.fingerprint()), "{text}");
+    assert!(text.contains("spin 250 µs"), "{text}");
+    assert!(
+        text.contains("memory locked") || text.contains("RLIMIT_MEMLOCK"),
+        "{text}"
+    );
     let timeout = Duration::from_millis(200);
-    let mut a = adapter_to(addr, timeout.as_millis() as u64);
+    let mut a = adapter_to(addr, &auth, timeout.as_millis() as u64);
     a.arm(0.0).unwrap();
     let (_, stats) = run_through_link(&mut a, &Push::none(), 200, |_| {});
     assert_eq!(stats.errors + stats.discards, 0);
@@ -1018,17 +1257,21 @@ fn a_dead_driver_fails_the_step_within_the_timeout() {
 /// in-process driver.
 #[test]
 fn child_adapter() {
-    let (addr, steps, _d) = match std::env::var("FLEXJOINT_HIL_CHILD") {
-        Ok(a) => (a.parse().unwrap(), 20_000, None),
+    let (addr, auth, steps, _d) = match std::env::var("FLEXJOINT_HIL_CHILD") {
+        Ok(a) => {
+            let key = std::env::var("FLEXJOINT_HIL_CHILD_KEY").unwrap();
+            let auth = Auth::Key(Psk::from_file(std::path::Path::new(&key)).unwrap());
+            (a.parse().unwrap(), auth, 20_000, None)
+        }
         Err(_) => {
             let d = sim_driver(DriverConfig {
                 watchdog: Duration::from_millis(500),
-                ..DriverConfig::default()
+                ..quiet()
             });
-            (d.addr(), 100, Some(d))
+            (d.addr(), d.auth().clone(), 100, Some(d))
         }
     };
-    let mut a = adapter_to(addr, 500);
+    let mut a = adapter_to(addr, &auth, 500);
     a.arm(0.0).unwrap();
     let (_, stats) = run_through_link(&mut a, &Push::none(), steps, |_| {});
     assert_eq!(stats.errors, 0);
@@ -1039,8 +1282,14 @@ fn a_killed_adapter_process_leaves_zero_torque_within_the_watchdog() {
     let watchdog = Duration::from_millis(40);
     let d = sim_driver(DriverConfig {
         watchdog,
-        ..DriverConfig::default()
+        ..quiet()
     });
+    let dir = TempDir::new("child");
+    let key = dir.0.join("hil.key");
+    match d.auth() {
+        Auth::Key(k) => k.write_new(&key).unwrap(),
+        Auth::Insecure => unreachable!("the default is a key"),
+    }
     let mut child = std::process::Command::new(std::env::current_exe().unwrap())
         .args([
             "child_adapter",
@@ -1049,6 +1298,7 @@ fn a_killed_adapter_process_leaves_zero_torque_within_the_watchdog() {
             "--test-threads=1",
         ])
         .env("FLEXJOINT_HIL_CHILD", d.addr().to_string())
+        .env("FLEXJOINT_HIL_CHILD_KEY", &key)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -1081,7 +1331,7 @@ fn driver_for_fuzz() -> &'static DriverHandle {
     D.get_or_init(|| {
         sim_driver(DriverConfig {
             realtime: false,
-            ..DriverConfig::default()
+            ..quiet()
         })
     })
 }
@@ -1094,15 +1344,17 @@ proptest! {
         let _ = protocol::decode(&bytes);
     }
 
-    /// Well-framed datagrams (a valid checksum) with arbitrary kind and payload reach the
-    /// driver's handling; whatever they say, the driver keeps running and applies nothing
-    /// without a session.
+    /// Authentic datagrams (tagged with the driver's handshake key, so that they pass
+    /// authentication) with arbitrary kind, version and payload reach the driver's decoding and
+    /// handling, and arbitrary tags do not; whatever they say, the driver keeps running and
+    /// applies nothing without a session.
     #[test]
     fn arbitrary_datagrams_never_crash_the_driver(
         kind in 0u8..16,
         version in prop_oneof![Just(protocol::VERSION), any::<u8>()],
         header in proptest::collection::vec(any::<u8>(), 24),
         payload in proptest::collection::vec(any::<u8>(), 0..200),
+        tag in proptest::collection::vec(any::<u8>(), 16),
         raw in proptest::collection::vec(any::<u8>(), 0..300),
     ) {
         let d = driver_for_fuzz();
@@ -1112,13 +1364,18 @@ proptest! {
         b.push(version);
         b.push(kind);
         b.extend_from_slice(&(payload.len() as u16).to_le_bytes());
-        b.extend_from_slice(&header);
+        b.extend_from_slice(&[0; 4]);
+        b.extend_from_slice(&header[4..]);
         b.extend_from_slice(&payload);
-        let crc = protocol::checksum(&b);
-        b.extend_from_slice(&crc.to_le_bytes());
+        let mut forged = b.clone();
+        b.extend_from_slice(&d.auth().hello_keys().c2d.tag(&b));
+        forged[8..12].copy_from_slice(&header[..4]);
+        forged.extend_from_slice(&tag);
         sock.send_to(&b, d.addr()).unwrap();
+        sock.send_to(&forged, d.addr()).unwrap();
         sock.send_to(&raw, d.addr()).unwrap();
         prop_assert!(d.is_running());
+        prop_assert_eq!(d.snapshot().counters.applied, 0);
     }
 }
 
@@ -1126,10 +1383,11 @@ proptest! {
 fn after_a_fuzz_storm_the_driver_still_serves_a_session() {
     let d = sim_driver(DriverConfig {
         watchdog: Duration::from_millis(500),
-        ..DriverConfig::default()
+        ..quiet()
     });
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut rng = XorShift(12345);
+    let hello_key = d.auth().hello_keys().c2d;
     for _ in 0..5000 {
         let n = (rng.next() % 300) as usize;
         let mut b: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
@@ -1137,22 +1395,25 @@ fn after_a_fuzz_storm_the_driver_still_serves_a_session() {
             b[..4].copy_from_slice(&protocol::MAGIC);
             b[4] = protocol::VERSION;
         }
-        if n >= 36 && rng.next().is_multiple_of(2) {
-            let crc = protocol::checksum(&b[..n - 4]);
-            b[n - 4..].copy_from_slice(&crc.to_le_bytes());
+        // A quarter authentic (the handshake key, session 0), to reach the decoder.
+        if n >= 48 && rng.next().is_multiple_of(4) {
+            b[8..12].copy_from_slice(&[0; 4]);
+            let tag = hello_key.tag(&b[..n - 16]);
+            b[n - 16..].copy_from_slice(&tag);
         }
         sock.send_to(&b, d.addr()).unwrap();
     }
     let s = wait_for(&d, Duration::from_secs(3), |s| s.counters.received >= 4000);
     assert!(d.is_running());
     assert_eq!(s.counters.applied, 0);
+    assert_eq!(s.counters.sessions, 0);
     assert_eq!(
         s.state,
         DriverState::Idle,
         "nothing opened a session: {:?}",
         s.counters
     );
-    let mut a = adapter_to(d.addr(), 500);
+    let mut a = adapter_of(&d, 500);
     a.arm(0.0).unwrap();
     let (_, stats) = run_through_link(&mut a, &Push::none(), 100, |_| {});
     assert_eq!(stats.errors, 0);
@@ -1221,12 +1482,25 @@ fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() 
     plant.exit_init().unwrap();
     let with_plant = cosim_tips(&mut ctl, &mut plant, &push, n);
 
+    // The importer of this test sets no String parameter (key_file): the point here is the
+    // loop, so the driver and the FMU run insecure; python/tests/test_hil_fmu.py drives the FMU
+    // with its key file.
     let d = sim_driver(DriverConfig {
-        limits: wide_limits(),
-        watchdog: Duration::from_millis(500),
-        record_applied: 10_000,
-        ..DriverConfig::default()
+        auth: Auth::Insecure,
+        ..paced_driver()
     });
+    {
+        // The default is the secure path: without key_file and without insecure, initialization
+        // fails and says what to set.
+        let mut hil = Slave::load(&hil_path, "robot").unwrap();
+        hil.setup(
+            &[("driver_port".into(), Value::Integer(d.addr().port() as i32))],
+            duration,
+        )
+        .unwrap();
+        let e = hil.exit_init().unwrap_err().to_string();
+        assert!(e.contains("Error"), "{e}");
+    }
     let mut ctl = Slave::load(&ctl_path, "controller").unwrap();
     let mut hil = Slave::load(&hil_path, "robot").unwrap();
     assert!(
@@ -1237,6 +1511,7 @@ fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() 
     hil.setup(
         &[
             ("driver_port".into(), Value::Integer(d.addr().port() as i32)),
+            ("insecure".into(), Value::Boolean(true)),
             ("timeout".into(), Value::Real(1.0)),
             ("realtime".into(), Value::Boolean(false)),
         ],
@@ -1252,8 +1527,8 @@ fn controller_fmu_with_the_adapter_fmu_reproduces_the_loop_with_the_plant_fmu() 
     let worst = max_distance(&with_robot, &with_plant);
     let c = snap.counters;
     eprintln!(
-        "FMUs: adapter + Rapier robot vs plant FMU: max tip difference {worst:.3e} m; driver applied {} of {n}, held {}, late {}, missed deadlines {}",
-        c.applied, c.held, c.late, c.missed_deadlines
+        "FMUs: adapter + Rapier robot vs plant FMU: max tip difference {worst:.3e} m; driver applied {} of {n}, held {}, late {}, missed deadlines {}, longest hold {:?}",
+        c.applied, c.held, c.late, c.missed_deadlines, longest_hold(&snap)
     );
     if on_time(&snap, n) {
         assert!(
@@ -1295,4 +1570,717 @@ fn default_rate_and_deflection_limits_leave_the_paper_experiment_alone() {
         );
         previous = s.applied;
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Strangers: processes without the key, on 127.0.0.2, that know everything but the key (the
+// session id, the tick, what the client sent). None of them may open, hold, arm, command,
+// release or disarm anything, in any state of the driver; the client keeps its robot.
+
+/// A process without the key.
+struct Stranger {
+    sock: UdpSocket,
+    to: SocketAddr,
+    /// Datagrams sent that the driver must find unauthenticated.
+    forged: u64,
+    /// Replays of the client's own datagrams (authentic, from the wrong address).
+    replayed: u64,
+}
+
+impl Stranger {
+    fn new(to: SocketAddr) -> Stranger {
+        let sock = UdpSocket::bind("127.0.0.2:0").expect("127.0.0.2 is loopback on Linux");
+        sock.set_nonblocking(true).unwrap();
+        Stranger {
+            sock,
+            to,
+            forged: 0,
+            replayed: 0,
+        }
+    }
+
+    fn send(&self, b: &[u8]) {
+        let _ = self.sock.send_to(b, self.to);
+    }
+
+    /// Every request there is (Hello included), as a stranger can make it for session
+    /// `session` at driver tick `tick`: tagged with a key of its own, with the insecure link's
+    /// CRC, with a zero tag, and with the session's id but a fresh key; each request twice,
+    /// with a small and a huge sequence number.
+    fn attack(&mut self, session: u32, tick: u64) {
+        let own = Auth::generate().unwrap();
+        let keys = [
+            own.session_keys(&[1; 16], &[2; 16], session).c2d,
+            own.hello_keys().c2d,
+            protocol::MacKey::Crc,
+        ];
+        let bodies = [
+            Body::Hello { nonce: [7; 16] },
+            Body::Arm,
+            Body::Command {
+                for_tick: tick,
+                u: [0.2, 0.1],
+                f_ext: [0.0; 2],
+            },
+            Body::Command {
+                for_tick: tick + 1,
+                u: [0.2, 0.1],
+                f_ext: [0.0; 2],
+            },
+            Body::Release,
+            Body::Disarm,
+            Body::EStop,
+            Body::Bye,
+            Body::StatusRequest,
+            Body::Ping,
+        ];
+        let mut buf = [0u8; MAX_DATAGRAM];
+        for body in bodies {
+            let id = if matches!(body, Body::Hello { .. }) {
+                0
+            } else {
+                session
+            };
+            for seq in [1, 1_000_000] {
+                let h = Header {
+                    session: id,
+                    seq,
+                    send_ns: protocol::monotonic_ns(),
+                    echo_ns: 0,
+                };
+                for key in &keys {
+                    let n = protocol::encode(&h, &body, key, &mut buf);
+                    self.send(&buf[..n]);
+                    buf[n - 16..n].fill(0);
+                    self.send(&buf[..n]);
+                    self.forged += 2;
+                }
+            }
+        }
+    }
+
+    /// The client's datagrams, replayed from the stranger's address.
+    fn replay(&mut self, datagrams: &[Vec<u8>]) {
+        for b in datagrams {
+            self.send(b);
+            self.replayed += 1;
+        }
+    }
+
+    /// Datagrams the stranger received.
+    fn answers(&self) -> usize {
+        let mut buf = [0u8; 512];
+        let mut n = 0;
+        while self.sock.recv(&mut buf).is_ok() {
+            n += 1;
+        }
+        n
+    }
+}
+
+/// The driver of the stranger tests: the Rapier robot, a short watchdog, the applied log.
+fn guarded_driver(lease: Duration) -> DriverHandle {
+    guarded_driver_with(lease, Duration::from_millis(100))
+}
+
+fn guarded_driver_with(lease: Duration, watchdog: Duration) -> DriverHandle {
+    sim_driver(DriverConfig {
+        watchdog,
+        lease,
+        record_applied: 100_000,
+        ..quiet()
+    })
+}
+
+/// Waits until the driver has counted every stranger datagram, then checks that nothing but
+/// counters moved: state, fault, e-stops, session, torque and the applied log as `before`, and
+/// the stranger answered never.
+fn nothing_moved(d: &DriverHandle, x: &Stranger, before: &Snapshot, what: &str) -> Snapshot {
+    let c0 = before.counters;
+    wait_for(d, Duration::from_secs(3), |s| {
+        s.counters.unauthenticated >= c0.unauthenticated + x.forged
+            && s.counters.foreign >= c0.foreign + x.replayed
+    });
+    std::thread::sleep(Duration::from_millis(5));
+    let s = d.snapshot();
+    let c = s.counters;
+    assert_eq!(
+        (
+            c.unauthenticated - c0.unauthenticated,
+            c.foreign - c0.foreign
+        ),
+        (x.forged, x.replayed),
+        "{what}: every forged datagram unauthenticated, every replay foreign: {c:?}"
+    );
+    assert_eq!(
+        (s.state, s.fault, s.estop, s.session, s.torque),
+        (
+            before.state,
+            before.fault,
+            before.estop,
+            before.session,
+            before.torque
+        ),
+        "{what}: a stranger moved something"
+    );
+    assert_eq!(s.applied.len(), before.applied.len(), "{what}: applied");
+    assert_eq!(
+        (c.sessions, c.applied, c.refused),
+        (c0.sessions, c0.applied, c0.refused),
+        "{what}"
+    );
+    assert_eq!(x.answers(), 0, "{what}: a stranger was answered");
+    eprintln!(
+        "{what}: {} forged and {} replayed datagrams from a stranger, 0 answered, 0 applied",
+        x.forged, x.replayed
+    );
+    s
+}
+
+#[test]
+fn a_stranger_cannot_take_or_move_a_ready_session() {
+    let d = guarded_driver(Duration::from_secs(5));
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    let before = wait_for(&d, Duration::from_secs(2), |s| {
+        s.state == DriverState::Ready
+    });
+    assert_eq!(before.state, DriverState::Ready);
+    let mut x = Stranger::new(d.addr());
+    x.attack(c.session, before.tick);
+    x.replay(&c.sent);
+    nothing_moved(&d, &x, &before, "Ready");
+    // The client's next request is still its own: it arms and commands.
+    c.arm();
+    let seq = c.apply(&d, [0.2, 0.1]);
+    assert!(d.snapshot().applied.iter().any(|a| a.seq == seq));
+}
+
+#[test]
+fn a_stranger_cannot_take_a_session_after_its_watchdog_tripped() {
+    let d = guarded_driver(Duration::from_secs(5));
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    // The client goes silent: the watchdog zeroes the torque.
+    let before = wait_for(&d, Duration::from_secs(2), |s| {
+        s.state == DriverState::Faulted
+    });
+    assert_eq!((before.fault, before.torque), (Fault::Watchdog, [0.0; 2]));
+    let mut x = Stranger::new(d.addr());
+    x.attack(c.session, before.tick);
+    x.replay(&c.sent);
+    nothing_moved(&d, &x, &before, "Faulted after the watchdog");
+    // Within the lease, the robot is the client's to take back.
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    assert_eq!(d.snapshot().state, DriverState::Armed);
+}
+
+#[test]
+fn a_stranger_cannot_release_or_take_a_session_after_its_estop() {
+    let d = guarded_driver(Duration::from_secs(5));
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    assert!(matches!(c.request(Body::EStop), Some(Body::Status { .. })));
+    let before = wait_for(&d, Duration::from_secs(2), |s| s.fault == Fault::EStop);
+    assert_eq!(
+        (before.state, before.estop, before.torque),
+        (DriverState::Faulted, estop::NETWORK, [0.0; 2])
+    );
+    let mut x = Stranger::new(d.addr());
+    x.attack(c.session, before.tick);
+    x.replay(&c.sent);
+    nothing_moved(&d, &x, &before, "Faulted after the e-stop");
+    // The client itself must release before arming.
+    assert!(matches!(
+        c.request(Body::Arm),
+        Some(Body::Refused {
+            reason: Fault::EStop,
+            ..
+        })
+    ));
+    assert!(matches!(
+        c.request(Body::Release),
+        Some(Body::Status { estop: 0, .. })
+    ));
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+}
+
+#[test]
+fn the_handshake_race_is_never_won_by_a_stranger_or_a_replayed_hello() {
+    let d = guarded_driver(Duration::from_secs(5));
+    let mut earlier = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
+    earlier.hello().expect("a Welcome");
+    let mut x = Stranger::new(d.addr());
+    let mut won = 0;
+    for attempt in 0..5 {
+        let mut c = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
+        assert!(matches!(
+            c.hello().map(|w| w.body),
+            Some(Body::Welcome { .. })
+        ));
+        // Right after the client's Welcome, before its first datagram: a stranger's Hellos, the
+        // client's own Hello replayed from the stranger's address, and an earlier client's.
+        x.attack(0, 0);
+        for _ in 0..5 {
+            x.send(&c.hello);
+            x.send(&earlier.hello);
+        }
+        match c.confirm().map(|d| d.body) {
+            Some(Body::Status { .. }) => {}
+            other => panic!("attempt {attempt}: the client lost its handshake: {other:?}"),
+        }
+        c.arm();
+        c.apply(&d, [0.1, 0.1]);
+        let mine = Some((c.session, c.sock.local_addr().unwrap()));
+        let s = wait_for(&d, Duration::from_secs(1), |s| s.session == mine);
+        assert_eq!(s.session, mine, "attempt {attempt}");
+        won += 1;
+        assert!(matches!(c.request(Body::Bye), Some(Body::Status { .. })));
+        let _ = x.answers();
+    }
+    assert_eq!(won, 5);
+    eprintln!(
+        "handshake race: the client won {won} of 5, against {} forged Hellos and 50 replayed ones",
+        x.forged
+    );
+}
+
+#[test]
+fn a_replayed_hello_neither_opens_a_session_nor_disarms_a_running_one() {
+    let d = guarded_driver_with(Duration::from_secs(5), Duration::from_secs(3));
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    let before = d.snapshot();
+    let x = Stranger::new(d.addr());
+    for _ in 0..10 {
+        // From the client's own address (its socket) and from a stranger's.
+        c.sock.send(&c.hello).unwrap();
+        x.send(&c.hello);
+    }
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.counters.refused >= before.counters.refused + 20
+    });
+    assert_eq!(s.counters.refused - before.counters.refused, 20);
+    assert_eq!(s.counters.sessions, before.counters.sessions);
+    assert_eq!((s.state, s.session), (DriverState::Armed, before.session));
+    // Still the client's: its commands are applied.
+    c.apply(&d, [0.25, 0.1]);
+    assert_eq!(d.snapshot().state, DriverState::Armed);
+}
+
+#[test]
+fn forged_tags_and_datagrams_of_an_earlier_session_move_only_counters() {
+    let d = guarded_driver_with(Duration::from_secs(5), Duration::from_secs(3));
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    let first = c.sent.clone();
+    assert!(matches!(c.request(Body::Bye), Some(Body::Status { .. })));
+    c.open().unwrap();
+    let second = c.sent.clone();
+    assert!(matches!(c.request(Body::Bye), Some(Body::Status { .. })));
+    // The third session: the first is two sessions back (no key kept), the second the one
+    // closed last (its keys kept to answer NoSession).
+    c.open().unwrap();
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    let before = wait_for(&d, Duration::from_millis(100), |_| false);
+
+    let m = c.measurement();
+    let mut x = Stranger::new(d.addr());
+    // Forged: a command of the session with one bit flipped, in the tag or in the torque,
+    // sent from the client's own address.
+    let valid = c.encode(Body::Command {
+        for_tick: m.tick,
+        u: [0.3, 0.1],
+        f_ext: [0.0; 2],
+    });
+    for i in [valid.len() - 1, valid.len() - 16, 40, 8] {
+        let mut b = valid.clone();
+        b[i] ^= 1;
+        c.sock.send(&b).unwrap();
+        x.forged += 1;
+    }
+    // The first session's datagrams, from the client's address and the stranger's: no key is
+    // kept for it.
+    for b in &first {
+        c.sock.send(b).unwrap();
+        x.send(b);
+        x.forged += 2;
+    }
+    let s = nothing_moved(
+        &d,
+        &x,
+        &before,
+        "forged tags, the first session's datagrams",
+    );
+    // The second session's (closed last), from the client's address: authentic, each one seen
+    // before there, so dropped as duplicates; none is answered or applied.
+    for b in &second {
+        c.sock.send(b).unwrap();
+    }
+    let s2 = wait_for(&d, Duration::from_secs(2), |t| {
+        t.counters.duplicate >= s.counters.duplicate + second.len() as u64
+    });
+    assert_eq!(
+        s2.counters.duplicate - s.counters.duplicate,
+        second.len() as u64
+    );
+    assert_eq!(
+        (s2.counters.applied, s2.state, s2.session),
+        (s.counters.applied, s.state, s.session)
+    );
+    // The session goes on.
+    c.apply(&d, [0.25, 0.1]);
+}
+
+#[test]
+fn the_lease_keeps_a_silent_client_its_robot_and_then_frees_it() {
+    let lease = Duration::from_millis(400);
+    let d = guarded_driver(lease);
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    // Silent for half the lease: the watchdog has stopped the robot, the session is still
+    // the client's, and a second holder of the key is refused.
+    std::thread::sleep(lease / 2);
+    let s = d.snapshot();
+    assert_eq!((s.state, s.fault), (DriverState::Faulted, Fault::Watchdog));
+    assert_eq!(s.session.map(|x| x.0), Some(c.session));
+    let mut other = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
+    assert_eq!(other.open(), Err(Some(Fault::Busy)));
+    c.arm();
+    c.apply(&d, [0.2, 0.1]);
+    // Silent for twice the lease: the session is closed, the robot free.
+    let s = wait_for(&d, lease * 4, |s| s.session.is_none());
+    assert_eq!(s.session, None, "the lease ran out");
+    assert_eq!(s.counters.expired, 1);
+    assert_eq!(
+        (s.state, s.fault, s.torque),
+        (DriverState::Faulted, Fault::Watchdog, [0.0; 2]),
+        "the fault outlives the session"
+    );
+    assert!(matches!(
+        c.request(Body::StatusRequest),
+        Some(Body::Refused {
+            reason: Fault::NoSession,
+            ..
+        })
+    ));
+    other.open().expect("the robot is free");
+    other.arm();
+    other.apply(&d, [0.1, 0.1]);
+    assert!(matches!(
+        other.request(Body::Bye),
+        Some(Body::Status { .. })
+    ));
+
+    // The adapter opens a new session by itself when it arms after the lease ran out.
+    let mut a = adapter_of(&d, 500);
+    let first = a.session();
+    std::thread::sleep(lease * 2);
+    a.arm(0.0)
+        .expect("arming after the lease opens a new session");
+    assert_ne!(a.session(), first);
+    let (_, stats) = run_through_link(&mut a, &Push::none(), 50, |_| {});
+    assert_eq!(stats.errors, 0);
+}
+
+/// A robot with a hardware e-stop input and a sensor that can be broken, around the simulated
+/// Rapier arm.
+struct Wired {
+    inner: SimRobot<RapierPlant>,
+    estop: Arc<AtomicBool>,
+    broken: Arc<AtomicBool>,
+}
+
+impl RobotDriver for Wired {
+    fn info(&self) -> RobotInfo {
+        self.inner.info()
+    }
+    fn read(&mut self) -> Result<Sensors, RobotError> {
+        if self.broken.load(Ordering::Relaxed) {
+            return Err(RobotError("the encoder bus is down".into()));
+        }
+        self.inner.read()
+    }
+    fn write_torque(&mut self, u: [f64; 2]) -> Result<(), RobotError> {
+        self.inner.write_torque(u)
+    }
+    fn disable(&mut self) {
+        self.inner.disable()
+    }
+    fn estop_engaged(&mut self) -> bool {
+        self.estop.load(Ordering::Relaxed)
+    }
+    fn set_push(&mut self, f: [f64; 2]) {
+        self.inner.set_push(f)
+    }
+    fn advance(&mut self, h: f64) {
+        self.inner.advance(h)
+    }
+    fn recover(&mut self) -> Result<(), RobotError> {
+        self.inner.recover()
+    }
+}
+
+fn wired_driver(cfg: DriverConfig) -> (DriverHandle, Arc<AtomicBool>, Arc<AtomicBool>) {
+    let estop = Arc::new(AtomicBool::new(false));
+    let broken = Arc::new(AtomicBool::new(false));
+    let robot = Wired {
+        inner: SimRobot::new(RapierPlant::new(PlantParams::default()).unwrap()),
+        estop: estop.clone(),
+        broken: broken.clone(),
+    };
+    (driver::spawn(cfg, robot).unwrap(), estop, broken)
+}
+
+#[test]
+fn estops_are_released_only_by_who_may() {
+    let (d, hardware, _) = wired_driver(DriverConfig {
+        watchdog: Duration::from_millis(500),
+        record_applied: 10_000,
+        ..quiet()
+    });
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    let refused = |b: Option<Body>, kind: Kind| matches!(b, Some(Body::Refused { request, reason: Fault::EStop, .. }) if request == kind as u8);
+
+    // The operator's e-stop: the session cannot release it, a stranger even less.
+    d.operator(Operator::EStop);
+    let before = wait_for(&d, Duration::from_secs(2), |s| s.estop == estop::OPERATOR);
+    assert_eq!(
+        (before.state, before.fault),
+        (DriverState::Faulted, Fault::EStop)
+    );
+    assert!(refused(c.request(Body::Release), Kind::Release));
+    assert!(refused(c.request(Body::Arm), Kind::Arm));
+    let before = d.snapshot();
+    let mut x = Stranger::new(d.addr());
+    x.attack(c.session, before.tick);
+    nothing_moved(&d, &x, &before, "the operator's e-stop");
+    d.operator(Operator::Release);
+    wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
+    c.arm();
+
+    // The session's own e-stop: the operator may release it too.
+    assert!(matches!(c.request(Body::EStop), Some(Body::Status { .. })));
+    wait_for(&d, Duration::from_secs(2), |s| s.estop == estop::NETWORK);
+    d.operator(Operator::Release);
+    wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
+    c.arm();
+
+    // The hardware's: neither the session nor the operator releases it; the hardware does.
+    hardware.store(true, Ordering::Relaxed);
+    let s = wait_for(&d, Duration::from_secs(2), |s| s.estop == estop::HARDWARE);
+    assert_eq!((s.state, s.fault), (DriverState::Faulted, Fault::EStop));
+    assert!(refused(c.request(Body::Release), Kind::Release));
+    d.operator(Operator::Release);
+    std::thread::sleep(Duration::from_millis(20));
+    assert_eq!(d.snapshot().estop, estop::HARDWARE);
+    assert!(refused(c.request(Body::Arm), Kind::Arm));
+    hardware.store(false, Ordering::Relaxed);
+    wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
+    c.arm();
+    c.apply(&d, [0.1, 0.1]);
+
+    // The operator may also end the session; its client is told so.
+    d.operator(Operator::Close);
+    wait_for(&d, Duration::from_secs(2), |s| s.session.is_none());
+    assert!(matches!(
+        c.request(Body::StatusRequest),
+        Some(Body::Refused {
+            reason: Fault::NoSession,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn pushes_beyond_the_limit_are_rejected_and_every_fault_clears_by_rearming() {
+    let (d, _, broken) = wired_driver(DriverConfig {
+        watchdog: Duration::from_millis(500),
+        record_applied: 10_000,
+        ..quiet()
+    });
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    c.apply(&d, [0.1, 0.1]);
+    let before = d.snapshot();
+    let limit = Limits::default().f_ext_max[0];
+    let pushes = [1e300, -1e300, limit * 1.01, f64::NAN, f64::INFINITY];
+    for f in pushes {
+        let m = c.measurement();
+        c.send(Body::Command {
+            for_tick: m.tick,
+            u: [0.1, 0.1],
+            f_ext: [0.0, f],
+        });
+    }
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.counters.rejected >= before.counters.rejected + pushes.len() as u64
+    });
+    assert_eq!(
+        s.counters.rejected - before.counters.rejected,
+        pushes.len() as u64
+    );
+    assert_eq!(s.counters.applied, before.counters.applied);
+    assert_eq!((s.state, s.fault), (DriverState::Armed, Fault::None));
+
+    // A sensor fault: arming is refused while its cause lasts, and works once it is gone,
+    // without a restart.
+    broken.store(true, Ordering::Relaxed);
+    wait_for(&d, Duration::from_secs(2), |s| s.fault == Fault::Sensor);
+    assert!(matches!(
+        c.request(Body::Arm),
+        Some(Body::Refused {
+            reason: Fault::Sensor,
+            ..
+        })
+    ));
+    broken.store(false, Ordering::Relaxed);
+    c.arm();
+    c.apply(&d, [0.1, 0.1]);
+
+    // A simulated arm pushed out of the numbers (a driver whose push limit lets 1e300 N
+    // through) starts again at its initial pose when re-armed.
+    let d = sim_driver(DriverConfig {
+        watchdog: Duration::from_millis(500),
+        limits: Limits {
+            f_ext_max: [1e301, 1e301],
+            ..Limits::default()
+        },
+        record_applied: 10_000,
+        ..quiet()
+    });
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    c.apply_with_push(&d, [0.0; 2], [1e300, 1e300]);
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.state == DriverState::Faulted
+    });
+    assert!(
+        matches!(s.fault, Fault::Sensor | Fault::Deflection),
+        "the overflowed arm faults the driver: {:?}",
+        s.fault
+    );
+    c.arm();
+    c.apply(&d, [0.1, 0.1]);
+    let m = c.measurement();
+    assert!(m.theta.iter().chain(&m.p).all(|v| v.is_finite()), "{m:?}");
+}
+
+#[test]
+fn the_driver_starts_only_with_a_key_of_its_owner_or_as_an_insecure_simulation() {
+    let exe = env!("CARGO_BIN_EXE_flexjoint");
+    let run = |args: &[&str]| {
+        std::process::Command::new(exe)
+            .args(args)
+            .stdin(std::process::Stdio::null())
+            .output()
+            .unwrap()
+    };
+    let dir = TempDir::new("keys");
+    let stderr = |o: &std::process::Output| String::from_utf8_lossy(&o.stderr).into_owned();
+
+    let o = run(&["driver", "--sim", "--port", "0"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("--key-file") && stderr(&o).contains("keygen"),
+        "{}",
+        stderr(&o)
+    );
+
+    let (key, _) = keygen(&dir);
+    let key = key.to_str().unwrap();
+    let o = run(&["keygen", key]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("exists"),
+        "{}",
+        stderr(&o)
+    );
+
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let o = run(&["driver", "--sim", "--port", "0", "--key-file", key]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains(&format!("chmod 600 {key}")),
+        "{}",
+        stderr(&o)
+    );
+
+    let o = run(&[
+        "driver",
+        "--sim",
+        "--insecure",
+        "--port",
+        "0",
+        "--duration",
+        "0.2",
+        "--no-mlock",
+        "--spin-us",
+        "0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("INSECURE"), "{}", stderr(&o));
+}
+
+#[test]
+fn the_operator_at_the_driver_engages_and_releases_its_estop_on_stdin() {
+    use std::io::Write;
+    let dir = TempDir::new("operator");
+    let (key, auth) = keygen(&dir);
+    let (mut child, addr, _) = driver_process(&[
+        "--sim",
+        "--key-file",
+        key.to_str().unwrap(),
+        "--port",
+        "0",
+        "--status-every",
+        "0",
+        "--watchdog-ms",
+        "500",
+        "--spin-us",
+        "0",
+    ]);
+    let mut stdin = child.stdin.take().unwrap();
+    let mut a = adapter_to(addr, &auth, 500);
+    a.arm(0.0).unwrap();
+    let (_, stats) = run_through_link(&mut a, &Push::none(), 50, |_| {});
+    assert_eq!(stats.errors, 0);
+    writeln!(stdin, "estop").unwrap();
+    let t0 = Instant::now();
+    let mut msg = None;
+    for k in 50..5000 {
+        if let StepStatus::Error(e) = a.do_step(k as f64 * H, H, [0.0; 2]) {
+            msg = Some(e);
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(5));
+    }
+    let msg = msg.expect("the operator's e-stop ends the step");
+    assert!(msg.contains("e-stop"), "{msg}");
+    a.release();
+    match a.arm(0.0) {
+        Err(HilError::Refused { reason, .. }) => assert_eq!(reason, Fault::EStop),
+        other => panic!("the session released the operator's e-stop: {other:?}"),
+    }
+    writeln!(stdin, "release").unwrap();
+    let mut armed = false;
+    for _ in 0..50 {
+        if a.arm(0.0).is_ok() {
+            armed = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(armed, "armed after the operator's release");
+    a.close().unwrap();
+    child.kill().unwrap();
+    child.wait().unwrap();
 }

@@ -15,8 +15,9 @@ use crate::fmi::table::{
     TableBuilder, Unit, Value, Variability, Variable, Vr,
 };
 use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
+use crate::hil::auth::{Auth, Psk};
 use std::sync::OnceLock;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
@@ -36,9 +37,21 @@ pub const DRIVER_HOST: Vr = 17;
 pub const DRIVER_PORT: Vr = 18;
 pub const TIMEOUT: Vr = 19;
 pub const REALTIME: Vr = 20;
+pub const KEY_FILE: Vr = 21;
+pub const INSECURE: Vr = 22;
+// The link's diagnostics, after every variable the adapter shares with FlexibleJointArm.
+pub const LATE_COMMANDS: Vr = 23;
+pub const HELD_PERIODS: Vr = 24;
+pub const MISSED_DEADLINES: Vr = 25;
+pub const OVERRUNS: Vr = 26;
+pub const LINK_RTT: Vr = 27;
 
 /// Log category of link events that do not fail a step (a command applied late, an overrun).
 pub const LOG_HIL: &str = "logHil";
+
+/// At most one logHil line per this long about link events; the ones in between are counted in
+/// the next line (and always in the outputs).
+const NOTE_INTERVAL: Duration = Duration::from_secs(1);
 
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
@@ -170,6 +183,90 @@ fn build_description() -> ModelDescription {
         REALTIME,
         "realtime",
     );
+    expect(
+        b.variable(parameter(
+            "key_file",
+            Value::String(String::new()),
+            None,
+            "path of the driver's pre-shared key (the file given to `flexjoint driver \
+             --key-file`, made by `flexjoint keygen`; mode 0600): every datagram is \
+             authenticated with it. Required unless insecure",
+        )),
+        KEY_FILE,
+        "key_file",
+    );
+    expect(
+        b.variable(parameter(
+            "insecure",
+            Value::Boolean(false),
+            None,
+            "no key: only against a simulated robot whose driver runs with --insecure on a \
+             trusted host; refused with a physical robot",
+        )),
+        INSECURE,
+        "insecure",
+    );
+    let counter = |name: &str, desc: &str| Variable {
+        vr: 0,
+        name: name.into(),
+        description: desc.into(),
+        causality: Causality::Output,
+        variability: Variability::Discrete,
+        initial: None,
+        start: Value::Integer(0),
+        unit: None,
+        min: None,
+        max: None,
+        depends_on: Some(vec![]),
+    };
+    expect(
+        b.variable(counter(
+            "late_commands",
+            "link diagnostics, since arming: steps whose command the driver did not apply in its \
+             period (lost, late or reordered), covered by holding the previous torque",
+        )),
+        LATE_COMMANDS,
+        "late_commands",
+    );
+    expect(
+        b.variable(counter(
+            "held_periods",
+            "link diagnostics, since arming: driver periods run on a held torque (no fresh \
+             command in them), as the driver counts them",
+        )),
+        HELD_PERIODS,
+        "held_periods",
+    );
+    expect(
+        b.variable(counter(
+            "missed_deadlines",
+            "link diagnostics, since arming: deadlines the driver's 1 kHz loop missed (the \
+             torque was held over them)",
+        )),
+        MISSED_DEADLINES,
+        "missed_deadlines",
+    );
+    expect(
+        b.variable(counter(
+            "overruns",
+            "link diagnostics, since arming: steps that ended on a later driver tick than t + h \
+             (the co-simulation behind the robot; the next steps catch up)",
+        )),
+        OVERRUNS,
+        "overruns",
+    );
+    expect(
+        b.real_output(
+            "link_rtt",
+            Some("s"),
+            Some(vec![]),
+            "link diagnostics: from sending the last step's command to receiving the \
+             measurement that followed it (the link's round trip plus the wait for the \
+             driver's tick)",
+        ),
+        LINK_RTT,
+        "link_rtt",
+    );
 
     let units = [
         ("rad", (0, 0, 0, 1)),
@@ -185,7 +282,8 @@ fn build_description() -> ModelDescription {
     log_categories.push(LogCategory {
         name: LOG_HIL,
         description: "HIL link events that do not fail a step: a command the driver did not \
-                      apply in time, the co-simulation falling behind the robot",
+                      apply in time, the co-simulation falling behind the robot (at most one line \
+                      a second; every one is counted in the link-diagnostic outputs)",
     });
 
     ModelDescription {
@@ -221,13 +319,18 @@ with the driver named by driver_host and driver_port (Hello, Welcome), arms the 
 first measurement as the outputs at the start time. Each fmi2DoStep(t, h) sends u and F_ext as the
 command answering the measurement of t, then waits for the measurement of the driver tick at
 t + h. h must be a multiple of the driver's period (1 ms by default).</p>
+<p>Every datagram is authenticated with the key in key_file (the driver's --key-file); a session
+belongs to this FMU until it terminates, is reset or freed, or stays silent past the driver's
+lease.</p>
 <ul>
-<li>fmi2OK: the measurement of t + h arrived. If the command was not applied in time, or the
-co-simulation fell behind the robot, a line under logHil says so.</li>
+<li>fmi2OK: the measurement of t + h arrived. If the command was not applied in time (the driver
+held the previous torque), or the co-simulation fell behind the robot, a line under logHil says
+so (at most one a second), and the outputs late_commands, held_periods, missed_deadlines and
+overruns count it: these are events of normal operation, never a warning.</li>
 <li>fmi2Discard: no measurement within timeout; the outputs keep the last one. The driver's
 watchdog zeroes the torque if commands stay away.</li>
-<li>fmi2Error: the driver faulted (watchdog, deflection limit, e-stop, sensor) or is gone. The
-torque is zero; fmi2Reset and a new initialization re-arm the robot.</li>
+<li>fmi2Error: the driver faulted (watchdog, deflection limit, e-stop, sensor), closed the
+session, or is gone. The torque is zero; fmi2Reset and a new initialization re-arm the robot.</li>
 </ul>
 <p>Safety lives in the driver (docs/hil-protocol.md): torque, torque-rate and spring-deflection
 limits, the watchdog and the e-stop hold whatever this FMU or the network does.</p>
@@ -268,14 +371,50 @@ fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, M
     Ok(Box::new(HilFmu {
         cfg: None,
         adapter: None,
+        notes: NoteLimiter::default(),
         _slot: slot,
     }))
+}
+
+/// Link events reach the log at most once per [`NOTE_INTERVAL`], each line saying how many
+/// were not logged since the one before.
+#[derive(Default)]
+struct NoteLimiter {
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl NoteLimiter {
+    fn note(&mut self, log: &dyn Logger, msg: &str) {
+        let now = Instant::now();
+        if self
+            .last
+            .is_some_and(|l| now.duration_since(l) < NOTE_INTERVAL)
+        {
+            self.suppressed += 1;
+            return;
+        }
+        let line = if self.suppressed > 0 {
+            format!(
+                "{msg} ({} more link event{} since the last line; the link-diagnostic outputs \
+                 count every one)",
+                self.suppressed,
+                if self.suppressed == 1 { "" } else { "s" }
+            )
+        } else {
+            msg.to_owned()
+        };
+        log.log(Status::Ok, LOG_HIL, &line);
+        self.last = Some(now);
+        self.suppressed = 0;
+    }
 }
 
 /// One instance of the adapter.
 pub struct HilFmu {
     cfg: Option<AdapterConfig>,
     adapter: Option<HilAdapter>,
+    notes: NoteLimiter,
     /// Released after the adapter (fields drop in order), so that the robot is disarmed first.
     _slot: ProcessSlot,
 }
@@ -300,7 +439,7 @@ impl HilFmu {
             let a = HilAdapter::connect(cfg).map_err(|e| {
                 error(format!(
                     "cannot open a session with the driver at {host}:{port}: {e}; is \
-                     `flexjoint driver` running there?"
+                     `flexjoint driver` running there, with the key in key_file?"
                 ))
             })?;
             self.adapter = Some(a);
@@ -329,11 +468,32 @@ impl Model for HilFmu {
                 "timeout = {timeout} s: must be between 0.001 and 60 s"
             )));
         }
+        let key_file = v.string(KEY_FILE).trim().to_owned();
+        let auth = match (key_file.is_empty(), v.boolean(INSECURE)) {
+            (false, true) => {
+                return Err(error(
+                    "key_file and insecure = true exclude each other: clear one",
+                ))
+            }
+            (false, false) => Auth::Key(
+                Psk::from_file(std::path::Path::new(&key_file))
+                    .map_err(|e| error(format!("key_file: {e}")))?,
+            ),
+            (true, true) => Auth::Insecure,
+            (true, false) => {
+                return Err(error(
+                    "key_file is empty: name the driver's key file (the file given to \
+                     `flexjoint driver --key-file`, made by `flexjoint keygen PATH`), or set \
+                     insecure = true for a simulated driver started with --insecure",
+                ))
+            }
+        };
         let cfg = AdapterConfig {
             host,
             port,
             timeout: Duration::from_secs_f64(timeout),
             realtime: v.boolean(REALTIME),
+            auth,
         };
         if self.cfg.as_ref() != Some(&cfg) {
             self.adapter = None;
@@ -344,10 +504,20 @@ impl Model for HilFmu {
 
     fn exit_initialization(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         let t = ctx.time;
-        let a = self.connected()?;
+        // A failed initialization leaves the instance in initialization mode with nothing
+        // armed: the message says so, since the master's next calls (fmi2Terminate) are refused.
+        let failed = |e: ModelError| {
+            error(format!(
+                "initialization failed, nothing was armed: {}. The torque is zero, and \
+                 fmi2Terminate has nothing to stop; fmi2Reset (once the cause is fixed) or \
+                 fmi2FreeInstance",
+                e.message
+            ))
+        };
+        let a = self.connected().map_err(failed)?;
         a.set_push(ctx.values.real2(F_EXT));
         a.arm(t)
-            .map_err(|e| error(format!("cannot arm the robot: {e}")))?;
+            .map_err(|e| failed(error(format!("cannot arm the robot: {e}"))))?;
         let info = a.driver_info();
         ctx.log.log(
             Status::Ok,
@@ -382,6 +552,13 @@ impl Model for HilFmu {
         v.set_real2(DTHETA_M, y.dtheta_m);
         v.set_real2(F, y.f);
         v.set_real2(P, y.p);
+        let l = a.link_stats();
+        let int = |x: u64| i32::try_from(x).unwrap_or(i32::MAX);
+        v.set_integer(LATE_COMMANDS, int(l.late_commands));
+        v.set_integer(HELD_PERIODS, int(l.held_periods.into()));
+        v.set_integer(MISSED_DEADLINES, int(l.missed_deadlines.into()));
+        v.set_integer(OVERRUNS, int(l.overruns));
+        v.set_real(LINK_RTT, l.link_rtt);
         Ok(())
     }
 
@@ -392,8 +569,10 @@ impl Model for HilFmu {
         a.set_push(f_ext);
         match a.do_step(ctx.time, h, u) {
             StepStatus::Ok => Ok(StepOutcome::Complete),
-            StepStatus::Warning(msg) => {
-                ctx.log.log(Status::Warning, LOG_HIL, &msg);
+            // Expected events of normal operation (docs/status-policy.md): the step's result is
+            // the robot's, so the status is OK; the log and the outputs tell what happened.
+            StepStatus::Noted(msg) => {
+                self.notes.note(ctx.log, &msg);
                 Ok(StepOutcome::Complete)
             }
             StepStatus::Discard(msg) => Err(ModelError::discard("logStatusDiscard", msg)),
@@ -410,15 +589,25 @@ impl Model for HilFmu {
     }
 
     fn reset(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
-        // Dropping the adapter disarms; the next initialization opens a new session and re-arms.
+        // Dropping the adapter closes the session (Bye: torque zero, the robot free); the next
+        // initialization opens a new session and re-arms.
         self.adapter = None;
         self.cfg = None;
+        self.notes = NoteLimiter::default();
         Ok(())
     }
 
-    fn terminate(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
+    fn terminate(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
+        // The robot is free for another client at once, rather than after the lease; the last
+        // measurement stays for the outputs a master may still read.
         if let Some(a) = self.adapter.as_mut() {
-            a.disarm();
+            if let Err(e) = a.close() {
+                ctx.log.log(
+                    Status::Ok,
+                    LOG_HIL,
+                    &format!("closing the session: {e}; the driver's lease closes it"),
+                );
+            }
         }
         Ok(())
     }

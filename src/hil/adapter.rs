@@ -1,18 +1,23 @@
 //! The co-simulation side of the HIL link: the model object behind the FlexibleJointArmHIL FMU.
 //! It holds the plant's inputs and outputs; each step sends `u` to the driver and waits, never
 //! longer than its timeout, for the measurement of the tick that ends the step.
+//!
+//! Every datagram it sends carries the tag of the session's key, and it drops every datagram
+//! whose tag does not verify (docs/hil-protocol.md, "Authentication").
 
+use super::auth::{self, Auth, KeyPair, Nonce};
 use super::os;
 use super::protocol::{
-    self, capabilities, Body, DriverState, Fault, Header, Kind, Limits, Measurement, SeqClass,
-    SeqWindow, MAX_DATAGRAM,
+    self, capabilities, Body, Counters, DriverState, Fault, Header, HostInfo, Kind, Limits,
+    Measurement, SeqClass, SeqWindow, MAX_DATAGRAM,
 };
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::os::fd::AsRawFd;
 use std::time::Duration;
 
-/// The adapter's parameters (the FMU's `driver_host`, `driver_port`, `timeout`, `realtime`).
+/// The adapter's parameters (the FMU's `driver_host`, `driver_port`, `timeout`, `realtime`,
+/// `key_file` or `insecure`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdapterConfig {
     pub host: String,
@@ -22,15 +27,19 @@ pub struct AdapterConfig {
     /// doStep returns no earlier than the wall-clock instant of its end time t + h, counted
     /// from the moment the robot was armed.
     pub realtime: bool,
+    /// The driver's pre-shared key, or [`Auth::Insecure`] (a simulated robot only).
+    pub auth: Auth,
 }
 
-impl Default for AdapterConfig {
-    fn default() -> Self {
+impl AdapterConfig {
+    /// The defaults (127.0.0.1:47000, 100 ms, real-time pacing) with the driver's key.
+    pub fn new(auth: Auth) -> Self {
         AdapterConfig {
             host: "127.0.0.1".into(),
             port: 47_000,
             timeout: Duration::from_millis(100),
             realtime: true,
+            auth,
         }
     }
 }
@@ -42,7 +51,10 @@ pub enum HilError {
     Param(String),
     #[error("network: {0}")]
     Io(String),
-    #[error("no answer from the driver at {addr} to {what} within {timeout_ms} ms")]
+    #[error(
+        "no answer from the driver at {addr} to {what} within {timeout_ms} ms (is it running, \
+         and does it have the same key file? a driver drops every datagram whose key differs)"
+    )]
     Timeout {
         addr: SocketAddr,
         what: &'static str,
@@ -54,17 +66,20 @@ pub enum HilError {
     DriverGone(SocketAddr),
 }
 
-/// The outcome of a step, mapped by the FMU to fmi2OK, fmi2Warning, fmi2Discard, fmi2Error.
+/// The outcome of a step, mapped by the FMU to fmi2OK, fmi2Discard, fmi2Error.
 #[derive(Debug, Clone, PartialEq)]
 pub enum StepStatus {
     Ok,
-    /// The step completed with the measurement of t + h, but something the user should know
-    /// happened (the command was not applied in time, the robot ran ahead).
-    Warning(String),
+    /// The step completed with the measurement of t + h, and the link did something the user
+    /// may want to know: the command was not applied in time and the driver held the previous
+    /// torque, or the co-simulation ran behind the robot. Expected events of normal operation
+    /// (counted in [`LinkStats`]), not failures.
+    Noted(String),
     /// No measurement within the timeout; outputs keep the last measurement. A retry is
     /// possible.
     Discard(String),
-    /// The driver faulted or is gone; the session is over until it is re-armed.
+    /// The driver faulted, closed the session or is gone; the session is over until it is
+    /// re-armed.
     Error(String),
 }
 
@@ -72,9 +87,14 @@ pub enum StepStatus {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct AdapterCounters {
     pub received: u64,
+    /// Too short or too long, or authentic with a malformed body.
     pub corrupt: u64,
+    /// Failed authentication, with another version's header.
     pub bad_version: u64,
-    /// From another session (an earlier Hello's, a previous driver run).
+    /// Failed authentication: a tag that does not verify with the session's key (damaged or
+    /// forged), or another session's (an earlier Hello's, a previous driver run).
+    pub unauthenticated: u64,
+    /// Authentic but not for this client (a refusal of another Hello).
     pub foreign: u64,
     pub duplicate: u64,
     pub reordered: u64,
@@ -86,6 +106,23 @@ pub struct AdapterCounters {
     pub not_applied: u64,
     /// Steps that ended on a later tick than t + h (the co-simulation behind the robot).
     pub overruns: u64,
+}
+
+/// The link's diagnostics since arming (the FMU's outputs `late_commands`, `held_periods`,
+/// `missed_deadlines`, `overruns`, `link_rtt`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LinkStats {
+    /// Steps whose command the driver did not apply in its period (it held the torque before).
+    pub late_commands: u64,
+    /// Driver periods run on a held torque (the driver's count, from its measurements).
+    pub held_periods: u32,
+    /// Deadlines the driver's loop missed (the driver's count).
+    pub missed_deadlines: u32,
+    /// Steps that ended on a later driver tick than t + h.
+    pub overruns: u64,
+    /// From sending the last step's command to receiving the measurement that followed it
+    /// (s): the link's round trip plus the wait for the driver's tick. 0 until known.
+    pub link_rtt: f64,
 }
 
 /// The plant's outputs (docs/interface.md, FlexibleJointArm).
@@ -104,8 +141,21 @@ pub struct PlantOutputs {
 pub struct DriverInfo {
     pub period: Duration,
     pub watchdog: Duration,
+    pub lease: Duration,
     pub limits: Limits,
     pub virtual_push: bool,
+    pub host: HostInfo,
+}
+
+/// A driver's answer to a status request.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriverStatus {
+    pub state: DriverState,
+    pub fault: Fault,
+    /// [`protocol::estop`] bits.
+    pub estop: u8,
+    pub host: HostInfo,
+    pub counters: Counters,
 }
 
 /// A connected, possibly armed, session with a driver.
@@ -113,7 +163,14 @@ pub struct HilAdapter {
     cfg: AdapterConfig,
     sock: UdpSocket,
     peer: SocketAddr,
+    hello_keys: KeyPair,
+    /// The nonce of the Hello in flight, while no session is open.
+    hello_nonce: Nonce,
+    /// The session's keys, from the Welcome; the session id and its keys are adopted together.
+    keys: Option<KeyPair>,
     session: u32,
+    /// The keys of a Welcome that answered the Hello in flight, not yet adopted.
+    offered: Option<(u32, KeyPair)>,
     tx_seq: u32,
     rx: SeqWindow,
     last_peer_ns: u64,
@@ -127,6 +184,7 @@ pub struct HilAdapter {
     t_start: f64,
     f_ext: [f64; 2],
     counters: AdapterCounters,
+    stats: LinkStats,
 }
 
 enum Event {
@@ -135,7 +193,8 @@ enum Event {
 }
 
 impl HilAdapter {
-    /// Opens a session: Hello → Welcome, retried within the timeout against loss.
+    /// Opens a session: Hello → Welcome → the first datagram in the session, retried within the
+    /// timeout against loss.
     pub fn connect(cfg: AdapterConfig) -> Result<Self, HilError> {
         if cfg.timeout.is_zero() || cfg.timeout > Duration::from_secs(3600) {
             return Err(HilError::Param(
@@ -161,18 +220,24 @@ impl HilAdapter {
         sock.connect(peer).map_err(io)?;
         sock.set_nonblocking(true).map_err(io)?;
         let mut a = HilAdapter {
+            hello_keys: cfg.auth.hello_keys(),
             cfg,
             sock,
             peer,
+            hello_nonce: [0; auth::NONCE_LEN],
+            keys: None,
             session: 0,
+            offered: None,
             tx_seq: 0,
             rx: SeqWindow::default(),
             last_peer_ns: 0,
             info: DriverInfo {
                 period: Duration::ZERO,
                 watchdog: Duration::ZERO,
+                lease: Duration::ZERO,
                 limits: Limits::default(),
                 virtual_push: false,
+                host: HostInfo::default(),
             },
             last: None,
             armed: false,
@@ -181,6 +246,7 @@ impl HilAdapter {
             t_start: 0.0,
             f_ext: [0.0; 2],
             counters: AdapterCounters::default(),
+            stats: LinkStats::default(),
         };
         a.handshake()?;
         Ok(a)
@@ -189,36 +255,58 @@ impl HilAdapter {
     fn handshake(&mut self) -> Result<(), HilError> {
         let deadline = protocol::monotonic_ns() + self.timeout_ns();
         let retry = (self.timeout_ns() / 5).max(1_000_000);
-        let mut attempt = 0u64;
+        self.armed = false;
+        self.last = None;
         loop {
-            // A fresh nonce per attempt: a Welcome answering an earlier, superseded Hello names a
-            // session the driver has already replaced.
-            attempt += 1;
-            let nonce = protocol::monotonic_ns() ^ (attempt << 56);
+            // A fresh nonce per attempt: a Welcome answering an earlier, superseded Hello offers
+            // a session its keys no longer match.
             self.session = 0;
-            self.send_raw(Body::Hello { nonce }, 0);
+            self.keys = None;
+            self.offered = None;
+            self.hello_nonce = auth::nonce().map_err(|e| HilError::Io(e.to_string()))?;
+            self.last_peer_ns = 0;
+            let hello = Body::Hello {
+                nonce: self.hello_nonce,
+            };
+            self.send_hello(hello);
             let until = (protocol::monotonic_ns() + retry).min(deadline);
             while let Event::Datagram(d) = self.next(until)? {
                 match d.body {
                     Body::Welcome {
-                        nonce: n,
                         period_ns,
                         watchdog_ns,
+                        lease_ms,
                         limits,
                         capabilities: caps,
+                        host,
                         ..
-                    } if n == nonce => {
-                        self.session = d.header.session;
+                    } => {
+                        let Some((id, keys)) = self.offered.take() else {
+                            continue;
+                        };
+                        let virtual_push = caps & capabilities::VIRTUAL_PUSH != 0;
+                        if !self.cfg.auth.is_secure() && !virtual_push {
+                            return Err(HilError::Param(
+                                "insecure is only for a simulated robot, and this driver runs a \
+                                 physical one: give the adapter the driver's key_file"
+                                    .into(),
+                            ));
+                        }
+                        self.session = id;
+                        self.keys = Some(keys);
                         self.rx = SeqWindow::default();
                         self.rx.classify(d.header.seq);
                         self.tx_seq = 0;
+                        self.last_peer_ns = d.header.send_ns;
                         self.info = DriverInfo {
                             period: Duration::from_nanos(period_ns as u64),
                             watchdog: Duration::from_nanos(watchdog_ns as u64),
+                            lease: Duration::from_millis(lease_ms as u64),
                             limits,
-                            virtual_push: caps & capabilities::VIRTUAL_PUSH != 0,
+                            virtual_push,
+                            host,
                         };
-                        return Ok(());
+                        break;
                     }
                     Body::Refused { reason, .. } => {
                         return Err(HilError::Refused {
@@ -229,49 +317,98 @@ impl HilAdapter {
                     _ => {}
                 }
             }
+            if self.session != 0 {
+                return self.take_up(deadline, retry);
+            }
             if protocol::monotonic_ns() >= deadline {
                 return Err(self.timeout_error("the handshake (Hello)"));
             }
         }
     }
 
-    /// Arms the robot (or re-arms it after a fault) and takes its first armed measurement as
-    /// the outputs at co-simulation time `t_start`.
-    pub fn arm(&mut self, t_start: f64) -> Result<(), HilError> {
-        self.armed = false;
-        let deadline = protocol::monotonic_ns() + self.timeout_ns();
-        let retry = (self.timeout_ns() / 5).max(1_000_000);
-        let mut armed = false;
+    /// The first datagram in the offered session completes the handshake: until the driver has
+    /// it, the session is only offered. Retried in the same session until the deadline, never
+    /// by a new Hello: once the driver has taken it up, a new Hello would be refused Busy, by
+    /// our own session, if only its answer was lost.
+    fn take_up(&mut self, deadline: u64, retry: u64) -> Result<(), HilError> {
         loop {
-            if !armed {
-                self.send(Body::Arm);
-            }
             let until = (protocol::monotonic_ns() + retry).min(deadline);
+            self.send(Body::StatusRequest);
             while let Event::Datagram(d) = self.next(until)? {
                 match d.body {
-                    Body::Status {
-                        state: DriverState::Armed,
-                        ..
-                    } => armed = true,
-                    Body::Refused { request, reason } if request == Kind::Arm as u8 => {
+                    // A measurement goes only to the session that holds the robot.
+                    Body::Status { .. } | Body::Measurement(_) => return Ok(()),
+                    Body::Refused { reason, .. } => {
+                        self.session = 0;
+                        self.keys = None;
                         return Err(HilError::Refused {
-                            what: "to arm",
+                            what: "the handshake",
                             reason,
-                        })
-                    }
-                    Body::Measurement(m) if m.state == DriverState::Armed => {
-                        self.last = Some(m);
-                        self.armed = true;
-                        self.epoch_ns = protocol::monotonic_ns();
-                        self.k0 = m.tick;
-                        self.t_start = t_start;
-                        return Ok(());
+                        });
                     }
                     _ => {}
                 }
             }
             if protocol::monotonic_ns() >= deadline {
-                return Err(self.timeout_error("arming"));
+                self.session = 0;
+                self.keys = None;
+                return Err(self.timeout_error("the handshake (the session's first datagram)"));
+            }
+        }
+    }
+
+    /// Arms the robot (or re-arms it after a fault) and takes its first armed measurement as
+    /// the outputs at co-simulation time `t_start`. A session that the driver closed meanwhile
+    /// (its lease ran out while the co-simulation was idle) is opened anew first.
+    pub fn arm(&mut self, t_start: f64) -> Result<(), HilError> {
+        self.armed = false;
+        let mut reopened = false;
+        'session: loop {
+            let deadline = protocol::monotonic_ns() + self.timeout_ns();
+            let retry = (self.timeout_ns() / 5).max(1_000_000);
+            let mut armed = false;
+            loop {
+                if !armed {
+                    self.send(Body::Arm);
+                }
+                let until = (protocol::monotonic_ns() + retry).min(deadline);
+                while let Event::Datagram(d) = self.next(until)? {
+                    match d.body {
+                        Body::Status {
+                            state: DriverState::Armed,
+                            ..
+                        } => armed = true,
+                        Body::Refused {
+                            reason: Fault::NoSession,
+                            ..
+                        } if !reopened => {
+                            reopened = true;
+                            self.handshake()?;
+                            continue 'session;
+                        }
+                        Body::Refused {
+                            request, reason, ..
+                        } if request == Kind::Arm as u8 => {
+                            return Err(HilError::Refused {
+                                what: "to arm",
+                                reason,
+                            })
+                        }
+                        Body::Measurement(m) if m.state == DriverState::Armed => {
+                            self.last = Some(m);
+                            self.armed = true;
+                            self.epoch_ns = protocol::monotonic_ns();
+                            self.k0 = m.tick;
+                            self.t_start = t_start;
+                            self.stats = LinkStats::default();
+                            return Ok(());
+                        }
+                        _ => {}
+                    }
+                }
+                if protocol::monotonic_ns() >= deadline {
+                    return Err(self.timeout_error("arming"));
+                }
             }
         }
     }
@@ -300,26 +437,85 @@ impl HilAdapter {
         self.send(Body::EStop);
     }
 
-    /// Releases a software e-stop; the robot stays disarmed until `arm`.
+    /// Releases the e-stop this session engaged; the robot stays disarmed until `arm`. The
+    /// operator's and the hardware's e-stops are theirs to release: the driver answers
+    /// Refused(EStop) while one is engaged.
     pub fn release(&mut self) {
         self.send(Body::Release);
     }
 
-    /// The driver's state and counters.
-    pub fn driver_status(&mut self) -> Result<(DriverState, Fault, protocol::Counters), HilError> {
+    /// Closes the session (Bye): torque zero, the robot free for another client. Waits for the
+    /// driver's answer within the timeout, retrying against loss.
+    pub fn close(&mut self) -> Result<(), HilError> {
+        if self.session == 0 {
+            return Ok(());
+        }
+        self.armed = false;
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        let retry = (self.timeout_ns() / 5).max(1_000_000);
+        let result = loop {
+            self.send(Body::Bye);
+            let until = (protocol::monotonic_ns() + retry).min(deadline);
+            let mut answered = false;
+            while let Event::Datagram(d) = self.next(until)? {
+                if matches!(
+                    d.body,
+                    Body::Status { .. }
+                        | Body::Refused {
+                            reason: Fault::NoSession,
+                            ..
+                        }
+                ) {
+                    answered = true;
+                    break;
+                }
+            }
+            if answered {
+                break Ok(());
+            }
+            if protocol::monotonic_ns() >= deadline {
+                break Err(self.timeout_error("Bye"));
+            }
+        };
+        self.session = 0;
+        self.keys = None;
+        result
+    }
+
+    /// The driver's state, e-stops, host and counters.
+    pub fn driver_status(&mut self) -> Result<DriverStatus, HilError> {
         let deadline = protocol::monotonic_ns() + self.timeout_ns();
         let retry = (self.timeout_ns() / 5).max(1_000_000);
         loop {
             self.send(Body::StatusRequest);
             let until = (protocol::monotonic_ns() + retry).min(deadline);
             while let Event::Datagram(d) = self.next(until)? {
-                if let Body::Status {
-                    state,
-                    fault,
-                    counters,
-                } = d.body
-                {
-                    return Ok((state, fault, counters));
+                match d.body {
+                    Body::Status {
+                        state,
+                        fault,
+                        estop,
+                        host,
+                        counters,
+                    } => {
+                        return Ok(DriverStatus {
+                            state,
+                            fault,
+                            estop,
+                            host,
+                            counters,
+                        })
+                    }
+                    Body::Refused {
+                        reason: Fault::NoSession,
+                        ..
+                    } => {
+                        return Err(HilError::Refused {
+                            what: "a status request",
+                            reason: Fault::NoSession,
+                        })
+                    }
+                    _ => {}
                 }
             }
             if protocol::monotonic_ns() >= deadline {
@@ -379,6 +575,15 @@ impl HilAdapter {
                 self.f_ext
             ));
         }
+        let f_max = self.info.limits.f_ext_max;
+        if (0..2).any(|i| self.f_ext[i].abs() > f_max[i]) {
+            return StepStatus::Error(format!(
+                "F_ext = {:?} N is beyond the driver's push limit f_ext_max = {f_max:?} N (it \
+                 would reject the command); keep the push within it, or start the driver with a \
+                 larger --f-ext-max",
+                self.f_ext
+            ));
+        }
         // Co-simulation time is robot time since arming: a step waits for the tick of t + h,
         // so a lost measurement or a stalled master never shifts the one against the other.
         let since = t + h - self.t_start;
@@ -389,7 +594,7 @@ impl HilAdapter {
             ));
         }
         let target = self.k0 + (since * 1e9 / period_ns).round() as u64;
-        self.send(Body::Command {
+        let sent_ns = self.send(Body::Command {
             for_tick: last.tick,
             u,
             f_ext: self.f_ext,
@@ -397,6 +602,7 @@ impl HilAdapter {
         let my_seq = self.tx_seq;
         let waited = last.tick < target;
         let mut m = last;
+        let mut m_echo = 0;
         while m.tick < target {
             let d = match self.next(deadline) {
                 Ok(Event::Datagram(d)) => d,
@@ -411,14 +617,22 @@ impl HilAdapter {
                 }
                 Err(e) => return self.lost(t, e),
             };
-            if let Body::Measurement(newer) = d.body {
-                if newer.tick < target && newer.state == DriverState::Armed {
-                    self.counters.superseded += 1;
+            match d.body {
+                Body::Measurement(newer) => {
+                    if newer.tick < target && newer.state == DriverState::Armed {
+                        self.counters.superseded += 1;
+                    }
+                    m = newer;
+                    m_echo = d.header.echo_ns;
+                    if m.state != DriverState::Armed {
+                        return self.faulted(t, m);
+                    }
                 }
-                m = newer;
-                if m.state != DriverState::Armed {
-                    return self.faulted(t, m);
-                }
+                Body::Refused {
+                    reason: Fault::NoSession,
+                    ..
+                } => return self.closed_by_driver(t),
+                _ => {}
             }
         }
         // After a stall of the master, newer measurements may be queued behind this one: the
@@ -427,11 +641,20 @@ impl HilAdapter {
             match self.next(0) {
                 Ok(Event::Datagram(protocol::Datagram {
                     body: Body::Measurement(newer),
-                    ..
+                    header,
                 })) => {
                     self.counters.superseded += 1;
                     m = newer;
+                    m_echo = header.echo_ns;
                 }
+                Ok(Event::Datagram(protocol::Datagram {
+                    body:
+                        Body::Refused {
+                            reason: Fault::NoSession,
+                            ..
+                        },
+                    ..
+                })) => return self.closed_by_driver(t),
                 Ok(Event::Datagram(_)) => {}
                 Ok(Event::Timeout) => break,
                 Err(e) => return self.lost(t, e),
@@ -441,18 +664,26 @@ impl HilAdapter {
             return self.faulted(t, m);
         }
         self.last = Some(m);
+        self.stats.held_periods = m.held;
+        self.stats.missed_deadlines = m.missed;
+        if m_echo == sent_ns {
+            self.stats.link_rtt = protocol::monotonic_ns().saturating_sub(sent_ns) as f64 * 1e-9;
+        }
         let mut notes = Vec::new();
         if waited && m.applied_seq != my_seq {
             self.counters.not_applied += 1;
+            self.stats.late_commands += 1;
             notes.push(format!(
-                "command {my_seq} was not applied in time (lost, late or reordered): the driver held the previous torque"
+                "command {my_seq} was not applied in its driver period (lost, late or reordered): the driver held the previous torque"
             ));
         }
         if m.tick > target {
             self.counters.overruns += 1;
+            self.stats.overruns += 1;
+            let behind = m.tick - target;
             notes.push(format!(
-                "the co-simulation is {} driver periods behind the robot (outputs are of tick {}, t + h is tick {target}); the next steps catch up",
-                m.tick - target,
+                "the co-simulation is {behind} driver period{} behind the robot (outputs are of tick {}, t + h is tick {target}); the next steps catch up",
+                if behind == 1 { "" } else { "s" },
                 m.tick
             ));
         }
@@ -465,13 +696,22 @@ impl HilAdapter {
         if notes.is_empty() {
             StepStatus::Ok
         } else {
-            StepStatus::Warning(format!("t = {t:.6} s: {}", notes.join("; ")))
+            StepStatus::Noted(format!("t = {t:.6} s: {}", notes.join("; ")))
         }
     }
 
     fn lost(&mut self, t: f64, e: HilError) -> StepStatus {
         self.armed = false;
         StepStatus::Error(format!("t = {t:.6} s: {e}"))
+    }
+
+    fn closed_by_driver(&mut self, t: f64) -> StepStatus {
+        self.armed = false;
+        StepStatus::Error(format!(
+            "t = {t:.6} s: the driver closed the session (its client was silent for longer than \
+             the {} ms lease, or the operator closed it); torque is zero",
+            self.info.lease.as_millis()
+        ))
     }
 
     fn faulted(&mut self, t: f64, m: Measurement) -> StepStatus {
@@ -510,11 +750,19 @@ impl HilAdapter {
     pub fn counters(&self) -> AdapterCounters {
         self.counters
     }
+    /// The link's diagnostics since arming.
+    pub fn link_stats(&self) -> LinkStats {
+        self.stats
+    }
     pub fn driver_info(&self) -> DriverInfo {
         self.info
     }
     pub fn is_armed(&self) -> bool {
         self.armed
+    }
+    /// The id of the open session (0: none).
+    pub fn session(&self) -> u32 {
+        self.session
     }
     pub fn config(&self) -> &AdapterConfig {
         &self.cfg
@@ -532,25 +780,70 @@ impl HilAdapter {
         }
     }
 
-    /// Sends in the current session; returns the datagram's `send_ns`.
-    fn send(&mut self, body: Body) -> u64 {
-        self.tx_seq += 1;
-        self.send_raw(body, self.tx_seq)
+    fn send_hello(&mut self, body: Body) {
+        let header = Header {
+            session: 0,
+            seq: 0,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns: 0,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&header, &body, &self.hello_keys.c2d, &mut buf);
+        let _ = self.sock.send(&buf[..n]);
     }
 
-    fn send_raw(&mut self, body: Body, seq: u32) -> u64 {
+    /// Sends in the current session; returns the datagram's `send_ns` (0: no session).
+    fn send(&mut self, body: Body) -> u64 {
+        let Some(keys) = self.keys.as_ref() else {
+            return 0;
+        };
+        self.tx_seq += 1;
         let send_ns = protocol::monotonic_ns();
         let header = Header {
             session: self.session,
-            seq,
+            seq: self.tx_seq,
             send_ns,
             echo_ns: self.last_peer_ns,
         };
         let mut buf = [0u8; MAX_DATAGRAM];
-        let n = protocol::encode(&header, &body, &mut buf);
+        let n = protocol::encode(&header, &body, &keys.c2d, &mut buf);
         // A refused send (driver gone) shows again, as ECONNREFUSED, on the next receive.
         let _ = self.sock.send(&buf[..n]);
         send_ns
+    }
+
+    /// Authenticates a received datagram with the key its session id selects: the handshake's
+    /// for a refused Hello, the session's, or, while a Hello is in flight, the keys of the
+    /// session a Welcome offers (derived from its nonces). None: it does not verify.
+    fn authenticate(&mut self, bytes: &[u8]) -> Option<protocol::Datagram> {
+        let id = protocol::peek_session(bytes)?;
+        if id == 0 {
+            return protocol::open(bytes, &self.hello_keys.d2c).ok();
+        }
+        if id == self.session {
+            return protocol::open(bytes, &self.keys.as_ref()?.d2c).ok();
+        }
+        if self.session != 0 {
+            return None;
+        }
+        let d = protocol::decode(bytes).ok()?;
+        let Body::Welcome {
+            client_nonce,
+            driver_nonce,
+            ..
+        } = d.body
+        else {
+            return None;
+        };
+        if client_nonce != self.hello_nonce {
+            return None;
+        }
+        let keys = self.cfg.auth.session_keys(&client_nonce, &driver_nonce, id);
+        if !protocol::verify(bytes, &keys.d2c) {
+            return None;
+        }
+        self.offered = Some((id, keys));
+        Some(d)
     }
 
     /// The next usable datagram of the session, or a timeout at `deadline_ns`. Everything
@@ -575,32 +868,36 @@ impl HilAdapter {
                 Err(e) => return Err(HilError::Io(e.to_string())),
             };
             self.counters.received += 1;
-            let d = match protocol::decode(&buf[..n]) {
-                Ok(d) => d,
-                Err(protocol::DecodeError::BadVersion(_)) => {
-                    self.counters.bad_version += 1;
-                    continue;
-                }
-                Err(_) => {
-                    self.counters.corrupt += 1;
-                    continue;
-                }
-            };
-            // During the handshake (session 0) only Welcome and Refused mean anything.
-            if self.session == 0 {
-                if matches!(d.body, Body::Welcome { .. } | Body::Refused { .. }) {
-                    return Ok(Event::Datagram(d));
-                }
-                self.counters.foreign += 1;
+            let bytes = &buf[..n];
+            if protocol::peek_session(bytes).is_none() {
+                self.counters.corrupt += 1;
                 continue;
             }
-            if d.header.session != self.session {
-                // A Refused of a Hello carries session 0.
-                if matches!(d.body, Body::Refused { .. }) && d.header.session == 0 {
-                    return Ok(Event::Datagram(d));
+            let Some(d) = self.authenticate(bytes) else {
+                if protocol::looks_like_other_version(bytes) {
+                    self.counters.bad_version += 1;
+                } else {
+                    self.counters.unauthenticated += 1;
                 }
-                self.counters.foreign += 1;
                 continue;
+            };
+            if d.header.session == 0 {
+                // The refusal of a Hello: ours only if it names our Hello's nonce.
+                match d.body {
+                    Body::Refused { nonce, .. }
+                        if self.session == 0 && nonce == self.hello_nonce =>
+                    {
+                        return Ok(Event::Datagram(d))
+                    }
+                    _ => {
+                        self.counters.foreign += 1;
+                        continue;
+                    }
+                }
+            }
+            if d.header.session != self.session {
+                // A Welcome offering a session: adopted by the handshake.
+                return Ok(Event::Datagram(d));
             }
             match self.rx.classify(d.header.seq) {
                 SeqClass::New => {}
@@ -624,10 +921,11 @@ impl HilAdapter {
 }
 
 impl Drop for HilAdapter {
-    /// Leaves the robot disarmed rather than waiting for the watchdog.
+    /// Leaves the robot disarmed and free (Bye) rather than waiting for the watchdog and the
+    /// lease.
     fn drop(&mut self) {
-        if self.armed {
-            self.send(Body::Disarm);
+        if self.session != 0 {
+            self.send(Body::Bye);
         }
     }
 }

@@ -1,11 +1,15 @@
-//! `flexjoint driver`: the command line of the robot-side driver.
+//! `flexjoint driver`: the command line of the robot-side driver, its operator's commands on
+//! stdin, and `flexjoint keygen`.
 
-use super::driver::{self, DriverConfig};
+use super::auth::{Auth, Psk};
+use super::driver::{self, DriverConfig, DriverHandle, Operator, Snapshot};
 use super::sim::SimRobot;
 use super::{os, protocol};
 use crate::plant::rapier::RapierPlant;
 use crate::plant::{PlantParams, ReferencePlant, Wall};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 /// Which plant the simulated robot runs.
@@ -24,6 +28,14 @@ pub struct DriverArgs {
     /// `RobotDriver` implementation for its I/O boards).
     #[arg(long)]
     pub sim: bool,
+    /// The pre-shared key (64 hex digits, mode 0600; make one with `flexjoint keygen PATH`):
+    /// every datagram is authenticated with it, and the client needs the same file.
+    #[arg(long, value_name = "PATH")]
+    pub key_file: Option<PathBuf>,
+    /// No key: anyone who can send to the port can drive the robot. Only with --sim, on a host
+    /// whose every process is trusted.
+    #[arg(long)]
+    pub insecure: bool,
     /// UDP port to listen on.
     #[arg(long, default_value_t = 47_000)]
     pub port: u16,
@@ -38,6 +50,20 @@ pub struct DriverArgs {
     /// Watchdog period (ms): no valid command for this long while armed → zero torque, latched.
     #[arg(long, default_value_t = 50)]
     pub watchdog_ms: u64,
+    /// Session lease (ms): a session whose client sends nothing for this long is closed and the
+    /// robot is free for another client; until then every other Hello is refused.
+    #[arg(long, default_value_t = driver::DEFAULT_LEASE.as_millis() as u64)]
+    pub lease_ms: u64,
+    /// Hybrid wait: sleep to this long before each deadline and spin the rest (µs); 0 sleeps to
+    /// the deadline (no spinning: for a shared laptop).
+    #[arg(long, default_value_t = driver::DEFAULT_SPIN_US)]
+    pub spin_us: u64,
+    /// Pin the driver's loop to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// Do not lock the driver's memory (mlockall).
+    #[arg(long)]
+    pub no_mlock: bool,
     /// Torque limits (N·m), joint 1 and 2.
     #[arg(long, num_args = 2, value_names = ["U1", "U2"], default_values_t = [8.4, 0.82])]
     pub u_max: Vec<f64>,
@@ -47,6 +73,9 @@ pub struct DriverArgs {
     /// Spring-deflection limits |θ_M − q| (rad).
     #[arg(long, num_args = 2, value_names = ["D1", "D2"], default_values_t = [0.6, 0.6])]
     pub deflection_max: Vec<f64>,
+    /// Virtual-push limits per workspace axis (N): a command with a larger |f_ext| is rejected.
+    #[arg(long, num_args = 2, value_names = ["FX", "FY"], default_values_t = [20.0, 20.0])]
+    pub f_ext_max: Vec<f64>,
     /// Put the default wall (x = 0.25 m, facing +x) in the simulated robot's workspace.
     #[arg(long)]
     pub wall: bool,
@@ -61,11 +90,104 @@ pub struct DriverArgs {
     pub status_every: f64,
 }
 
+/// The key the driver starts with, or why it may not start.
+fn driver_auth(args: &DriverArgs) -> Result<(Auth, String), String> {
+    match (&args.key_file, args.insecure) {
+        (Some(_), true) => Err("--key-file and --insecure exclude each other".into()),
+        (Some(path), false) => {
+            let k = Psk::from_file(path).map_err(|e| e.to_string())?;
+            let from = format!("from {}", path.display());
+            Ok((Auth::Key(k), from))
+        }
+        (None, true) if args.sim => Ok((Auth::Insecure, String::new())),
+        (None, true) => Err("--insecure is only for the simulated robot (--sim)".into()),
+        (None, false) => Err(
+            "no key: give --key-file PATH (make one with `flexjoint keygen PATH` and give the \
+             client the same file), or, for the simulated robot on a host whose every process \
+             is trusted, --insecure"
+                .into(),
+        ),
+    }
+}
+
+fn status_line(t: f64, s: &Snapshot) -> String {
+    let c = s.counters;
+    format!(
+        "t={t:.0}s {:?} {} estop={} session={} ticks={} missed={} applied={} held={} late={} dup={} reord={} rejected={} unauth={} foreign={} refused={} corrupt={} faults={} u=[{:.3}, {:.3}]",
+        s.state,
+        s.fault,
+        s.estop,
+        s.session.map_or("none".into(), |(id, peer)| format!("{id:08x}@{peer}")),
+        c.ticks,
+        c.missed_deadlines,
+        c.applied,
+        c.held,
+        c.late,
+        c.duplicate,
+        c.reordered,
+        c.rejected,
+        c.unauthenticated,
+        c.foreign,
+        c.refused,
+        c.corrupt,
+        c.faults,
+        s.torque[0],
+        s.torque[1]
+    )
+}
+
+/// The operator's commands, one per line on stdin, until stdin ends.
+fn read_operator_lines() -> mpsc::Receiver<String> {
+    let (tx, rx) = mpsc::channel();
+    let _ = std::thread::Builder::new()
+        .name("driver-operator".into())
+        .spawn(move || {
+            for line in std::io::stdin().lines() {
+                let Ok(line) = line else { break };
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+    rx
+}
+
+fn operator_line(line: &str, handle: &DriverHandle, t: f64) {
+    let cmd = match line.trim() {
+        "" => return,
+        "estop" | "stop" => Operator::EStop,
+        "release" => Operator::Release,
+        "close" => Operator::Close,
+        "status" => {
+            println!("{}", status_line(t, &handle.snapshot()));
+            return;
+        }
+        other => {
+            println!(
+                "operator: unknown command {other:?}; commands: estop, release, close, status"
+            );
+            return;
+        }
+    };
+    handle.operator(cmd);
+    println!(
+        "operator: {}",
+        match cmd {
+            Operator::EStop => "e-stop engaged; torque zero until `release` and a client's Arm",
+            Operator::Release =>
+                "released the operator's and the session's e-stop (the hardware's is the \
+                 hardware's)",
+            Operator::Close => "session closed; the robot is free for another client",
+        }
+    );
+}
+
 /// The `driver` subcommand.
 pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>> {
     if !args.sim {
         return Err("no hardware backend in this build: run the simulated robot with --sim".into());
     }
+    let (auth, key_from) = driver_auth(&args)?;
     let pair = |v: &[f64], name: &str| -> Result<[f64; 2], String> {
         match v {
             [a, b] => Ok([*a, *b]),
@@ -76,6 +198,7 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         u_max: pair(&args.u_max, "u-max")?,
         du_max: pair(&args.du_max, "du-max")?,
         deflection_max: pair(&args.deflection_max, "deflection-max")?,
+        f_ext_max: pair(&args.f_ext_max, "f-ext-max")?,
     };
     let bind = std::net::ToSocketAddrs::to_socket_addrs(&(args.host.as_str(), args.port))?
         .next()
@@ -84,8 +207,13 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         bind,
         period: Duration::from_micros(args.period_us),
         watchdog: Duration::from_millis(args.watchdog_ms),
+        lease: Duration::from_millis(args.lease_ms),
         limits,
+        auth: auth.clone(),
         realtime: !args.no_realtime,
+        spin: Duration::from_micros(args.spin_us),
+        cpu: args.cpu,
+        lock_memory: !args.no_mlock,
         record_applied: 0,
     };
     let plant = PlantParams {
@@ -98,29 +226,64 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
     };
     let stop = os::stop_on_signals();
     println!(
-        "flexjoint driver: simulated robot ({:?} plant) on udp://{}, period {} µs, watchdog {} ms",
+        "flexjoint driver: simulated robot ({:?} plant) on udp://{}, period {} µs, watchdog {} ms, lease {} ms",
         args.plant,
         handle.addr(),
         args.period_us,
-        args.watchdog_ms
+        args.watchdog_ms,
+        args.lease_ms
     );
+    println!(
+        "flexjoint driver: authentication {} {key_from}",
+        auth.describe()
+    );
+    if !auth.is_secure() {
+        eprintln!(
+            "flexjoint driver: WARNING: INSECURE: no key. Every process on this host, and every \
+             host that can reach udp://{}, can open a session and move the robot. Use \
+             --key-file for anything but a rehearsal on a trusted host.",
+            handle.addr()
+        );
+    }
+    let s = handle.wait_started(Duration::from_secs(2));
+    let h = s.host;
+    println!(
+        "flexjoint driver: loop SCHED_FIFO {}, memory {}, CPU {}, hybrid wait spin {} µs",
+        if h.realtime {
+            "granted"
+        } else {
+            "refused (normal priority)"
+        },
+        if h.memory_locked {
+            "locked"
+        } else {
+            "not locked"
+        },
+        h.cpu.map_or("not pinned".into(), |c| c.to_string()),
+        h.spin_ns / 1000
+    );
+    for note in &s.host_notes {
+        println!("flexjoint driver: {note}");
+    }
+    println!(
+        "flexjoint driver: operator commands on stdin: estop, release, close, status (none \
+         reaches the robot over the network)"
+    );
+    let operator = read_operator_lines();
     let started = Instant::now();
     let mut next_status = args.status_every;
     while !stop.load(Ordering::SeqCst) && handle.is_running() {
         std::thread::sleep(Duration::from_millis(20));
         let t = started.elapsed().as_secs_f64();
+        while let Ok(line) = operator.try_recv() {
+            operator_line(&line, &handle, t);
+        }
         if args.duration.is_some_and(|d| t >= d) {
             break;
         }
         if args.status_every > 0.0 && t >= next_status {
             next_status += args.status_every;
-            let s = handle.snapshot();
-            let c = s.counters;
-            println!(
-                "t={t:.0}s {:?} {} realtime={} ticks={} missed={} applied={} late={} dup={} reord={} corrupt={} foreign={} faults={} u=[{:.3}, {:.3}]",
-                s.state, s.fault, s.realtime, c.ticks, c.missed_deadlines, c.applied, c.late,
-                c.duplicate, c.reordered, c.corrupt, c.foreign, c.faults, s.torque[0], s.torque[1]
-            );
+            println!("{}", status_line(t, &handle.snapshot()));
         }
     }
     let s = handle.stop();
@@ -128,5 +291,18 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         return Err(format!("driver loop failed: {e}").into());
     }
     println!("flexjoint driver: stopped, torque zero");
+    Ok(())
+}
+
+/// `flexjoint keygen PATH`: a new pre-shared key in a new file of mode 0600.
+pub fn run_keygen(path: &Path) -> Result<(), Box<dyn std::error::Error>> {
+    let k = Psk::generate()?;
+    k.write_new(path)?;
+    println!(
+        "wrote a new HIL key to {} (mode 0600, fingerprint {}); give the driver `--key-file {0}` \
+         and the FlexibleJointArmHIL FMU `key_file` the same file",
+        path.display(),
+        k.fingerprint()
+    );
     Ok(())
 }

@@ -1,18 +1,26 @@
 //! The robot-side driver: a 1 kHz loop that owns the robot's I/O through [`RobotDriver`], speaks
-//! the HIL protocol to one client, and owns safety, because the network between it and the
-//! controller can fail at any time.
+//! the HIL protocol to the one client that holds its session, and owns safety, because the
+//! network between it and the controller can fail at any time, and anyone on it may be hostile.
 //!
-//! The loop waits on two file descriptors: the UDP socket and a `timerfd` armed with absolute
-//! expirations at `start + k·period`, so that lateness in one period never shifts the next
-//! deadline. Commands are handled the moment they are read; the tick (integrate a simulated
-//! robot, read sensors, check safety, send the measurement) runs at each expiration.
+//! The loop keeps absolute deadlines `start + k·period`, so that lateness in one period never
+//! shifts the next. It waits for each with a hybrid wait ([`os::Pacer`]): asleep on a timerfd
+//! and the UDP socket until a margin before the deadline, then spinning on the clock, so that the
+//! timer's wake-up latency does not make the tick late. Datagrams are handled the moment they are
+//! read, asleep or spinning; the tick (integrate a simulated robot, read sensors, check safety,
+//! send the measurement) runs at the deadline.
+//!
+//! Every datagram is authenticated before anything in it is read (docs/hil-protocol.md,
+//! "Authentication"); a session belongs to its client until it says Bye or is silent past the
+//! lease, and e-stops are released only by who may (docs/hil-protocol.md, "E-stop").
 
+use super::auth::{self, Auth, KeyPair};
 use super::os;
 use super::protocol::{
-    self, capabilities, flags, Body, Counters, Datagram, DecodeError, DriverState, Fault, Header,
-    Kind, Limits, Measurement, SeqClass, SeqWindow, MAX_DATAGRAM,
+    self, capabilities, estop, flags, Body, Counters, Datagram, DriverState, Fault, Header,
+    HostInfo, Kind, Limits, Measurement, Nonce, SeqClass, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
+use std::collections::VecDeque;
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
@@ -84,6 +92,14 @@ pub trait RobotDriver: Send + 'static {
     fn estop_engaged(&mut self) -> bool {
         false
     }
+    /// Called when arming finds the readings unusable (not finite, an I/O error) or a deflection
+    /// beyond its limit: a simulated robot whose state overflowed (left the finite numbers, or
+    /// any motion an arm can make) starts again at its initial pose; hardware has nothing to do
+    /// here (its sensors tell the truth, its springs relax by themselves, and a failing bus is
+    /// fixed by a person).
+    fn recover(&mut self) -> Result<(), RobotError> {
+        Ok(())
+    }
     /// A virtual push on the end effector; only a simulated robot applies it (and then says so
     /// with `info().virtual_push`). A real robot is pushed by a hand.
     fn set_push(&mut self, _f: [f64; 2]) {}
@@ -99,6 +115,20 @@ pub struct RobotInfo {
     pub virtual_push: bool,
 }
 
+/// The spin margin of the hybrid wait by default (µs): on the 2-core KVM guests this project
+/// runs on (PREEMPT_DYNAMIC, SCHED_FIFO granted), a timer wakes a sleeping thread 57 µs late at
+/// p50 and 0.4 ms at p99; sleeping to 250 µs before the deadline and spinning the rest leaves
+/// the p99 at the machine's own descheduling (README, "Benchmarks"). It costs a quarter of a CPU
+/// at 1 kHz; 0 turns spinning off (a shared laptop).
+pub const DEFAULT_SPIN_US: u64 = 250;
+
+/// The lease by default: a session whose client sent no authentic datagram for this long is
+/// closed, and the robot is free for another client.
+pub const DEFAULT_LEASE: Duration = Duration::from_secs(2);
+
+/// At most this many handshakes wait for their client's first datagram at once.
+const MAX_OFFERS: usize = 4;
+
 /// How the driver runs.
 #[derive(Debug, Clone)]
 pub struct DriverConfig {
@@ -107,21 +137,40 @@ pub struct DriverConfig {
     pub period: Duration,
     /// No valid command for this long while armed: zero torque, [`Fault::Watchdog`] latched.
     pub watchdog: Duration,
+    /// A session closes when its client sends no authentic datagram for this long; until then
+    /// it is the client's in every state, and every other Hello is refused. Longer than the
+    /// watchdog, so that a silent client's robot has stopped long before its session ends.
+    pub lease: Duration,
     pub limits: Limits,
+    /// The pre-shared key, or [`Auth::Insecure`] (a simulated robot only).
+    pub auth: Auth,
     /// Ask for SCHED_FIFO; without the privilege the loop runs at normal priority.
     pub realtime: bool,
+    /// The hybrid wait's margin: sleep to this long before each deadline, spin the rest (zero:
+    /// sleep to the deadline).
+    pub spin: Duration,
+    /// Pin the loop's thread to this CPU.
+    pub cpu: Option<usize>,
+    /// Lock the process's memory (mlockall), where that is safe ([`os::lock_memory`]).
+    pub lock_memory: bool,
     /// Keep every applied command in the snapshot's log (tests), up to this many.
     pub record_applied: usize,
 }
 
 impl Default for DriverConfig {
+    /// A driver with a fresh random key: give [`DriverHandle::auth`] to an in-process client.
     fn default() -> Self {
         DriverConfig {
             bind: SocketAddr::from(([127, 0, 0, 1], 0)),
             period: Duration::from_millis(1),
             watchdog: Duration::from_millis(50),
+            lease: DEFAULT_LEASE,
             limits: Limits::default(),
+            auth: Auth::generate().expect("the system's random source"),
             realtime: true,
+            spin: Duration::from_micros(DEFAULT_SPIN_US),
+            cpu: None,
+            lock_memory: true,
             record_applied: 0,
         }
     }
@@ -140,11 +189,25 @@ pub struct Applied {
     pub f_ext: [f64; 2],
 }
 
+/// What the operator at the driver may do (the CLI reads them from its stdin): never the
+/// network's to send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Operator {
+    /// Engage the operator's e-stop: torque zero, latched until the operator releases it.
+    EStop,
+    /// Release the operator's e-stop and a session's, never the hardware's.
+    Release,
+    /// Close the session now (its client gets NoSession), so that another client may connect.
+    Close,
+}
+
 /// What the driver exposes to its own process (the CLI, in-process tests) each tick.
 #[derive(Debug, Clone, Default)]
 pub struct Snapshot {
     pub state: DriverState,
     pub fault: Fault,
+    /// [`estop`] bits of the e-stops engaged.
+    pub estop: u8,
     pub counters: Counters,
     pub tick: u64,
     /// The tick at which the last fault latched, and the tick of the last applied command.
@@ -153,6 +216,14 @@ pub struct Snapshot {
     /// Torque written to the robot now.
     pub torque: [f64; 2],
     pub last: Measurement,
+    /// The session's id and client, when one holds the robot.
+    pub session: Option<(u32, SocketAddr)>,
+    /// The loop has set itself up (scheduling, pinning, memory) and runs.
+    pub started: bool,
+    /// How the loop runs: SCHED_FIFO, memory locked, pinned CPU, spin margin.
+    pub host: HostInfo,
+    /// Why memory locking or CPU pinning, when asked for, did not happen.
+    pub host_notes: Vec<String>,
     /// SCHED_FIFO was granted.
     pub realtime: bool,
     /// Wake-up lateness of each tick after its deadline (ns), when `lateness` capture is on.
@@ -165,15 +236,21 @@ pub struct Snapshot {
 /// A running driver (its own thread); dropping it stops the loop and zeroes the torque.
 pub struct DriverHandle {
     addr: SocketAddr,
+    auth: Auth,
     shared: Arc<Mutex<Snapshot>>,
     stop: Arc<AtomicBool>,
     capture: Arc<AtomicBool>,
+    operator: Arc<Mutex<VecDeque<Operator>>>,
     thread: Option<JoinHandle<()>>,
 }
 
 impl DriverHandle {
     pub fn addr(&self) -> SocketAddr {
         self.addr
+    }
+    /// The driver's key (its process holds it anyway), for an in-process client.
+    pub fn auth(&self) -> &Auth {
+        &self.auth
     }
     pub fn snapshot(&self) -> Snapshot {
         self.shared
@@ -191,8 +268,26 @@ impl DriverHandle {
         s.lateness_ns.clear();
         s.applied.clear();
     }
+    /// A command of the operator at the driver, carried out before the next tick.
+    pub fn operator(&self, cmd: Operator) {
+        self.operator
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push_back(cmd);
+    }
     pub fn is_running(&self) -> bool {
         self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+    /// Waits, at most `limit`, until the loop has set itself up; its snapshot then.
+    pub fn wait_started(&self, limit: Duration) -> Snapshot {
+        let t0 = std::time::Instant::now();
+        loop {
+            let s = self.snapshot();
+            if s.started || s.error.is_some() || t0.elapsed() > limit || !self.is_running() {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
     /// Stops the loop (zero torque) and waits for it.
     pub fn stop(mut self) -> Snapshot {
@@ -215,16 +310,23 @@ impl Drop for DriverHandle {
 
 /// Binds the socket and starts the loop on its own thread.
 pub fn spawn<R: RobotDriver>(cfg: DriverConfig, robot: R) -> io::Result<DriverHandle> {
+    let auth = cfg.auth.clone();
     let mut lp = DriverLoop::new(cfg, robot)?;
     let addr = lp.socket.local_addr()?;
     let shared = Arc::new(Mutex::new(Snapshot::default()));
     let stop = Arc::new(AtomicBool::new(false));
     let capture = Arc::new(AtomicBool::new(false));
-    let (s2, st2, c2) = (shared.clone(), stop.clone(), capture.clone());
+    let operator = Arc::new(Mutex::new(VecDeque::new()));
+    let (s2, st2, c2, o2) = (
+        shared.clone(),
+        stop.clone(),
+        capture.clone(),
+        operator.clone(),
+    );
     let thread = std::thread::Builder::new()
         .name("hil-driver".into())
         .spawn(move || {
-            let r = lp.run(&st2, &s2, &c2);
+            let r = lp.run(&st2, &s2, &c2, &o2);
             let mut s = s2.lock().unwrap_or_else(|e| e.into_inner());
             if let Err(e) = r {
                 s.error = Some(e.to_string());
@@ -232,33 +334,36 @@ pub fn spawn<R: RobotDriver>(cfg: DriverConfig, robot: R) -> io::Result<DriverHa
         })?;
     Ok(DriverHandle {
         addr,
+        auth,
         shared,
         stop,
         capture,
+        operator,
         thread: Some(thread),
     })
 }
 
-/// Runs the loop on the calling thread until `stop` is set (the CLI).
-pub fn run_blocking<R: RobotDriver>(
-    cfg: DriverConfig,
-    robot: R,
-    stop: &AtomicBool,
-    shared: &Mutex<Snapshot>,
-    on_bound: impl FnOnce(SocketAddr),
-) -> io::Result<()> {
-    let mut lp = DriverLoop::new(cfg, robot)?;
-    on_bound(lp.socket.local_addr()?);
-    lp.run(stop, shared, &AtomicBool::new(false))
-}
-
-/// The client of the current session.
+/// One session, offered (a Welcome sent, the client's first datagram awaited), held, or
+/// just closed (kept to tell its client so).
 struct Session {
     id: u32,
     peer: SocketAddr,
+    keys: KeyPair,
     rx: SeqWindow,
     tx_seq: u32,
     last_peer_ns: u64,
+    /// When its client was last heard (an authentic, new datagram), or the offer made: the
+    /// lease runs from here.
+    heard_ns: u64,
+}
+
+/// Which session a datagram's id names, and so which key verifies it.
+#[derive(Debug, Clone, Copy)]
+enum Slot {
+    Hello,
+    Owner,
+    Offer(usize),
+    Closed,
 }
 
 struct DriverLoop<R: RobotDriver> {
@@ -268,11 +373,19 @@ struct DriverLoop<R: RobotDriver> {
     socket: UdpSocket,
     period_ns: u64,
     watchdog_ns: u64,
+    lease_ns: u64,
     h: f64,
-    session: Option<Session>,
+    hello_keys: KeyPair,
+    /// The session that holds the robot.
+    owner: Option<Session>,
+    /// Handshakes waiting for their client's first datagram.
+    offers: Vec<Session>,
+    /// The session closed last, so that its client hears NoSession rather than silence.
+    closed: Option<Session>,
     state: DriverState,
     fault: Fault,
-    estop_latched: bool,
+    /// [`estop`] bits engaged.
+    estop: u8,
     counters: Counters,
     tick: u64,
     /// Torque of the period that ended at the last tick: the base of the rate limit.
@@ -284,52 +397,83 @@ struct DriverLoop<R: RobotDriver> {
     applied_seq: u32,
     last_valid_ns: u64,
     last: Measurement,
-    sessions_opened: u32,
-    realtime: bool,
+    /// Held periods and missed deadlines since the session last armed (in each Measurement).
+    held_since_arm: u32,
+    missed_since_arm: u32,
+    host: HostInfo,
+    host_notes: Vec<String>,
     pending_applied: Vec<Applied>,
     fault_tick: u64,
     last_applied_tick: u64,
 }
 
+fn invalid(msg: &str) -> io::Error {
+    io::Error::new(io::ErrorKind::InvalidInput, msg.to_owned())
+}
+
 impl<R: RobotDriver> DriverLoop<R> {
     fn new(cfg: DriverConfig, robot: R) -> io::Result<Self> {
-        let socket = UdpSocket::bind(cfg.bind)?;
-        socket.set_nonblocking(true)?;
         let period_ns = cfg.period.as_nanos() as u64;
         if !(10_000..=1_000_000_000).contains(&period_ns) {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                "driver period must be between 10 µs and 1 s",
-            ));
+            return Err(invalid("driver period must be between 10 µs and 1 s"));
         }
         let watchdog_ns = cfg.watchdog.as_nanos() as u64;
         if watchdog_ns < period_ns || watchdog_ns > u32::MAX as u64 {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
+            return Err(invalid(
                 "watchdog must be at least one period and below 4.29 s",
             ));
         }
-        let l = &cfg.limits;
-        let positive = |v: &[f64; 2]| v.iter().all(|x| x.is_finite() && *x > 0.0);
-        if !positive(&l.u_max) || !positive(&l.du_max) || !positive(&l.deflection_max) {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                "limits must be finite and positive",
+        let lease_ns = cfg.lease.as_nanos() as u64;
+        if lease_ns <= watchdog_ns || cfg.lease.as_millis() > u32::MAX as u128 {
+            return Err(invalid(
+                "the lease must be longer than the watchdog (a silent client's robot stops \
+                 before its session closes)",
             ));
         }
+        if cfg.spin.as_nanos() as u64 >= period_ns {
+            return Err(invalid("the spin margin must be shorter than the period"));
+        }
+        if let Some(cpu) = cfg.cpu {
+            if cpu >= os::available_cpus() {
+                return Err(invalid(&format!(
+                    "--cpu {cpu}: this machine has CPUs 0 to {}",
+                    os::available_cpus() - 1
+                )));
+            }
+        }
+        let l = &cfg.limits;
+        let positive = |v: &[f64; 2]| v.iter().all(|x| x.is_finite() && *x > 0.0);
+        if !positive(&l.u_max)
+            || !positive(&l.du_max)
+            || !positive(&l.deflection_max)
+            || !positive(&l.f_ext_max)
+        {
+            return Err(invalid("limits must be finite and positive"));
+        }
         let info = robot.info();
+        if !cfg.auth.is_secure() && !info.virtual_push {
+            return Err(invalid(
+                "an insecure link (no key) is only for a simulated robot: give the driver a key",
+            ));
+        }
+        let socket = UdpSocket::bind(cfg.bind)?;
+        socket.set_nonblocking(true)?;
         Ok(DriverLoop {
             h: period_ns as f64 * 1e-9,
             period_ns,
             watchdog_ns,
+            lease_ns,
+            hello_keys: cfg.auth.hello_keys(),
             cfg,
             robot,
             info,
             socket,
-            session: None,
+            owner: None,
+            offers: Vec::new(),
+            closed: None,
             state: DriverState::Idle,
             fault: Fault::None,
-            estop_latched: false,
+            estop: 0,
             counters: Counters::default(),
             tick: 0,
             u_prev: [0.0; 2],
@@ -339,12 +483,36 @@ impl<R: RobotDriver> DriverLoop<R> {
             applied_seq: 0,
             last_valid_ns: 0,
             last: Measurement::default(),
-            sessions_opened: 0,
-            realtime: false,
+            held_since_arm: 0,
+            missed_since_arm: 0,
+            host: HostInfo::default(),
+            host_notes: Vec::new(),
             pending_applied: Vec::new(),
             fault_tick: 0,
             last_applied_tick: 0,
         })
+    }
+
+    /// Scheduling, pinning and memory, each as asked and as granted.
+    fn set_up_host(&mut self) {
+        if self.cfg.realtime {
+            self.host.realtime = os::try_realtime(50);
+        }
+        if let Some(cpu) = self.cfg.cpu {
+            match os::pin_to_cpu(cpu) {
+                Ok(()) => self.host.cpu = Some(cpu as u16),
+                Err(e) => self
+                    .host_notes
+                    .push(format!("not pinned to CPU {cpu}: {e}")),
+            }
+        }
+        if self.cfg.lock_memory {
+            match os::lock_memory() {
+                Ok(()) => self.host.memory_locked = true,
+                Err(e) => self.host_notes.push(format!("memory {e}")),
+            }
+        }
+        self.host.spin_ns = self.cfg.spin.as_nanos() as u32;
     }
 
     fn run(
@@ -352,42 +520,51 @@ impl<R: RobotDriver> DriverLoop<R> {
         stop: &AtomicBool,
         shared: &Mutex<Snapshot>,
         capture: &AtomicBool,
+        operator: &Mutex<VecDeque<Operator>>,
     ) -> io::Result<()> {
-        if self.cfg.realtime {
-            self.realtime = os::try_realtime(50);
-        }
+        self.set_up_host();
         self.zero_torque();
-        let start = protocol::monotonic_ns();
-        let timer = os::Timer::new(start + self.period_ns, self.period_ns)?;
+        let mut pacer = os::Pacer::new(self.cfg.spin.as_nanos() as u64)?;
+        let fd = self.socket.as_raw_fd();
         let mut lateness = Vec::new();
+        self.publish(shared, &mut lateness);
+        let start = protocol::monotonic_ns();
         let result = loop {
             if stop.load(Ordering::Relaxed) {
                 break Ok(());
             }
-            // The timer fires every period, so the 100 ms bound only matters if it broke.
-            let [datagrams, expired] =
-                match os::poll_two(self.socket.as_raw_fd(), timer.as_raw_fd(), 100) {
-                    Ok(r) => r,
-                    Err(e) => break Err(e),
-                };
-            // Datagrams first: those read before the tick belong to the period that is ending.
-            if datagrams {
-                self.drain_socket();
+            let deadline = start + (self.tick + 1) * self.period_ns;
+            let woke = match pacer.wait_until(
+                deadline,
+                fd,
+                || self.drain_socket(),
+                || stop.load(Ordering::Relaxed),
+            ) {
+                Ok(w) => w,
+                Err(e) => break Err(e),
+            };
+            if woke.stopped {
+                break Ok(());
             }
-            if expired {
-                let n = match timer.expirations() {
-                    Ok(n) => n,
-                    Err(e) => break Err(e),
-                };
-                let now = protocol::monotonic_ns();
-                let deadline = start + (self.tick + n) * self.period_ns;
-                self.counters.missed_deadlines += n.saturating_sub(1);
-                self.run_tick(n);
-                if capture.load(Ordering::Relaxed) {
-                    lateness.push(now.saturating_sub(deadline));
-                }
-                self.publish(shared, &mut lateness);
+            let now = woke.now_ns;
+            // The clock says how many deadlines passed: more than one when the OS kept the loop
+            // from running (each overslept one counted as missed).
+            let passed = (now - start) / self.period_ns;
+            let n = passed - self.tick;
+            self.counters.missed_deadlines += n - 1;
+            let cmds: Vec<Operator> = operator
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .drain(..)
+                .collect();
+            for c in cmds {
+                self.operator_command(c);
             }
+            self.run_tick(n);
+            if capture.load(Ordering::Relaxed) {
+                lateness.push(now - (start + passed * self.period_ns));
+            }
+            self.publish(shared, &mut lateness);
         };
         self.zero_torque();
         self.robot.disable();
@@ -399,13 +576,20 @@ impl<R: RobotDriver> DriverLoop<R> {
         let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
         s.state = self.state;
         s.fault = self.fault;
+        s.estop = self.estop;
         s.counters = self.counters;
         s.tick = self.tick;
         s.fault_tick = self.fault_tick;
         s.last_applied_tick = self.last_applied_tick;
         s.torque = self.u_now;
         s.last = self.last;
-        s.realtime = self.realtime;
+        s.session = self.owner.as_ref().map(|o| (o.id, o.peer));
+        s.started = true;
+        s.host = self.host;
+        if s.host_notes.len() != self.host_notes.len() {
+            s.host_notes = self.host_notes.clone();
+        }
+        s.realtime = self.host.realtime;
         s.lateness_ns.append(lateness);
         let room = self.cfg.record_applied.saturating_sub(s.applied.len());
         let n = self.pending_applied.len().min(room);
@@ -432,6 +616,30 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.robot.disable();
     }
 
+    fn operator_command(&mut self, c: Operator) {
+        match c {
+            Operator::EStop => {
+                self.estop |= estop::OPERATOR;
+                self.latch(Fault::EStop);
+            }
+            Operator::Release => self.estop &= !(estop::OPERATOR | estop::NETWORK),
+            Operator::Close => self.close_session(),
+        }
+    }
+
+    /// Ends the session that holds the robot: torque zero, the robot free for another client.
+    /// A latched fault and the e-stops stay as they are (the next session sees them).
+    fn close_session(&mut self) {
+        let Some(s) = self.owner.take() else {
+            return;
+        };
+        if self.state != DriverState::Faulted {
+            self.state = DriverState::Idle;
+        }
+        self.zero_torque();
+        self.closed = Some(s);
+    }
+
     fn run_tick(&mut self, expirations: u64) {
         // Wall-clock time passed over every expired period, even the overslept ones.
         for _ in 0..expirations {
@@ -446,7 +654,11 @@ impl<R: RobotDriver> DriverLoop<R> {
             if held > 0 {
                 self.period_flags |= flags::HELD;
                 self.counters.held += held;
+                self.held_since_arm = self.held_since_arm.saturating_add(held as u32);
             }
+            self.missed_since_arm = self
+                .missed_since_arm
+                .saturating_add((expirations - 1) as u32);
         }
         let applied_torque = self.u_now;
         let period_flags = self.period_flags;
@@ -460,9 +672,26 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.period_flags = 0;
         self.fresh_this_period = false;
 
+        // The lease: a client silent for that long has left; the robot is free again.
+        if self
+            .owner
+            .as_ref()
+            .is_some_and(|o| now.saturating_sub(o.heard_ns) > self.lease_ns)
+        {
+            self.counters.expired += 1;
+            self.close_session();
+        }
+        let lease_ns = self.lease_ns;
+        self.offers
+            .retain(|o| now.saturating_sub(o.heard_ns) <= lease_ns);
+
         let reading = self.robot.read();
+        // The hardware e-stop is the hardware's: engaged while its input says so, released
+        // only when the input clears.
         if self.robot.estop_engaged() {
-            self.estop_latched = true;
+            self.estop |= estop::HARDWARE;
+        } else {
+            self.estop &= !estop::HARDWARE;
         }
         let sensors = match reading {
             Ok(s) if s.is_finite() => s,
@@ -476,7 +705,7 @@ impl<R: RobotDriver> DriverLoop<R> {
                 return;
             }
         };
-        if self.estop_latched && self.fault != Fault::EStop {
+        if self.estop != 0 && !(self.state == DriverState::Faulted && self.fault == Fault::EStop) {
             self.latch(Fault::EStop);
         }
         if self.state == DriverState::Armed {
@@ -510,6 +739,8 @@ impl<R: RobotDriver> DriverLoop<R> {
             state: self.state,
             fault: self.fault,
             flags: period_flags,
+            held: self.held_since_arm,
+            missed: self.missed_since_arm,
             u_applied,
             ..self.last
         };
@@ -522,13 +753,18 @@ impl<R: RobotDriver> DriverLoop<R> {
             m.p = self.info.arm.tip(&Vec2(s.q)).0;
         }
         self.last = m;
-        if self.session.is_some() {
-            self.send(Body::Measurement(m));
-        }
+        self.send(Slot::Owner, Body::Measurement(m));
     }
 
-    fn send(&mut self, body: Body) {
-        let Some(s) = self.session.as_mut() else {
+    /// Sends in the session of `slot` (nothing if there is none).
+    fn send(&mut self, slot: Slot, body: Body) {
+        let s = match slot {
+            Slot::Owner => self.owner.as_mut(),
+            Slot::Offer(i) => self.offers.get_mut(i),
+            Slot::Closed => self.closed.as_mut(),
+            Slot::Hello => None,
+        };
+        let Some(s) = s else {
             return;
         };
         s.tx_seq += 1;
@@ -538,16 +774,11 @@ impl<R: RobotDriver> DriverLoop<R> {
             send_ns: protocol::monotonic_ns(),
             echo_ns: s.last_peer_ns,
         };
-        let peer = s.peer;
-        self.send_to(&header, &body, peer);
-    }
-
-    fn send_to(&self, header: &Header, body: &Body, to: SocketAddr) {
         let mut buf = [0u8; MAX_DATAGRAM];
-        let n = protocol::encode(header, body, &mut buf);
+        let n = protocol::encode(&header, &body, &s.keys.d2c, &mut buf);
         // A full socket buffer or an unreachable peer must not stop the loop: the client's
         // timeout and the driver's watchdog handle a link that does not deliver.
-        let _ = self.socket.send_to(&buf[..n], to);
+        let _ = self.socket.send_to(&buf[..n], s.peer);
     }
 
     fn drain_socket(&mut self) {
@@ -555,14 +786,7 @@ impl<R: RobotDriver> DriverLoop<R> {
         // Bounded, so that a flood cannot starve the tick.
         for _ in 0..256 {
             match self.socket.recv_from(&mut buf) {
-                Ok((n, from)) => {
-                    self.counters.received += 1;
-                    match protocol::decode(&buf[..n]) {
-                        Ok(d) => self.handle(d, from),
-                        Err(DecodeError::BadVersion(_)) => self.counters.bad_version += 1,
-                        Err(_) => self.counters.corrupt += 1,
-                    }
-                }
+                Ok((n, from)) => self.receive(&buf[..n], from),
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return,
                 // ICMP port-unreachable from a vanished client surfaces here on Linux; it is
                 // not ours to act on.
@@ -571,24 +795,58 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
     }
 
-    fn status_body(&self) -> Body {
-        Body::Status {
-            state: self.state,
-            fault: self.fault,
-            counters: self.counters,
-        }
-    }
-
-    fn handle(&mut self, d: Datagram, from: SocketAddr) {
-        if let Body::Hello { nonce } = d.body {
-            self.hello(nonce, d.header, from);
-            return;
-        }
-        let Some(s) = self.session.as_mut() else {
-            self.counters.foreign += 1;
+    /// One datagram: authenticated first, with the key its session id selects; nothing else in
+    /// it is read before its tag verifies.
+    fn receive(&mut self, bytes: &[u8], from: SocketAddr) {
+        self.counters.received += 1;
+        let Some(id) = protocol::peek_session(bytes) else {
+            self.counters.corrupt += 1;
             return;
         };
-        if d.header.session != s.id || from != s.peer {
+        let slot = if id == 0 {
+            Slot::Hello
+        } else if self.owner.as_ref().is_some_and(|s| s.id == id) {
+            Slot::Owner
+        } else if let Some(i) = self.offers.iter().position(|s| s.id == id) {
+            Slot::Offer(i)
+        } else if self.closed.as_ref().is_some_and(|s| s.id == id) {
+            Slot::Closed
+        } else {
+            self.unauthenticated(bytes);
+            return;
+        };
+        let key = match slot {
+            Slot::Hello => &self.hello_keys.c2d,
+            Slot::Owner => &self.owner.as_ref().expect("slot found").keys.c2d,
+            Slot::Offer(i) => &self.offers[i].keys.c2d,
+            Slot::Closed => &self.closed.as_ref().expect("slot found").keys.c2d,
+        };
+        if !protocol::verify(bytes, key) {
+            self.unauthenticated(bytes);
+            return;
+        }
+        let d = match protocol::decode(bytes) {
+            Ok(d) => d,
+            // Authentic yet malformed: the peer's bug, not the link's.
+            Err(_) => {
+                self.counters.corrupt += 1;
+                return;
+            }
+        };
+        if let Slot::Hello = slot {
+            self.hello(d, from);
+            return;
+        }
+        // The session's own address only, and each sequence number once.
+        let now = protocol::monotonic_ns();
+        let s = match slot {
+            Slot::Owner => self.owner.as_mut(),
+            Slot::Offer(i) => self.offers.get_mut(i),
+            Slot::Closed => self.closed.as_mut(),
+            Slot::Hello => None,
+        }
+        .expect("slot found");
+        if from != s.peer {
             self.counters.foreign += 1;
             return;
         }
@@ -608,6 +866,58 @@ impl<R: RobotDriver> DriverLoop<R> {
             }
         }
         s.last_peer_ns = d.header.send_ns;
+        s.heard_ns = now;
+        match slot {
+            Slot::Owner => self.request(d),
+            Slot::Offer(i) => {
+                if self.owner.is_some() {
+                    // Another client completed its handshake first.
+                    self.counters.refused += 1;
+                    let request = d.body.kind() as u8;
+                    self.send(slot, refused(request, Fault::Busy));
+                    return;
+                }
+                // The client's first datagram under the session's keys: the handshake is
+                // complete, and the session is the client's until it closes.
+                let s = self.offers.remove(i);
+                self.offers.retain(|o| o.peer != s.peer);
+                self.owner = Some(s);
+                self.counters.sessions += 1;
+                if self.state == DriverState::Idle {
+                    self.state = DriverState::Ready;
+                }
+                self.applied_seq = 0;
+                self.request(d);
+            }
+            Slot::Closed => {
+                self.counters.refused += 1;
+                let request = d.body.kind() as u8;
+                self.send(slot, refused(request, Fault::NoSession));
+            }
+            Slot::Hello => {}
+        }
+    }
+
+    fn unauthenticated(&mut self, bytes: &[u8]) {
+        if protocol::looks_like_other_version(bytes) {
+            self.counters.bad_version += 1;
+        } else {
+            self.counters.unauthenticated += 1;
+        }
+    }
+
+    fn status_body(&self) -> Body {
+        Body::Status {
+            state: self.state,
+            fault: self.fault,
+            estop: self.estop,
+            host: self.host,
+            counters: self.counters,
+        }
+    }
+
+    /// An authentic, new request of the session that holds the robot.
+    fn request(&mut self, d: Datagram) {
         match d.body {
             Body::Arm => self.arm(),
             Body::Disarm => {
@@ -615,69 +925,76 @@ impl<R: RobotDriver> DriverLoop<R> {
                     self.state = DriverState::Ready;
                     self.zero_torque();
                 }
-                self.send(self.status_body());
+                self.send(Slot::Owner, self.status_body());
             }
             Body::EStop => {
-                self.estop_latched = true;
+                self.estop |= estop::NETWORK;
                 self.latch(Fault::EStop);
-                self.send(self.status_body());
+                self.send(Slot::Owner, self.status_body());
             }
             Body::Release => {
-                self.estop_latched = false;
-                self.send(self.status_body());
+                // The session releases its own e-stop; the operator's and the hardware's are
+                // theirs to release.
+                self.estop &= !estop::NETWORK;
+                if self.estop != 0 {
+                    self.send(Slot::Owner, refused(Kind::Release as u8, Fault::EStop));
+                } else {
+                    self.send(Slot::Owner, self.status_body());
+                }
             }
-            Body::StatusRequest => self.send(self.status_body()),
-            Body::Ping => self.send(Body::Pong),
+            Body::StatusRequest => self.send(Slot::Owner, self.status_body()),
+            Body::Ping => self.send(Slot::Owner, Body::Pong),
             Body::Command { for_tick, u, f_ext } => self.command(d.header.seq, for_tick, u, f_ext),
+            Body::Bye => {
+                self.close_session();
+                self.send(Slot::Closed, self.status_body());
+            }
             // Driver-to-client kinds from a client: well-formed but meaningless here.
             _ => self.counters.rejected += 1,
         }
     }
 
-    fn hello(&mut self, nonce: u64, header: Header, from: SocketAddr) {
-        let busy = self
-            .session
-            .as_ref()
-            .is_some_and(|s| s.peer != from && self.state == DriverState::Armed);
-        if busy {
-            let h = Header {
-                session: 0,
-                seq: 0,
-                send_ns: protocol::monotonic_ns(),
-                echo_ns: header.send_ns,
-            };
-            self.send_to(
-                &h,
-                &Body::Refused {
-                    request: Kind::Hello as u8,
-                    reason: Fault::Busy,
-                },
-                from,
-            );
+    /// An authentic Hello: an offer of a session, or Busy while one is held.
+    fn hello(&mut self, d: Datagram, from: SocketAddr) {
+        let Body::Hello { nonce } = d.body else {
+            self.counters.rejected += 1;
+            return;
+        };
+        if self.owner.is_some() {
+            self.counters.refused += 1;
+            self.refuse_hello(nonce, d.header.send_ns, from);
             return;
         }
-        // A new session disarms: whoever armed the robot before is no longer the one talking.
-        if self.state == DriverState::Armed {
-            self.state = DriverState::Ready;
-            self.zero_torque();
+        let (Ok(driver_nonce), Ok(mut id)) = (auth::nonce(), auth::session_id()) else {
+            // No random numbers: no session (the client's retry may find them).
+            return;
+        };
+        while self.offers.iter().any(|o| o.id == id)
+            || self.closed.as_ref().is_some_and(|c| c.id == id)
+        {
+            id = id.wrapping_add(1).max(1);
         }
-        if self.state == DriverState::Idle {
-            self.state = DriverState::Ready;
+        // One offer per address, the oldest making room: a replayed Hello cannot be
+        // confirmed, and cannot push out the offers of more than MAX_OFFERS addresses.
+        self.offers.retain(|o| o.peer != from);
+        if self.offers.len() >= MAX_OFFERS {
+            self.offers.remove(0);
         }
-        self.sessions_opened += 1;
-        let id = session_id(nonce, self.sessions_opened);
-        self.session = Some(Session {
+        self.offers.push(Session {
             id,
             peer: from,
+            keys: self.cfg.auth.session_keys(&nonce, &driver_nonce, id),
             rx: SeqWindow::default(),
             tx_seq: 0,
-            last_peer_ns: header.send_ns,
+            last_peer_ns: d.header.send_ns,
+            heard_ns: protocol::monotonic_ns(),
         });
-        self.applied_seq = 0;
         let welcome = Body::Welcome {
-            nonce,
+            client_nonce: nonce,
+            driver_nonce,
             period_ns: self.period_ns as u32,
             watchdog_ns: self.watchdog_ns as u32,
+            lease_ms: self.cfg.lease.as_millis() as u32,
             limits: self.cfg.limits,
             state: self.state,
             fault: self.fault,
@@ -686,25 +1003,51 @@ impl<R: RobotDriver> DriverLoop<R> {
             } else {
                 0
             },
+            host: self.host,
         };
-        self.send(welcome);
+        self.send(Slot::Offer(self.offers.len() - 1), welcome);
+    }
+
+    fn refuse_hello(&mut self, nonce: Nonce, echo_ns: u64, to: SocketAddr) {
+        let h = Header {
+            session: 0,
+            seq: 0,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns,
+        };
+        let body = Body::Refused {
+            request: Kind::Hello as u8,
+            reason: Fault::Busy,
+            nonce,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&h, &body, &self.hello_keys.d2c, &mut buf);
+        let _ = self.socket.send_to(&buf[..n], to);
+    }
+
+    /// What keeps the robot from arming in its readings: unusable ones (an I/O failure, a
+    /// value that is not finite), or a deflection beyond its limit.
+    fn readings_refuse(&mut self) -> Option<Fault> {
+        match self.robot.read() {
+            Ok(s) if s.is_finite() => self.deflection_exceeded(&s).then_some(Fault::Deflection),
+            _ => Some(Fault::Sensor),
+        }
     }
 
     fn arm(&mut self) {
-        let refuse = if self.estop_latched || self.robot.estop_engaged() {
+        let refuse = if self.estop != 0 || self.robot.estop_engaged() {
             Some(Fault::EStop)
         } else {
-            match self.robot.read() {
-                Ok(s) if s.is_finite() => self.deflection_exceeded(&s).then_some(Fault::Deflection),
-                _ => Some(Fault::Sensor),
+            match self.readings_refuse() {
+                // Its cause may be gone with the robot's help: a simulated arm that overflowed
+                // starts again at its initial pose (a physical one has nothing to do here).
+                Some(_) if self.robot.recover().is_ok() => self.readings_refuse(),
+                r => r,
             }
         };
         let refuse = refuse.or_else(|| self.robot.enable().err().map(|_| Fault::Sensor));
         if let Some(reason) = refuse {
-            self.send(Body::Refused {
-                request: Kind::Arm as u8,
-                reason,
-            });
+            self.send(Slot::Owner, refused(Kind::Arm as u8, reason));
             return;
         }
         self.state = DriverState::Armed;
@@ -715,12 +1058,17 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.u_prev = [0.0; 2];
         self.fresh_this_period = true;
         self.last_valid_ns = protocol::monotonic_ns();
-        self.send(self.status_body());
+        self.held_since_arm = 0;
+        self.missed_since_arm = 0;
+        self.send(Slot::Owner, self.status_body());
     }
 
     fn command(&mut self, seq: u32, for_tick: u64, u_cmd: [f64; 2], f_ext: [f64; 2]) {
+        let l = self.cfg.limits;
+        let push_ok = (0..2).all(|i| f_ext[i].is_finite() && f_ext[i].abs() <= l.f_ext_max[i]);
         if self.state != DriverState::Armed
-            || !u_cmd.iter().chain(f_ext.iter()).all(|v| v.is_finite())
+            || !u_cmd.iter().all(|v| v.is_finite())
+            || !push_ok
             || for_tick > self.tick
         {
             self.counters.rejected += 1;
@@ -730,7 +1078,6 @@ impl<R: RobotDriver> DriverLoop<R> {
             self.counters.late += 1;
             return;
         }
-        let l = self.cfg.limits;
         let mut u = [0.0; 2];
         for i in 0..2 {
             let clipped = u_cmd[i].clamp(-l.u_max[i], l.u_max[i]);
@@ -767,13 +1114,82 @@ impl<R: RobotDriver> DriverLoop<R> {
     }
 }
 
-/// A session id that differs between sessions and between driver runs, never 0 (the Hello's).
-fn session_id(nonce: u64, n: u32) -> u32 {
-    let x = nonce ^ protocol::monotonic_ns() ^ ((std::process::id() as u64) << 32) ^ n as u64;
-    // splitmix64 finaliser: spreads every input bit over the 32 bits kept.
-    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    (z as u32).max(1)
+fn refused(request: u8, reason: Fault) -> Body {
+    Body::Refused {
+        request,
+        reason,
+        nonce: [0; protocol::NONCE_LEN],
+    }
+}
+
+/// The floor the driver is measured against: a loop that does nothing but wait for the same
+/// deadlines with the same hybrid wait, on a socket nobody sends to, set up as the driver sets
+/// itself up.
+#[derive(Debug, Clone)]
+pub struct BareLoop {
+    pub period: Duration,
+    pub spin: Duration,
+    pub periods: usize,
+    pub realtime: bool,
+    pub cpu: Option<usize>,
+    pub lock_memory: bool,
+}
+
+/// What a [`BareLoop`] measured.
+#[derive(Debug, Clone, Default)]
+pub struct BareLoopResult {
+    /// Lateness of each wake-up after its deadline (ns).
+    pub lateness_ns: Vec<u64>,
+    /// Deadlines passed without a wake-up of their own.
+    pub missed: u64,
+    pub host: HostInfo,
+}
+
+/// Runs a [`BareLoop`] on a thread of its own and waits for it.
+pub fn bare_loop(cfg: &BareLoop) -> io::Result<BareLoopResult> {
+    let cfg = cfg.clone();
+    std::thread::Builder::new()
+        .name("hil-bare-loop".into())
+        .spawn(move || -> io::Result<BareLoopResult> {
+            let mut out = BareLoopResult::default();
+            if cfg.realtime {
+                out.host.realtime = os::try_realtime(50);
+            }
+            if let Some(cpu) = cfg.cpu {
+                if os::pin_to_cpu(cpu).is_ok() {
+                    out.host.cpu = Some(cpu as u16);
+                }
+            }
+            if cfg.lock_memory {
+                out.host.memory_locked = os::lock_memory().is_ok();
+            }
+            out.host.spin_ns = cfg.spin.as_nanos() as u32;
+            let sock = UdpSocket::bind("127.0.0.1:0")?;
+            sock.set_nonblocking(true)?;
+            let mut pacer = os::Pacer::new(cfg.spin.as_nanos() as u64)?;
+            let period = cfg.period.as_nanos() as u64;
+            let mut buf = [0u8; 64];
+            out.lateness_ns.reserve(cfg.periods);
+            let start = protocol::monotonic_ns();
+            let mut k = 0u64;
+            while out.lateness_ns.len() < cfg.periods {
+                let deadline = start + (k + 1) * period;
+                let woke = pacer.wait_until(
+                    deadline,
+                    sock.as_raw_fd(),
+                    || {
+                        let _ = sock.recv(&mut buf);
+                    },
+                    || false,
+                )?;
+                let passed = (woke.now_ns - start) / period;
+                out.missed += passed - k - 1;
+                k = passed;
+                out.lateness_ns
+                    .push(woke.now_ns - (start + passed * period));
+            }
+            Ok(out)
+        })?
+        .join()
+        .map_err(|_| io::Error::other("the bare loop panicked"))?
 }

@@ -2,13 +2,15 @@
 //! safety logic and a simulated robot, and the adapter that the FlexibleJointArmHIL FMU drives.
 //!
 //! - [`protocol`]: the datagrams, their encoding and checks, shared by both ends;
+//! - [`auth`]: the pre-shared key, the session keys and the tag of every datagram;
 //! - [`adapter`]: the co-simulation end, one command and one measurement per step;
 //! - [`driver`]: the robot end, its 1 kHz loop and every safety rule;
 //! - [`sim`]: the simulated robot the driver runs without hardware;
 //! - [`os`]: clocks, timers, waits and scheduling, hil's only `unsafe`;
-//! - [`cli`]: the `driver` subcommand.
+//! - [`cli`]: the `driver` and `keygen` subcommands.
 
 pub mod adapter;
+pub mod auth;
 pub mod cli;
 pub mod driver;
 pub mod os;
@@ -16,6 +18,7 @@ pub mod protocol;
 pub mod sim;
 
 pub use adapter::{AdapterConfig, HilAdapter, HilError, PlantOutputs, StepStatus};
-pub use cli::{run_driver_cli, DriverArgs, SimPlantKind};
-pub use driver::{DriverConfig, DriverHandle, RobotDriver};
+pub use auth::{Auth, Psk};
+pub use cli::{run_driver_cli, run_keygen, DriverArgs, SimPlantKind};
+pub use driver::{DriverConfig, DriverHandle, Operator, RobotDriver};
 pub use sim::{SimPlant, SimRobot};

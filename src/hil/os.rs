@@ -1,7 +1,7 @@
 //! The operating-system calls of the HIL link, and hil's only `unsafe` code: the monotonic clock,
-//! the driver's periodic timer, waits on sockets with nanosecond deadlines, real-time scheduling,
-//! and the signals that stop the driver. Each is a small safe function; the rest of hil calls
-//! these and never libc directly.
+//! the driver's deadline timer and its hybrid wait ([`Pacer`]), waits on sockets with nanosecond
+//! deadlines, real-time scheduling, memory locking, CPU pinning, and the signals that stop the
+//! driver. Each is a small safe function; the rest of hil calls these and never libc directly.
 #![allow(unsafe_code)]
 
 use std::io;
@@ -35,21 +35,88 @@ pub fn try_realtime(priority: i32) -> bool {
     ok
 }
 
-/// A periodic CLOCK_MONOTONIC timerfd with absolute expirations at `first + k·period`, so that
-/// lateness in one period never shifts the next deadline.
+/// Why memory could not be locked, worded with what to do.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct LockError(pub String);
+
+/// Locks every page of the process, present and future, into memory (mlockall), so that no page
+/// fault (a first touch, a page swapped out) stalls the loop.
+///
+/// Only where the future allocations cannot fail because of it: with CAP_IPC_LOCK (root) or an
+/// unlimited RLIMIT_MEMLOCK. Under a finite limit, MCL_FUTURE would make every allocation past
+/// the limit fail, which aborts a Rust process; that case is refused with what to do.
+pub fn lock_memory() -> Result<(), LockError> {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes one rlimit into the valid, exclusively borrowed `lim`.
+    let r = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) };
+    // SAFETY: geteuid takes no arguments and cannot fail.
+    let root = unsafe { libc::geteuid() } == 0;
+    if !root && (r != 0 || lim.rlim_cur != libc::RLIM_INFINITY) {
+        return Err(LockError(format!(
+            "not locked: RLIMIT_MEMLOCK is {} KiB and this is not root; run as root, or raise the              limit (`ulimit -l unlimited`, or memlock in /etc/security/limits.conf)",
+            lim.rlim_cur / 1024
+        )));
+    }
+    // SAFETY: mlockall takes flags only and affects this process's mappings.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        return Err(LockError(format!(
+            "mlockall failed: {}",
+            io::Error::last_os_error()
+        )));
+    }
+    Ok(())
+}
+
+/// Pins the calling thread to one CPU (sched_setaffinity).
+pub fn pin_to_cpu(cpu: usize) -> io::Result<()> {
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("CPU {cpu} is beyond the largest CPU set"),
+        ));
+    }
+    // SAFETY: cpu_set_t is plain data for which all zero bytes is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: `cpu` is below CPU_SETSIZE (checked), so CPU_SET stays inside `set`.
+    unsafe { libc::CPU_SET(cpu, &mut set) };
+    // SAFETY: pid 0 is the calling thread; `set` is a valid cpu_set_t of the size passed.
+    let r = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+    if r != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+/// The number of CPUs this process may run on.
+pub fn available_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// A CLOCK_MONOTONIC timerfd with absolute expirations: periodic at `first + k·period`
+/// ([`Timer::new`]), or one-shot at an absolute instant ([`Timer::oneshot`], re-armed with
+/// [`Timer::arm_at`]), so that lateness in one period never shifts the next deadline.
 pub struct Timer {
     fd: OwnedFd,
 }
 
 impl Timer {
-    pub fn new(first_ns: u64, period_ns: u64) -> io::Result<Timer> {
-        // SAFETY: timerfd_create takes no pointers; the result is checked before use.
-        let raw = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_CLOEXEC) };
-        if raw < 0 {
-            return Err(io::Error::last_os_error());
-        }
-        // SAFETY: `raw` is a fresh descriptor that nothing else owns.
-        let fd = unsafe { OwnedFd::from_raw_fd(raw) };
+    /// A one-shot timer, disarmed until [`Timer::arm_at`].
+    pub fn oneshot() -> io::Result<Timer> {
+        Timer::new(0, 0)
+    }
+
+    /// Arms the timer to expire once at `at_ns` on the monotonic clock (at once if that has
+    /// passed), replacing any earlier setting and clearing unread expirations.
+    pub fn arm_at(&self, at_ns: u64) -> io::Result<()> {
+        // An it_value of zero would disarm: 1 ns is in the past as well.
+        self.settime(at_ns.max(1), 0)
+    }
+
+    fn settime(&self, first_ns: u64, period_ns: u64) -> io::Result<()> {
         let ts = |ns: u64| libc::timespec {
             tv_sec: (ns / 1_000_000_000) as libc::time_t,
             tv_nsec: (ns % 1_000_000_000) as libc::c_long,
@@ -61,7 +128,7 @@ impl Timer {
         // SAFETY: the descriptor is valid, `spec` outlives the call, the old value is not asked.
         let r = unsafe {
             libc::timerfd_settime(
-                fd.as_raw_fd(),
+                self.fd.as_raw_fd(),
                 libc::TFD_TIMER_ABSTIME,
                 &spec,
                 std::ptr::null_mut(),
@@ -70,7 +137,23 @@ impl Timer {
         if r < 0 {
             return Err(io::Error::last_os_error());
         }
-        Ok(Timer { fd })
+        Ok(())
+    }
+
+    /// A periodic timer (`first_ns` 0: disarmed).
+    pub fn new(first_ns: u64, period_ns: u64) -> io::Result<Timer> {
+        // SAFETY: timerfd_create takes no pointers; the result is checked before use.
+        let raw = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_CLOEXEC) };
+        if raw < 0 {
+            return Err(io::Error::last_os_error());
+        }
+        // SAFETY: `raw` is a fresh descriptor that nothing else owns.
+        let fd = unsafe { OwnedFd::from_raw_fd(raw) };
+        let t = Timer { fd };
+        if first_ns > 0 {
+            t.settime(first_ns, period_ns)?;
+        }
+        Ok(t)
     }
 
     /// Expirations since the last read (≥ 1 once readable).
@@ -115,6 +198,86 @@ pub fn poll_two(a: RawFd, b: RawFd, timeout_ms: i32) -> io::Result<[bool; 2]> {
         let e = io::Error::last_os_error();
         if e.kind() != io::ErrorKind::Interrupted {
             return Err(e);
+        }
+    }
+}
+
+/// The driver loop's wait for a deadline: it sleeps on a timerfd armed at the deadline minus a
+/// margin (`spin_ns`), waking at once for datagrams on the socket, then spins on the clock to
+/// the deadline, still serving the socket. The timer wakes a sleeping thread tens to hundreds of
+/// microseconds late on a virtual machine; the spin takes that lateness out of the deadline, at
+/// the cost of `spin_ns` of CPU per period. `spin_ns` 0 sleeps to the deadline itself.
+pub struct Pacer {
+    timer: Timer,
+    spin_ns: u64,
+}
+
+/// What a [`Pacer::wait_until`] saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Woke {
+    /// The clock when the wait ended (≥ the deadline, unless stopped).
+    pub now_ns: u64,
+    /// The wait was cut short by `stop`.
+    pub stopped: bool,
+}
+
+impl Pacer {
+    pub fn new(spin_ns: u64) -> io::Result<Pacer> {
+        Ok(Pacer {
+            timer: Timer::oneshot()?,
+            spin_ns,
+        })
+    }
+
+    pub fn spin_ns(&self) -> u64 {
+        self.spin_ns
+    }
+
+    /// Waits until the monotonic clock reaches `deadline_ns`, calling `serve` whenever `fd` may
+    /// have data (when poll says so while sleeping, and at every turn of the spin: `serve` must
+    /// read non-blockingly), and returning early when `stop()` holds (checked at least every
+    /// 100 ms).
+    pub fn wait_until(
+        &mut self,
+        deadline_ns: u64,
+        fd: RawFd,
+        mut serve: impl FnMut(),
+        stop: impl Fn() -> bool,
+    ) -> io::Result<Woke> {
+        let wake = deadline_ns.saturating_sub(self.spin_ns);
+        if monotonic_ns() < wake {
+            self.timer.arm_at(wake)?;
+            loop {
+                if stop() {
+                    return Ok(Woke {
+                        now_ns: monotonic_ns(),
+                        stopped: true,
+                    });
+                }
+                // The 100 ms bound only matters if the timer broke, and for `stop`.
+                let [readable, expired] = poll_two(fd, self.timer.as_raw_fd(), 100)?;
+                if readable {
+                    serve();
+                }
+                if expired {
+                    let _ = self.timer.expirations()?;
+                    break;
+                }
+                if monotonic_ns() >= wake {
+                    break;
+                }
+            }
+        }
+        loop {
+            let now = monotonic_ns();
+            if now >= deadline_ns {
+                return Ok(Woke {
+                    now_ns: now,
+                    stopped: false,
+                });
+            }
+            serve();
+            std::hint::spin_loop();
         }
     }
 }

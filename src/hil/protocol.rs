@@ -2,20 +2,25 @@
 //! robot side and the FlexibleJointArmHIL adapter in the co-simulation.
 //!
 //! Every datagram is a fixed 32-byte header, a payload whose length is fixed by its kind, and a
-//! CRC-32 trailer. Decoding never panics and never allocates: any byte string is either a
+//! 16-byte tag (HMAC-SHA-256 of everything before it, [`super::auth`]). A receiver verifies the
+//! tag ([`verify`], with the key that the header's session field selects) before it reads
+//! anything else. Decoding never panics and never allocates: any byte string is either a
 //! [`Datagram`] or a [`DecodeError`] that says which check failed, so that the receiver can count
 //! it under the right name.
 
+pub use super::auth::{MacKey, Nonce, NONCE_LEN, TAG_LEN};
 use std::fmt;
 
 /// The four bytes every datagram starts with.
 pub const MAGIC: [u8; 4] = *b"FJHL";
 /// The protocol version this code speaks; a receiver drops every other version.
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 /// Header length (bytes).
 pub const HEADER_LEN: usize = 32;
-/// Trailer (CRC-32) length (bytes).
-pub const TRAILER_LEN: usize = 4;
+/// Trailer (the tag) length (bytes).
+pub const TRAILER_LEN: usize = TAG_LEN;
+/// The shortest datagram: a header, no payload, the tag.
+pub const MIN_DATAGRAM: usize = HEADER_LEN + TRAILER_LEN;
 /// No datagram is longer; receive buffers of this size never truncate a valid one.
 pub const MAX_DATAGRAM: usize = 256;
 
@@ -36,6 +41,7 @@ pub enum Kind {
     Ping = 11,
     Pong = 12,
     Refused = 13,
+    Bye = 14,
 }
 
 impl Kind {
@@ -55,6 +61,7 @@ impl Kind {
             11 => Ping,
             12 => Pong,
             13 => Refused,
+            14 => Bye,
             _ => return None,
         })
     }
@@ -62,19 +69,20 @@ impl Kind {
     /// The payload length of this kind (bytes); a datagram of another length is corrupt.
     pub fn payload_len(self) -> usize {
         match self {
-            Kind::Hello => 8,
-            Kind::Welcome => 8 + 4 + 4 + LIMITS_LEN + 2 + 2,
+            Kind::Hello => NONCE_LEN,
+            Kind::Welcome => 2 * NONCE_LEN + 4 + 4 + 4 + LIMITS_LEN + 2 + 2 + HOST_LEN,
             Kind::Arm
             | Kind::Disarm
             | Kind::EStop
             | Kind::Release
             | Kind::StatusRequest
             | Kind::Ping
-            | Kind::Pong => 0,
+            | Kind::Pong
+            | Kind::Bye => 0,
             Kind::Command => 8 + 4 * 8,
             Kind::Measurement => MEASUREMENT_LEN,
-            Kind::Status => 2 + COUNTERS_LEN,
-            Kind::Refused => 2,
+            Kind::Status => 4 + HOST_LEN + COUNTERS_LEN,
+            Kind::Refused => 2 + NONCE_LEN,
         }
     }
 }
@@ -83,14 +91,15 @@ impl Kind {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[repr(u8)]
 pub enum DriverState {
-    /// No client: torque zero.
+    /// No session: torque zero.
     #[default]
     Idle = 0,
-    /// A client finished the handshake: torque zero, waiting for Arm.
+    /// A client holds the session: torque zero, waiting for Arm.
     Ready = 1,
     /// Commands are applied.
     Armed = 2,
-    /// A fault latched: torque zero until the cause is gone and the client re-arms.
+    /// A fault latched: torque zero until the cause is gone and a session re-arms (held by a
+    /// client or not: the latch outlives the session).
     Faulted = 3,
 }
 
@@ -120,10 +129,14 @@ pub enum Fault {
     EStop = 3,
     /// The robot's I/O failed or returned non-finite readings.
     Sensor = 4,
-    /// Another client holds the armed robot (reply to a Hello).
+    /// Another client holds the session (reply to a Hello, or to a handshake another client
+    /// completed first).
     Busy = 5,
     /// The request needs a state the driver is not in (e.g. Arm before the handshake).
     BadState = 6,
+    /// The session named was closed (Bye, the lease ran out, or the operator closed it): open a
+    /// new one.
+    NoSession = 7,
 }
 
 impl Fault {
@@ -136,6 +149,7 @@ impl Fault {
             4 => Fault::Sensor,
             5 => Fault::Busy,
             6 => Fault::BadState,
+            7 => Fault::NoSession,
             _ => return None,
         })
     }
@@ -147,8 +161,11 @@ impl Fault {
             Fault::Deflection => "a joint spring deflection exceeded its limit",
             Fault::EStop => "e-stop engaged",
             Fault::Sensor => "robot I/O failure or non-finite sensor reading",
-            Fault::Busy => "another client holds the armed robot",
+            Fault::Busy => "another client holds the session",
             Fault::BadState => "request not valid in the driver's current state",
+            Fault::NoSession => {
+                "the session is closed (Bye, its lease ran out, or the operator closed it)"
+            }
         }
     }
 }
@@ -168,23 +185,54 @@ pub struct Limits {
     pub du_max: [f64; 2],
     /// Spring-deflection limit |θ_M − q| per joint (rad); beyond it the driver faults.
     pub deflection_max: [f64; 2],
+    /// Virtual-push limit per workspace axis (N): a command with |f_ext| beyond it is rejected
+    /// like a non-finite one (a simulated robot cannot be pushed out of the numbers).
+    pub f_ext_max: [f64; 2],
 }
 
-const LIMITS_LEN: usize = 6 * 8;
+const LIMITS_LEN: usize = 8 * 8;
 
 impl Default for Limits {
     /// The physical arm's drive limits (docs/control-law.md, "Defaults"). The rate and
     /// deflection limits are twice the peaks of the paper's experiment with its pushes
     /// (|u̇| 27 and 152 N·m/s, |θ_M − q| 0.11 and 0.23 rad), so that they catch only what is
     /// wrong. That experiment asks 0.91 N·m of joint 2 under the 3 N push: beyond the drive's
-    /// 0.82 N·m, a limit of the physical arm.
+    /// 0.82 N·m, a limit of the physical arm. The push limit is near seven times the
+    /// experiment's 3 N push.
     fn default() -> Self {
         Limits {
             u_max: [8.4, 0.82],
             du_max: [400.0, 400.0],
             deflection_max: [0.6, 0.6],
+            f_ext_max: [20.0, 20.0],
         }
     }
+}
+
+/// How the driver's loop runs on its host, announced in the Welcome and every Status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct HostInfo {
+    /// SCHED_FIFO was granted.
+    pub realtime: bool,
+    /// The driver's memory is locked (mlockall): no page fault stalls the loop.
+    pub memory_locked: bool,
+    /// The CPU the loop is pinned to.
+    pub cpu: Option<u16>,
+    /// The loop sleeps to this long before each deadline and spins the rest (ns; 0: no spin).
+    pub spin_ns: u32,
+}
+
+const HOST_LEN: usize = 2 + 2 + 4;
+
+/// Sources of an engaged e-stop, bits of a Status (docs/hil-protocol.md, "E-stop").
+pub mod estop {
+    /// An EStop datagram of the session holding the robot; released by that session's
+    /// Release, or by the operator.
+    pub const NETWORK: u8 = 1;
+    /// The operator at the driver (its stdin); released by the operator only.
+    pub const OPERATOR: u8 = 2;
+    /// The hardware e-stop chain; released by the hardware only.
+    pub const HARDWARE: u8 = 4;
 }
 
 /// Capability bits of a robot, announced in the Welcome.
@@ -218,6 +266,10 @@ pub struct Measurement {
     pub fault: Fault,
     /// [`flags`] bits.
     pub flags: u16,
+    /// Periods run armed on a held torque since the session last armed.
+    pub held: u32,
+    /// Deadlines the driver's loop missed since the session last armed.
+    pub missed: u32,
     pub theta: [f64; 2],
     pub dtheta: [f64; 2],
     pub theta_m: [f64; 2],
@@ -231,18 +283,21 @@ pub struct Measurement {
     pub u_applied: [f64; 2],
 }
 
-const MEASUREMENT_LEN: usize = 8 + 8 + 4 + 1 + 1 + 2 + 14 * 8;
+const MEASUREMENT_LEN: usize = 8 + 8 + 4 + 1 + 1 + 2 + 4 + 4 + 14 * 8;
 
 /// The driver's counters (docs/hil-protocol.md, "Counters").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Counters {
     /// Datagrams received, whatever their fate.
     pub received: u64,
-    /// Failed framing: too short, bad magic, bad checksum, unknown kind, wrong length.
+    /// Too short or too long, or authentic with a malformed body (a peer's bug).
     pub corrupt: u64,
-    /// Valid framing with another protocol version.
+    /// Failed authentication with the header of another protocol version (a mismatched peer).
     pub bad_version: u64,
-    /// From an address or a session that is not the current client's.
+    /// Failed authentication: a tag that does not verify (damaged or forged), or a session id
+    /// that names no live session. Dropped before anything in them was read.
+    pub unauthenticated: u64,
+    /// Authentic, but from another address than the session's.
     pub foreign: u64,
     /// A sequence number already seen.
     pub duplicate: u64,
@@ -251,8 +306,12 @@ pub struct Counters {
     /// A command answering an earlier tick than the current one, or any datagram 64 or more
     /// sequence numbers behind the newest.
     pub late: u64,
-    /// A command with non-finite values or from the future, or one sent while not armed.
+    /// A command with non-finite values, a push beyond `f_ext_max`, from the future, or sent
+    /// while not armed; a driver-only kind from a client.
     pub rejected: u64,
+    /// Authentic requests refused (a Hello while a session is held, a handshake another client
+    /// completed first, a request of a closed session).
+    pub refused: u64,
     /// Commands applied.
     pub applied: u64,
     /// Periods whose torque was clipped to u_max.
@@ -261,28 +320,35 @@ pub struct Counters {
     pub rate_limited: u64,
     /// Faults latched (any cause).
     pub faults: u64,
-    /// Deadlines the loop overslept (timer expirations beyond one per wake-up).
+    /// Deadlines the loop overslept (periods that passed without a tick of their own).
     pub missed_deadlines: u64,
     /// Ticks run.
     pub ticks: u64,
     /// Periods run armed without a fresh command (the torque before held over them),
     /// overslept ones included.
     pub held: u64,
+    /// Sessions opened (handshakes completed).
+    pub sessions: u64,
+    /// Sessions closed because their client was silent past the lease.
+    pub expired: u64,
 }
 
-const COUNTERS_LEN: usize = 15 * 8;
+const N_COUNTERS: usize = 19;
+const COUNTERS_LEN: usize = N_COUNTERS * 8;
 
 impl Counters {
-    fn to_array(self) -> [u64; 15] {
+    fn to_array(self) -> [u64; N_COUNTERS] {
         [
             self.received,
             self.corrupt,
             self.bad_version,
+            self.unauthenticated,
             self.foreign,
             self.duplicate,
             self.reordered,
             self.late,
             self.rejected,
+            self.refused,
             self.applied,
             self.torque_limited,
             self.rate_limited,
@@ -290,25 +356,31 @@ impl Counters {
             self.missed_deadlines,
             self.ticks,
             self.held,
+            self.sessions,
+            self.expired,
         ]
     }
-    fn from_array(a: [u64; 15]) -> Self {
+    fn from_array(a: [u64; N_COUNTERS]) -> Self {
         Counters {
             received: a[0],
             corrupt: a[1],
             bad_version: a[2],
-            foreign: a[3],
-            duplicate: a[4],
-            reordered: a[5],
-            late: a[6],
-            rejected: a[7],
-            applied: a[8],
-            torque_limited: a[9],
-            rate_limited: a[10],
-            faults: a[11],
-            missed_deadlines: a[12],
-            ticks: a[13],
-            held: a[14],
+            unauthenticated: a[3],
+            foreign: a[4],
+            duplicate: a[5],
+            reordered: a[6],
+            late: a[7],
+            rejected: a[8],
+            refused: a[9],
+            applied: a[10],
+            torque_limited: a[11],
+            rate_limited: a[12],
+            faults: a[13],
+            missed_deadlines: a[14],
+            ticks: a[15],
+            held: a[16],
+            sessions: a[17],
+            expired: a[18],
         }
     }
 }
@@ -316,26 +388,32 @@ impl Counters {
 /// The payload of a datagram.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Body {
-    /// Client → driver: open a session; `nonce` is echoed so the client knows which Hello a
-    /// Welcome answers.
+    /// Client → driver: open a session; `nonce` is the client's fresh half of the session key.
     Hello {
-        nonce: u64,
+        nonce: Nonce,
     },
-    /// Driver → client: the session is open (its id is in the header).
+    /// Driver → client: an offer of a session (its id is in the header), keyed with both nonces;
+    /// the client's first datagram in it completes the handshake.
     Welcome {
-        nonce: u64,
+        /// The Hello's nonce, so that the client knows which Hello this answers.
+        client_nonce: Nonce,
+        /// The driver's fresh half of the session key.
+        driver_nonce: Nonce,
         period_ns: u32,
         watchdog_ns: u32,
+        /// The session closes after this long without an authentic datagram of its client.
+        lease_ms: u32,
         limits: Limits,
         state: DriverState,
         fault: Fault,
         /// [`capabilities`] bits of the robot.
         capabilities: u16,
+        host: HostInfo,
     },
     Arm,
     Disarm,
     EStop,
-    /// Releases a software e-stop latched by an EStop datagram; the robot stays disarmed.
+    /// Releases the e-stop this session's EStop engaged; the robot stays disarmed.
     Release,
     /// Client → driver: the torque for the period that follows measurement `for_tick`, and a
     /// virtual push that only a simulated robot applies.
@@ -349,16 +427,23 @@ pub enum Body {
     Status {
         state: DriverState,
         fault: Fault,
+        /// [`estop`] bits of the e-stops engaged.
+        estop: u8,
+        host: HostInfo,
         counters: Counters,
     },
     /// Latency probe; answered at once by a Pong whose header `echo_ns` is the Ping's `send_ns`.
     Ping,
     Pong,
     /// Driver → client: the request of kind `request` was not carried out, because of `reason`.
+    /// `nonce` is the refused Hello's (zero for other requests).
     Refused {
         request: u8,
         reason: Fault,
+        nonce: Nonce,
     },
+    /// Client → driver: close the session (torque zero, the robot free for another client).
+    Bye,
 }
 
 impl Body {
@@ -377,6 +462,7 @@ impl Body {
             Body::Ping => Kind::Ping,
             Body::Pong => Kind::Pong,
             Body::Refused { .. } => Kind::Refused,
+            Body::Bye => Kind::Bye,
         }
     }
 }
@@ -384,7 +470,7 @@ impl Body {
 /// The header fields besides magic, version, kind and length.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Header {
-    /// Session id chosen by the driver in its Welcome; 0 in a Hello.
+    /// Session id chosen by the driver in its Welcome; 0 in a Hello and in the Refused of one.
     pub session: u32,
     /// Per sender and session, strictly increasing from 1.
     pub seq: u32,
@@ -417,6 +503,8 @@ pub enum DecodeError {
     },
     /// A state or fault byte out of range.
     BadField(&'static str),
+    /// The tag does not verify with the key given.
+    BadTag,
 }
 
 impl DecodeError {
@@ -439,13 +527,15 @@ impl fmt::Display for DecodeError {
                 write!(f, "kind {kind} with a {len}-byte payload")
             }
             DecodeError::BadField(name) => write!(f, "field {name} out of range"),
+            DecodeError::BadTag => f.write_str("authentication tag does not verify"),
         }
     }
 }
 
 impl std::error::Error for DecodeError {}
 
-/// CRC-32 (IEEE 802.3, reflected, polynomial 0xEDB88320, as zlib) of `bytes`.
+/// CRC-32 (IEEE 802.3, reflected, polynomial 0xEDB88320, as zlib) of `bytes`: the tag of an
+/// insecure link ([`MacKey::Crc`]).
 pub fn checksum(bytes: &[u8]) -> u32 {
     crc32fast::hash(bytes)
 }
@@ -477,10 +567,16 @@ impl Writer<'_> {
             self.bytes(&x.to_le_bytes());
         }
     }
+    fn host(&mut self, h: &HostInfo) {
+        let flags = u16::from(h.realtime) | u16::from(h.memory_locked) << 1;
+        self.u16(flags);
+        self.u16(h.cpu.unwrap_or(u16::MAX));
+        self.u32(h.spin_ns);
+    }
 }
 
-/// Encodes into `buf` and returns the datagram's length.
-pub fn encode(header: &Header, body: &Body, buf: &mut [u8; MAX_DATAGRAM]) -> usize {
+/// Encodes into `buf`, tagged with `key`, and returns the datagram's length.
+pub fn encode(header: &Header, body: &Body, key: &MacKey, buf: &mut [u8; MAX_DATAGRAM]) -> usize {
     let kind = body.kind();
     let mut w = Writer { buf, at: 0 };
     w.bytes(&MAGIC);
@@ -492,25 +588,32 @@ pub fn encode(header: &Header, body: &Body, buf: &mut [u8; MAX_DATAGRAM]) -> usi
     w.u64(header.send_ns);
     w.u64(header.echo_ns);
     match body {
-        Body::Hello { nonce } => w.u64(*nonce),
+        Body::Hello { nonce } => w.bytes(nonce),
         Body::Welcome {
-            nonce,
+            client_nonce,
+            driver_nonce,
             period_ns,
             watchdog_ns,
+            lease_ms,
             limits,
             state,
             fault,
             capabilities,
+            host,
         } => {
-            w.u64(*nonce);
+            w.bytes(client_nonce);
+            w.bytes(driver_nonce);
             w.u32(*period_ns);
             w.u32(*watchdog_ns);
+            w.u32(*lease_ms);
             w.f64s(&limits.u_max);
             w.f64s(&limits.du_max);
             w.f64s(&limits.deflection_max);
+            w.f64s(&limits.f_ext_max);
             w.u8(*state as u8);
             w.u8(*fault as u8);
             w.u16(*capabilities);
+            w.host(host);
         }
         Body::Arm
         | Body::Disarm
@@ -518,7 +621,8 @@ pub fn encode(header: &Header, body: &Body, buf: &mut [u8; MAX_DATAGRAM]) -> usi
         | Body::Release
         | Body::StatusRequest
         | Body::Ping
-        | Body::Pong => {}
+        | Body::Pong
+        | Body::Bye => {}
         Body::Command { for_tick, u, f_ext } => {
             w.u64(*for_tick);
             w.f64s(u);
@@ -531,6 +635,8 @@ pub fn encode(header: &Header, body: &Body, buf: &mut [u8; MAX_DATAGRAM]) -> usi
             w.u8(m.state as u8);
             w.u8(m.fault as u8);
             w.u16(m.flags);
+            w.u32(m.held);
+            w.u32(m.missed);
             for v in [
                 m.theta,
                 m.dtheta,
@@ -546,23 +652,74 @@ pub fn encode(header: &Header, body: &Body, buf: &mut [u8; MAX_DATAGRAM]) -> usi
         Body::Status {
             state,
             fault,
+            estop,
+            host,
             counters,
         } => {
             w.u8(*state as u8);
             w.u8(*fault as u8);
+            w.u8(*estop);
+            w.u8(0);
+            w.host(host);
             for c in counters.to_array() {
                 w.u64(c);
             }
         }
-        Body::Refused { request, reason } => {
+        Body::Refused {
+            request,
+            reason,
+            nonce,
+        } => {
             w.u8(*request);
             w.u8(*reason as u8);
+            w.bytes(nonce);
         }
     }
     debug_assert_eq!(w.at, HEADER_LEN + kind.payload_len());
-    let crc = checksum(&w.buf[..w.at]);
-    w.u32(crc);
+    let tag = key.tag(&w.buf[..w.at]);
+    w.bytes(&tag);
     w.at
+}
+
+/// The session id of a datagram of plausible length (what selects the key to verify it with);
+/// None when the length is out of bounds.
+pub fn peek_session(bytes: &[u8]) -> Option<u32> {
+    if !(MIN_DATAGRAM..=MAX_DATAGRAM).contains(&bytes.len()) {
+        return None;
+    }
+    Some(u32::from_le_bytes([
+        bytes[8], bytes[9], bytes[10], bytes[11],
+    ]))
+}
+
+/// Whether the datagram's tag verifies with `key` (constant time); false for a length out of
+/// bounds.
+pub fn verify(bytes: &[u8], key: &MacKey) -> bool {
+    if !(MIN_DATAGRAM..=MAX_DATAGRAM).contains(&bytes.len()) {
+        return false;
+    }
+    let (data, tag) = bytes.split_at(bytes.len() - TAG_LEN);
+    key.verify(data, tag)
+}
+
+/// Whether bytes that failed authentication look like another version's datagram (counted apart:
+/// a mismatched peer rather than a forgery). Nothing else in them is read.
+pub fn looks_like_other_version(bytes: &[u8]) -> bool {
+    bytes.len() >= 5 && bytes[..4] == MAGIC && bytes[4] != VERSION
+}
+
+/// Verifies the tag with `key`, then decodes: what a receiver does with a datagram.
+pub fn open(bytes: &[u8], key: &MacKey) -> Result<Datagram, DecodeError> {
+    if bytes.len() < MIN_DATAGRAM {
+        return Err(DecodeError::TooShort(bytes.len()));
+    }
+    if bytes.len() > MAX_DATAGRAM {
+        return Err(DecodeError::TooLong(bytes.len()));
+    }
+    if !verify(bytes, key) {
+        return Err(DecodeError::BadTag);
+    }
+    decode(bytes)
 }
 
 struct Reader<'a> {
@@ -602,14 +759,25 @@ impl Reader<'_> {
     fn fault(&mut self) -> Result<Fault, DecodeError> {
         Fault::from_u8(self.u8()).ok_or(DecodeError::BadField("fault"))
     }
+    fn host(&mut self) -> HostInfo {
+        let flags = self.u16();
+        let cpu = self.u16();
+        HostInfo {
+            realtime: flags & 1 != 0,
+            memory_locked: flags & 2 != 0,
+            cpu: (cpu != u16::MAX).then_some(cpu),
+            spin_ns: self.u32(),
+        }
+    }
 }
 
-/// Decodes one datagram. Checks, in order: length bounds, magic, checksum, version, kind,
-/// payload length, enumerated fields. Floating-point values are returned as sent (possibly
-/// non-finite): whether a value may be applied is the receiver's decision.
+/// Decodes one datagram without looking at its tag (a receiver calls [`verify`] or [`open`]
+/// first). Checks, in order: length bounds, magic, version, kind, payload length, enumerated
+/// fields. Floating-point values are returned as sent (possibly non-finite): whether a value may
+/// be applied is the receiver's decision.
 pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
     let n = bytes.len();
-    if n < HEADER_LEN + TRAILER_LEN {
+    if n < MIN_DATAGRAM {
         return Err(DecodeError::TooShort(n));
     }
     if n > MAX_DATAGRAM {
@@ -618,11 +786,7 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
     if bytes[..4] != MAGIC {
         return Err(DecodeError::BadMagic);
     }
-    let (data, trailer) = bytes.split_at(n - TRAILER_LEN);
-    let crc = u32::from_le_bytes([trailer[0], trailer[1], trailer[2], trailer[3]]);
-    if checksum(data) != crc {
-        return Err(DecodeError::BadChecksum);
-    }
+    let data = &bytes[..n - TRAILER_LEN];
     if data[4] != VERSION {
         return Err(DecodeError::BadVersion(data[4]));
     }
@@ -643,19 +807,23 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
         echo_ns: r.u64(),
     };
     let body = match kind {
-        Kind::Hello => Body::Hello { nonce: r.u64() },
+        Kind::Hello => Body::Hello { nonce: r.take() },
         Kind::Welcome => Body::Welcome {
-            nonce: r.u64(),
+            client_nonce: r.take(),
+            driver_nonce: r.take(),
             period_ns: r.u32(),
             watchdog_ns: r.u32(),
+            lease_ms: r.u32(),
             limits: Limits {
                 u_max: r.f2(),
                 du_max: r.f2(),
                 deflection_max: r.f2(),
+                f_ext_max: r.f2(),
             },
             state: r.state()?,
             fault: r.fault()?,
             capabilities: r.u16(),
+            host: r.host(),
         },
         Kind::Arm => Body::Arm,
         Kind::Disarm => Body::Disarm,
@@ -664,6 +832,7 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
         Kind::StatusRequest => Body::StatusRequest,
         Kind::Ping => Body::Ping,
         Kind::Pong => Body::Pong,
+        Kind::Bye => Body::Bye,
         Kind::Command => Body::Command {
             for_tick: r.u64(),
             u: r.f2(),
@@ -676,6 +845,8 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
             let state = r.state()?;
             let fault = r.fault()?;
             let flags = r.u16();
+            let held = r.u32();
+            let missed = r.u32();
             Body::Measurement(Measurement {
                 tick,
                 sample_ns,
@@ -683,6 +854,8 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
                 state,
                 fault,
                 flags,
+                held,
+                missed,
                 theta: r.f2(),
                 dtheta: r.f2(),
                 theta_m: r.f2(),
@@ -695,16 +868,22 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
         Kind::Status => {
             let state = r.state()?;
             let fault = r.fault()?;
+            let estop = r.u8();
+            let _reserved = r.u8();
+            let host = r.host();
             let counters = Counters::from_array(std::array::from_fn(|_| r.u64()));
             Body::Status {
                 state,
                 fault,
+                estop,
+                host,
                 counters,
             }
         }
         Kind::Refused => Body::Refused {
             request: r.u8(),
             reason: r.fault()?,
+            nonce: r.take(),
         },
     };
     Ok(Datagram { header, body })
@@ -765,6 +944,12 @@ pub use super::os::monotonic_ns;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::hil::auth::{Auth, Psk};
+
+    fn keys() -> (MacKey, MacKey) {
+        let k = Auth::Key(Psk::from_bytes([3; 32])).session_keys(&[1; 16], &[2; 16], 7);
+        (k.c2d, k.d2c)
+    }
 
     fn roundtrip(body: Body) {
         let h = Header {
@@ -773,36 +958,59 @@ mod tests {
             send_ns: 123,
             echo_ns: 456,
         };
+        let (key, other) = keys();
         let mut buf = [0u8; MAX_DATAGRAM];
-        let n = encode(&h, &body, &mut buf);
-        let d = decode(&buf[..n]).unwrap();
+        let n = encode(&h, &body, &key, &mut buf);
+        assert_eq!(peek_session(&buf[..n]), Some(7));
+        let d = open(&buf[..n], &key).unwrap();
         assert_eq!(d.header, h);
         assert_eq!(d.body, body);
+        assert_eq!(open(&buf[..n], &other), Err(DecodeError::BadTag));
         for i in 0..n {
             for bit in 0..8 {
                 let mut b = buf;
                 b[i] ^= 1 << bit;
                 assert!(
-                    decode(&b[..n]).is_err(),
+                    open(&b[..n], &key).is_err(),
                     "flip at byte {i} bit {bit} passed"
                 );
             }
+        }
+        // The insecure link's CRC catches every single-bit flip too.
+        let n = encode(&h, &body, &MacKey::Crc, &mut buf);
+        assert_eq!(open(&buf[..n], &MacKey::Crc).unwrap().body, body);
+        for i in 0..n {
+            let mut b = buf;
+            b[i] ^= 0x10;
+            assert!(
+                open(&b[..n], &MacKey::Crc).is_err(),
+                "flip at byte {i} passed"
+            );
         }
     }
 
     #[test]
     fn every_kind_roundtrips_and_detects_single_bit_flips() {
-        roundtrip(Body::Hello { nonce: 9 });
+        roundtrip(Body::Hello { nonce: [9; 16] });
         roundtrip(Body::Welcome {
-            nonce: 9,
+            client_nonce: [9; 16],
+            driver_nonce: [4; 16],
             period_ns: 1_000_000,
             watchdog_ns: 50_000_000,
+            lease_ms: 2000,
             limits: Limits::default(),
             state: DriverState::Ready,
             fault: Fault::None,
             capabilities: capabilities::VIRTUAL_PUSH,
+            host: HostInfo {
+                realtime: true,
+                memory_locked: true,
+                cpu: Some(1),
+                spin_ns: 150_000,
+            },
         });
         roundtrip(Body::Arm);
+        roundtrip(Body::Bye);
         roundtrip(Body::Command {
             for_tick: 77,
             u: [0.5, -0.25],
@@ -814,21 +1022,43 @@ mod tests {
             state: DriverState::Armed,
             fault: Fault::Watchdog,
             flags: flags::HELD,
+            held: 3,
+            missed: 1,
             ..Default::default()
         }));
         roundtrip(Body::Status {
             state: DriverState::Faulted,
             fault: Fault::Deflection,
+            estop: estop::OPERATOR,
+            host: HostInfo::default(),
             counters: Counters {
                 late: 3,
                 ticks: 1000,
+                expired: 2,
                 ..Default::default()
             },
         });
         roundtrip(Body::Refused {
-            request: Kind::Arm as u8,
-            reason: Fault::EStop,
+            request: Kind::Hello as u8,
+            reason: Fault::Busy,
+            nonce: [5; 16],
         });
+    }
+
+    #[test]
+    fn the_longest_datagram_fits() {
+        let longest = [
+            Kind::Welcome,
+            Kind::Measurement,
+            Kind::Status,
+            Kind::Command,
+            Kind::Refused,
+        ]
+        .iter()
+        .map(|k| MIN_DATAGRAM + k.payload_len())
+        .max()
+        .unwrap();
+        assert!(longest <= MAX_DATAGRAM, "{longest}");
     }
 
     #[test]

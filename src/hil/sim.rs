@@ -15,6 +15,11 @@ pub trait SimPlant: Send + 'static {
     fn contact_force(&self) -> [f64; 2];
     fn arm(&self) -> ArmParams;
     fn name(&self) -> &'static str;
+    /// The same plant at its initial state (the recovery from a state that left the finite
+    /// numbers).
+    fn rebuilt(&self) -> Result<Self, String>
+    where
+        Self: Sized;
 }
 
 impl SimPlant for ReferencePlant {
@@ -32,6 +37,9 @@ impl SimPlant for ReferencePlant {
     }
     fn name(&self) -> &'static str {
         "reference plant (RK4)"
+    }
+    fn rebuilt(&self) -> Result<Self, String> {
+        ReferencePlant::new(*self.params()).map_err(|e| e.to_string())
     }
 }
 
@@ -51,7 +59,15 @@ impl SimPlant for RapierPlant {
     fn name(&self) -> &'static str {
         "Rapier plant"
     }
+    fn rebuilt(&self) -> Result<Self, String> {
+        RapierPlant::new(*self.params()).map_err(|e| e.to_string())
+    }
 }
+
+/// Beyond these an arm's simulated state has overflowed (rad, rad/s): a thousand radians of
+/// winding, ten thousand radians a second.
+const MAX_ANGLE: f64 = 1e3;
+const MAX_RATE: f64 = 1e4;
 
 /// A simulated robot: a plant integrated one driver period at a time with the torque written
 /// in that period, so that a session can be rehearsed without the arm.
@@ -102,5 +118,49 @@ impl<P: SimPlant> RobotDriver for SimRobot<P> {
     }
     fn advance(&mut self, h: f64) {
         self.plant.step(self.u, self.push, h);
+    }
+    /// A simulated arm whose state overflowed (pushed past what its integrator holds: values
+    /// that are not finite, or beyond any motion of an arm) starts again at its initial pose, so
+    /// that re-arming clears the fault without a restart. A sane state is left alone.
+    fn recover(&mut self) -> Result<(), RobotError> {
+        let s = self.plant.arm_state();
+        let sane = |v: &[f64; 2], bound: f64| v.iter().all(|x| x.is_finite() && x.abs() < bound);
+        let ok = sane(&s.q, MAX_ANGLE)
+            && sane(&s.theta_m, MAX_ANGLE)
+            && sane(&s.qd, MAX_RATE)
+            && sane(&s.dtheta_m, MAX_RATE)
+            && sane(&self.plant.contact_force(), f64::INFINITY);
+        if !ok {
+            self.plant = self.plant.rebuilt().map_err(RobotError)?;
+            self.u = [0.0; 2];
+            self.push = [0.0; 2];
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::PlantParams;
+
+    #[test]
+    fn an_overflowed_simulated_arm_recovers_at_its_initial_pose() {
+        let mut r = SimRobot::new(ReferencePlant::new(PlantParams::default()).unwrap());
+        let rest = r.read().unwrap();
+        r.set_push([1e300, 0.0]);
+        for _ in 0..10 {
+            r.advance(1e-3);
+        }
+        let broken = r.read().unwrap();
+        assert!(
+            ![broken.q, broken.qd]
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite()),
+            "a 1e300 N push overflows the arm: {broken:?}"
+        );
+        r.recover().unwrap();
+        assert_eq!(r.read().unwrap(), rest);
     }
 }
