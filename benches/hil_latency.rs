@@ -13,7 +13,8 @@
 //!
 //! Short by default so that CI stays cheap: `HIL_BENCH_SECS=10 cargo bench --bench hil_latency`
 //! runs 10 s per measurement (about 70 s in all). `HIL_BENCH_SPIN_US` sets the spin margin
-//! (default the driver's), `HIL_BENCH_CPU` pins the driver and the bare loop to a CPU.
+//! (default the driver's), `HIL_BENCH_CPU` pins the driver and the bare loop to a CPU, and
+//! `HIL_BENCH_SWEEP=1` first runs the bare loop at several margins (how the default was chosen).
 
 use flexjoint::control::{Controller, ControllerParams, Inputs};
 use flexjoint::hil::auth::Auth;
@@ -151,6 +152,7 @@ fn mac_cost(n: usize) -> [(f64, f64); 2] {
     [(t.p50, t.p99), (v.p50, v.p99)]
 }
 
+#[derive(Clone, Copy)]
 struct Setup {
     secs: f64,
     pings: usize,
@@ -336,6 +338,26 @@ fn main() {
         if client_rt { "granted" } else { "refused" },
     );
     mac_cost(100_000);
+    if std::env::var("HIL_BENCH_SWEEP").is_ok_and(|v| v == "1") {
+        for load in ["idle", "two busy loops"] {
+            busy.set(load != "idle");
+            std::thread::sleep(Duration::from_millis(200));
+            for margin in [0, 50, 100, 150, 250, 400] {
+                let r = bare(
+                    load,
+                    &Setup {
+                        spin: Duration::from_micros(margin),
+                        ..setup
+                    },
+                );
+                println!(
+                    "hil_latency: margin sweep, {load}, bare loop spinning the last {margin:3} µs: lateness p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.0} µs, missed {} of {}",
+                    r.lateness.p50, r.lateness.p99, r.lateness.p999, r.lateness.max, r.missed, r.periods
+                );
+            }
+            busy.set(false);
+        }
+    }
 
     let mut rows = Vec::new();
     for (load, on) in [("idle", false), ("two busy loops", true)] {
