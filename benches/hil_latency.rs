@@ -193,8 +193,8 @@ fn bare(load: &'static str, s: &Setup) -> Row {
     }
 }
 
-fn through_driver(load: &'static str, auth: Auth, s: &Setup) -> Row {
-    let secure = auth.is_secure();
+/// A driver of the bench (the simulated Rapier robot) and a client connected to it.
+fn start_driver(auth: &Auth, s: &Setup) -> (driver::DriverHandle, HilAdapter) {
     let cfg = DriverConfig {
         watchdog: Duration::from_millis(200),
         auth: auth.clone(),
@@ -204,19 +204,38 @@ fn through_driver(load: &'static str, auth: Auth, s: &Setup) -> Row {
     };
     let robot = SimRobot::new(RapierPlant::new(PlantParams::default()).unwrap());
     let drv = driver::spawn(cfg, robot).expect("driver");
-    let mut adapter = HilAdapter::connect(AdapterConfig {
+    let adapter = HilAdapter::connect(AdapterConfig {
         port: drv.addr().port(),
         timeout: Duration::from_millis(500),
         realtime: false,
-        ..AdapterConfig::new(auth)
+        ..AdapterConfig::new(auth.clone())
     })
     .expect("handshake");
+    (drv, adapter)
+}
 
-    let rtt: Vec<u64> = (0..s.pings)
-        .filter_map(|_| adapter.ping().ok().map(|d| d.as_nanos() as u64))
-        .collect();
+/// Round trips of Pings through two drivers, alternately, so that both see the same machine:
+/// the one with the MAC and the one without.
+fn interleaved_pings(s: &Setup) -> [Vec<u64>; 2] {
+    let (_d1, mut a1) = start_driver(&Auth::generate().unwrap(), s);
+    let (_d2, mut a2) = start_driver(&Auth::Insecure, s);
+    let mut out = [Vec::with_capacity(s.pings), Vec::with_capacity(s.pings)];
+    for _ in 0..s.pings {
+        for (i, a) in [&mut a1, &mut a2].into_iter().enumerate() {
+            if let Ok(d) = a.ping() {
+                out[i].push(d.as_nanos() as u64);
+            }
+        }
+    }
+    let _ = a1.close();
+    let _ = a2.close();
+    out
+}
+
+fn through_driver(load: &'static str, auth: Auth, rtt: Vec<u64>, s: &Setup) -> Row {
+    let secure = auth.is_secure();
+    let (drv, mut adapter) = start_driver(&auth, s);
     let answered = rtt.len();
-
     let controller = Controller::new(ControllerParams::default()).unwrap();
     let h = 1e-3;
     let before = drv.snapshot().counters;
@@ -365,8 +384,14 @@ fn main() {
         // Let the scheduler settle with the load.
         std::thread::sleep(Duration::from_millis(200));
         rows.push(bare(load, &setup));
-        rows.push(through_driver(load, Auth::generate().unwrap(), &setup));
-        rows.push(through_driver(load, Auth::Insecure, &setup));
+        let [with_mac, without] = interleaved_pings(&setup);
+        rows.push(through_driver(
+            load,
+            Auth::generate().unwrap(),
+            with_mac,
+            &setup,
+        ));
+        rows.push(through_driver(load, Auth::Insecure, without, &setup));
         busy.set(false);
     }
 
@@ -375,7 +400,7 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         let l = r.lateness;
-        let rtt = r.rtt.map_or("| | |".to_owned(), |t| {
+        let rtt = r.rtt.map_or("– | – | –".to_owned(), |t| {
             format!("{:.1} | {:.1} | {:.1}", t.p50, t.p99, t.p999)
         });
         println!(
@@ -412,7 +437,7 @@ fn main() {
         }
         if let (Some(m), Some(p)) = (mac.rtt, plain.rtt) {
             println!(
-                "hil_latency: {}: the MAC adds {:+.1} µs to the round trip at p50, {:+.1} µs at p99, {:+.1} µs at p99.9 (two tags and two verifications per round trip)",
+                "hil_latency: {}: the MAC adds {:+.1} µs to the round trip at p50, {:+.1} µs at p99, {:+.1} µs at p99.9 (pings alternated between the two drivers; two tags and two verifications per round trip)",
                 b.load,
                 m.p50 - p.p50,
                 m.p99 - p.p99,

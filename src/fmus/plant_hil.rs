@@ -523,14 +523,26 @@ impl Model for HilFmu {
             Status::Ok,
             LOG_HIL,
             &format!(
-                "armed: driver period {} µs, watchdog {} ms, limits u_max {:?} N.m, \
-                 du_max {:?} N.m/s, deflection {:?} rad, virtual push {}",
+                "armed: driver period {} µs, watchdog {} ms, lease {} ms, limits u_max {:?} \
+                 N.m, du_max {:?} N.m/s, deflection {:?} rad, f_ext {:?} N, virtual push {}; \
+                 driver loop SCHED_FIFO {}, memory locked {}, CPU {}, spin {} µs; link {}",
                 info.period.as_micros(),
                 info.watchdog.as_millis(),
+                info.lease.as_millis(),
                 info.limits.u_max,
                 info.limits.du_max,
                 info.limits.deflection_max,
-                info.virtual_push
+                info.limits.f_ext_max,
+                info.virtual_push,
+                info.host.realtime,
+                info.host.memory_locked,
+                info.host.cpu.map_or("any".into(), |c| c.to_string()),
+                info.host.spin_ns / 1000,
+                if a.config().auth.is_secure() {
+                    "authenticated (HMAC-SHA-256)"
+                } else {
+                    "INSECURE (no key)"
+                }
             ),
         );
         Ok(())
