@@ -6,9 +6,12 @@
 //!   minus the spin margin, spinning the rest), set up as the driver sets itself up (SCHED_FIFO,
 //!   memory locked), and its wake-up lateness after each absolute deadline and missed deadlines;
 //! - the driver with the MAC (HMAC-SHA-256, the default) and without it (`--insecure`): the
-//!   round trip of a Ping through its loop, then the paper's experiment through the link in a
-//!   closed loop (the simulated Rapier robot at 1 kHz), with the driver's lateness, missed
-//!   deadlines, and what it did about them (held periods, late commands, watchdog trips);
+//!   round trip of a Ping through its loop (in blocks alternating between the two drivers), then
+//!   the paper's experiment through the link in a closed loop (the simulated Rapier robot at
+//!   1 kHz), with the driver's lateness, missed deadlines, and what it did about them (held
+//!   periods, late commands, watchdog trips);
+//! - the bare loop and the two closed loops take turns in five stretches, so that the three see
+//!   the same machine;
 //! - the cost of the MAC itself per datagram (tag and verify).
 //!
 //! Short by default so that CI stays cheap: `HIL_BENCH_SECS=10 cargo bench --bench hil_latency`
@@ -160,34 +163,68 @@ struct Setup {
     cpu: Option<usize>,
 }
 
-fn bare(load: &'static str, s: &Setup) -> Row {
+/// What one stretch of a loop measured; the stretches of a row add up.
+#[derive(Default)]
+struct Part {
+    lateness: Vec<u64>,
+    missed: u64,
+    applied: u64,
+    late: u64,
+    held: u64,
+    faults: u64,
+    steps: usize,
+    noted: usize,
+    failed: usize,
+    realtime: bool,
+    locked: bool,
+}
+
+impl Part {
+    fn add(&mut self, o: Part) {
+        self.lateness.extend(o.lateness);
+        self.missed += o.missed;
+        self.applied += o.applied;
+        self.late += o.late;
+        self.held += o.held;
+        self.faults += o.faults;
+        self.steps += o.steps;
+        self.noted += o.noted;
+        self.failed += o.failed;
+        self.realtime = o.realtime;
+        self.locked = o.locked;
+    }
+}
+
+fn bare(s: &Setup, secs: f64) -> Part {
     let r = driver::bare_loop(&BareLoop {
         period: Duration::from_millis(1),
         spin: s.spin,
-        periods: (s.secs * 1000.0) as usize,
+        periods: (secs * 1000.0) as usize,
         realtime: true,
         cpu: s.cpu,
         lock_memory: true,
     })
     .expect("bare loop");
+    Part {
+        lateness: r.lateness_ns,
+        missed: r.missed,
+        realtime: r.host.realtime,
+        locked: r.host.memory_locked,
+        ..Part::default()
+    }
+}
+
+fn bare_row(load: &'static str, p: Part) -> Row {
     Row {
         load,
         what: format!(
             "bare loop (SCHED_FIFO {}, memory {})",
-            if r.host.realtime {
-                "granted"
-            } else {
-                "refused"
-            },
-            if r.host.memory_locked {
-                "locked"
-            } else {
-                "not locked"
-            }
+            if p.realtime { "granted" } else { "refused" },
+            if p.locked { "locked" } else { "not locked" }
         ),
-        periods: r.lateness_ns.len(),
-        lateness: pcts(r.lateness_ns),
-        missed: r.missed,
+        periods: p.lateness.len(),
+        lateness: pcts(p.lateness),
+        missed: p.missed,
         rtt: None,
         closed_loop: String::new(),
     }
@@ -214,34 +251,37 @@ fn start_driver(auth: &Auth, s: &Setup) -> (driver::DriverHandle, HilAdapter) {
     (drv, adapter)
 }
 
-/// Round trips of Pings through two drivers, alternately, so that both see the same machine:
-/// the one with the MAC and the one without.
-fn interleaved_pings(s: &Setup) -> [Vec<u64>; 2] {
-    let (_d1, mut a1) = start_driver(&Auth::generate().unwrap(), s);
-    let (_d2, mut a2) = start_driver(&Auth::Insecure, s);
+/// Round trips of Pings through the driver with the MAC and the one without, in alternating
+/// blocks (one driver running at a time, so that neither disturbs the other), so that both see
+/// the same machine.
+fn alternating_pings(s: &Setup, key: &Auth) -> [Vec<u64>; 2] {
+    const BLOCKS: usize = 10;
     let mut out = [Vec::with_capacity(s.pings), Vec::with_capacity(s.pings)];
-    for _ in 0..s.pings {
-        for (i, a) in [&mut a1, &mut a2].into_iter().enumerate() {
-            if let Ok(d) = a.ping() {
-                out[i].push(d.as_nanos() as u64);
+    for _ in 0..BLOCKS {
+        for (i, auth) in [key, &Auth::Insecure].into_iter().enumerate() {
+            let (drv, mut a) = start_driver(auth, s);
+            for _ in 0..s.pings / BLOCKS {
+                if let Ok(d) = a.ping() {
+                    out[i].push(d.as_nanos() as u64);
+                }
             }
+            let _ = a.close();
+            drop(drv);
         }
     }
-    let _ = a1.close();
-    let _ = a2.close();
     out
 }
 
-fn through_driver(load: &'static str, auth: Auth, rtt: Vec<u64>, s: &Setup) -> Row {
-    let secure = auth.is_secure();
-    let (drv, mut adapter) = start_driver(&auth, s);
-    let answered = rtt.len();
+/// The paper's experiment through the link for `secs`, from its start, with the driver's
+/// lateness captured.
+fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
+    let (drv, mut adapter) = start_driver(auth, s);
     let controller = Controller::new(ControllerParams::default()).unwrap();
     let h = 1e-3;
     let before = drv.snapshot().counters;
     drv.clear_logs();
     drv.capture_lateness(true);
-    let steps = (s.secs / h).round() as usize;
+    let steps = (secs / h).round() as usize;
     let mut t = 0.0;
     let (mut noted, mut failed) = (0usize, 0usize);
     adapter.arm(0.0).expect("arm");
@@ -277,29 +317,40 @@ fn through_driver(load: &'static str, auth: Auth, rtt: Vec<u64>, s: &Setup) -> R
     drv.capture_lateness(false);
     let snap = drv.snapshot();
     let c = snap.counters;
-    let missed = c.missed_deadlines - before.missed_deadlines;
-    let closed_loop = format!(
-        "{steps} steps: {} commands applied, {} late, {} periods held ({} of them overslept: \
-         the {missed} missed deadlines, each held and counted), {} watchdog trips; {noted} steps \
-         noted (fmi2OK with a logHil line), {failed} failed",
-        c.applied - before.applied,
-        c.late - before.late,
-        c.held - before.held,
-        missed,
-        c.faults - before.faults,
-    );
     let _ = adapter.close();
     drop(drv);
+    Part {
+        lateness: snap.lateness_ns,
+        missed: c.missed_deadlines - before.missed_deadlines,
+        applied: c.applied - before.applied,
+        late: c.late - before.late,
+        held: c.held - before.held,
+        faults: c.faults - before.faults,
+        steps,
+        noted,
+        failed,
+        realtime: snap.host.realtime,
+        locked: snap.host.memory_locked,
+    }
+}
+
+fn driver_row(load: &'static str, secure: bool, p: Part, rtt: Vec<u64>, pings: usize) -> Row {
+    let closed_loop = format!(
+        "{} steps: {} commands applied, {} late, {} periods held ({} of them overslept: \
+         the {} missed deadlines, each held and counted), {} watchdog trips; {} steps noted \
+         (fmi2OK with a logHil line), {} failed",
+        p.steps, p.applied, p.late, p.held, p.missed, p.missed, p.faults, p.noted, p.failed
+    );
     Row {
         load,
         what: format!(
-            "driver, {} ({answered} of {} pings)",
+            "driver, {} ({} of {pings} pings)",
             if secure { "MAC" } else { "no MAC" },
-            s.pings
+            rtt.len()
         ),
-        periods: snap.lateness_ns.len(),
-        lateness: pcts(snap.lateness_ns),
-        missed,
+        periods: p.lateness.len(),
+        lateness: pcts(p.lateness),
+        missed: p.missed,
         rtt: Some(pcts(rtt)),
         closed_loop,
     }
@@ -362,12 +413,15 @@ fn main() {
             busy.set(load != "idle");
             std::thread::sleep(Duration::from_millis(200));
             for margin in [0, 50, 100, 150, 250, 400] {
-                let r = bare(
+                let r = bare_row(
                     load,
-                    &Setup {
-                        spin: Duration::from_micros(margin),
-                        ..setup
-                    },
+                    bare(
+                        &Setup {
+                            spin: Duration::from_micros(margin),
+                            ..setup
+                        },
+                        setup.secs,
+                    ),
                 );
                 println!(
                     "hil_latency: margin sweep, {load}, bare loop spinning the last {margin:3} µs: lateness p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.0} µs, missed {} of {}",
@@ -378,20 +432,26 @@ fn main() {
         }
     }
 
+    // The bare loop and the two drivers take turns in short stretches, so that all three see
+    // the same machine (its hiccups come and go over a run).
+    const STRETCHES: usize = 5;
     let mut rows = Vec::new();
     for (load, on) in [("idle", false), ("two busy loops", true)] {
         busy.set(on);
         // Let the scheduler settle with the load.
         std::thread::sleep(Duration::from_millis(200));
-        rows.push(bare(load, &setup));
-        let [with_mac, without] = interleaved_pings(&setup);
-        rows.push(through_driver(
-            load,
-            Auth::generate().unwrap(),
-            with_mac,
-            &setup,
-        ));
-        rows.push(through_driver(load, Auth::Insecure, without, &setup));
+        let key = Auth::generate().unwrap();
+        let [rtt_mac, rtt_plain] = alternating_pings(&setup, &key);
+        let (mut b, mut m, mut p) = (Part::default(), Part::default(), Part::default());
+        let stretch = setup.secs / STRETCHES as f64;
+        for _ in 0..STRETCHES {
+            b.add(bare(&setup, stretch));
+            m.add(through_driver(&key, &setup, stretch));
+            p.add(through_driver(&Auth::Insecure, &setup, stretch));
+        }
+        rows.push(bare_row(load, b));
+        rows.push(driver_row(load, true, m, rtt_mac, setup.pings));
+        rows.push(driver_row(load, false, p, rtt_plain, setup.pings));
         busy.set(false);
     }
 
@@ -437,7 +497,7 @@ fn main() {
         }
         if let (Some(m), Some(p)) = (mac.rtt, plain.rtt) {
             println!(
-                "hil_latency: {}: the MAC adds {:+.1} µs to the round trip at p50, {:+.1} µs at p99, {:+.1} µs at p99.9 (pings alternated between the two drivers; two tags and two verifications per round trip)",
+                "hil_latency: {}: the MAC adds {:+.1} µs to the round trip at p50, {:+.1} µs at p99, {:+.1} µs at p99.9 (pings in alternating blocks; two tags and two verifications per round trip)",
                 b.load,
                 m.p50 - p.p50,
                 m.p99 - p.p99,
