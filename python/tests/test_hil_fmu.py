@@ -5,7 +5,8 @@ drives the ImpedanceController FMU and the HIL FMU step by step for 5 s in real 
 `flexjoint driver --sim` (the simulated Rapier robot) with a key made by `flexjoint keygen`, while
 two busy CPU loops load the machine, and every FMI call must return fmi2OK: a command that the
 driver had to cover by holding the previous torque is an event of normal operation, reported in
-the FMU's link-diagnostic outputs and its log, never a warning.
+the FMU's link-diagnostic outputs and its log, never a warning. Also: without a driver,
+initialization fails and says why; a key file that others may read is refused.
 """
 
 import os
@@ -127,9 +128,21 @@ def test_the_hil_fmu_runs_5_s_in_a_strict_master_with_two_busy_loops(driver):
     hil.fmu.setString([hil.vr["key_file"]], [key])
     hil.fmu.setReal([hil.vr["timeout"]], [0.2])
     loops = busy_loops(2)
+    # The master asks for SCHED_FIFO, as an HIL master on a real-time host would (and as the
+    # Rust tests' and the bench's clients do); after the busy loops started, which would inherit
+    # it. Without the privilege it runs at normal priority.
+    policy = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+    except (PermissionError, AttributeError):
+        pass
     try:
         run_strict(ctl, hil, loops)
     finally:
+        try:
+            os.sched_setscheduler(0, policy[0], policy[1])
+        except (PermissionError, AttributeError):
+            pass
         for s in (ctl, hil):
             s.fmu.freeInstance()
 

@@ -508,9 +508,9 @@ impl Model for HilFmu {
         // armed: the message says so, since the master's next calls (fmi2Terminate) are refused.
         let failed = |e: ModelError| {
             error(format!(
-                "initialization failed, nothing was armed: {}. The torque is zero, and \
-                 fmi2Terminate has nothing to stop; fmi2Reset (once the cause is fixed) or \
-                 fmi2FreeInstance",
+                "initialization failed and nothing was armed (the torque is zero, and \
+                 fmi2Terminate has nothing to stop: fmi2Reset once the cause is fixed, or \
+                 fmi2FreeInstance): {}",
                 e.message
             ))
         };
