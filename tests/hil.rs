@@ -1843,7 +1843,7 @@ fn the_handshake_race_is_never_won_by_a_stranger_or_a_replayed_hello() {
     }
     assert_eq!(won, 5);
     eprintln!(
-        "handshake race: the client won {won} of 5, against {} forged Hellos and 50 replayed ones",
+        "handshake race: the client won {won} of 5, against {} forged datagrams (Hellos and requests) and 50 replayed Hellos",
         x.forged
     );
 }
@@ -1870,6 +1870,9 @@ fn a_replayed_hello_neither_opens_a_session_nor_disarms_a_running_one() {
     // Still the client's: its commands are applied.
     c.apply(&d, [0.25, 0.1]);
     assert_eq!(d.snapshot().state, DriverState::Armed);
+    eprintln!(
+        "replayed Hello: 20 replays (10 from the client's own address, 10 from a stranger's), 20 refused Busy, no session opened, the running session armed throughout"
+    );
 }
 
 #[test]

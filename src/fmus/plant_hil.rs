@@ -438,8 +438,7 @@ impl HilFmu {
             let (host, port) = (cfg.host.clone(), cfg.port);
             let a = HilAdapter::connect(cfg).map_err(|e| {
                 error(format!(
-                    "cannot open a session with the driver at {host}:{port}: {e}; is \
-                     `flexjoint driver` running there, with the key in key_file?"
+                    "cannot open a session with the driver at {host}:{port}: {e}"
                 ))
             })?;
             self.adapter = Some(a);

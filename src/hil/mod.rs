@@ -6,7 +6,8 @@
 //! - [`adapter`]: the co-simulation end, one command and one measurement per step;
 //! - [`driver`]: the robot end, its 1 kHz loop and every safety rule;
 //! - [`sim`]: the simulated robot the driver runs without hardware;
-//! - [`os`]: clocks, timers, waits and scheduling, hil's only `unsafe`;
+//! - [`os`]: clocks, timers, the hybrid wait, scheduling, memory locking and pinning, hil's only
+//!   `unsafe` and its only libc calls;
 //! - [`cli`]: the `driver` and `keygen` subcommands.
 
 pub mod adapter;

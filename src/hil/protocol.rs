@@ -161,7 +161,10 @@ impl Fault {
             Fault::Deflection => "a joint spring deflection exceeded its limit",
             Fault::EStop => "e-stop engaged",
             Fault::Sensor => "robot I/O failure or non-finite sensor reading",
-            Fault::Busy => "another client holds the session",
+            Fault::Busy => {
+                "another client holds the session (until it closes it, or is silent past the \
+                 driver's lease)"
+            }
             Fault::BadState => "request not valid in the driver's current state",
             Fault::NoSession => {
                 "the session is closed (Bye, its lease ran out, or the operator closed it)"
