@@ -7,9 +7,9 @@
 //! to back: only figures measured in one sitting compare.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use flexjoint::closed_loop::replay::{paper_experiment, paper_samples, replay, ReplayReport};
 use flexjoint::closed_loop::{self, LoopConfig, Sample};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
-use flexjoint::closed_loop::replay::{paper_experiment, paper_samples, replay, ReplayReport};
 use flexjoint::plant::{ArmState, PlantParams, RapierPlant, Wall};
 use std::hint::black_box;
 use std::time::Instant;

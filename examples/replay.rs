@@ -18,8 +18,8 @@
 //! rad/s, µs per 1 ms step, best of three runs) for the same replay; the cost is the mean step
 //! over the steps the machine did not interrupt (`flexjoint::closed_loop::replay::undisturbed_mean`).
 
-use flexjoint::closed_loop::{self, LoopConfig};
 use flexjoint::closed_loop::replay::{paper_experiment, paper_samples, replay};
+use flexjoint::closed_loop::{self, LoopConfig};
 use flexjoint::plant::{PlantParams, Wall};
 use std::io::Write;
 
