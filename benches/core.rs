@@ -108,7 +108,8 @@ fn online(c: &mut Criterion, controller: &Controller, x: &Inputs) {
             })
         },
     );
-    let mut sensor = Sensor::new(SensorParams::paper_robot(), [0.0, 1.5707963267948966]).unwrap();
+    let mut sensor =
+        Sensor::new(SensorParams::paper_robot(), PlantParams::default().theta_0).unwrap();
     let mut k = 0u64;
     c.bench_function("sensor model sample (the paper's robot)", |b| {
         b.iter(|| {

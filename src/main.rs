@@ -1,5 +1,5 @@
 //! The flexjoint command line: the main job (the paper's experiment), FMU packaging, scenarios,
-//! sweeps and the robot driver.
+//! sweeps, the robot driver and its key.
 
 use clap::{Parser, Subcommand};
 use flexjoint::runner::{self, scenario::RunSpec, scenario::Scenario, sweep::Sweep};
@@ -42,7 +42,10 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Run the robot-side driver of an HIL session (`--sim`: the simulated robot).
-    Driver(flexjoint::hil::DriverArgs),
+    // Boxed: with the simulated robot's sensor options it is many times the other variants.
+    Driver(Box<flexjoint::hil::DriverArgs>),
+    /// Write a new pre-shared key for the HIL link to PATH (mode 0600; never replaces a file).
+    Keygen { path: PathBuf },
 }
 
 fn main() -> ExitCode {
@@ -52,7 +55,8 @@ fn main() -> ExitCode {
         Some(Command::Fmu) => package(&cli.fmu_dir),
         Some(Command::Run { scenario, out }) => run_file(&cli.fmu_dir, &scenario, out),
         Some(Command::Sweep { sweep, out }) => sweep_file(&cli.fmu_dir, &sweep, out),
-        Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(args),
+        Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(*args),
+        Some(Command::Keygen { path }) => flexjoint::hil::run_keygen(&path),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

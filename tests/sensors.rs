@@ -180,15 +180,11 @@ fn the_force_sensor_has_its_stated_bandwidth() {
         r = s.sample(k as f64 * H, &truth(ZERO, [0.0; 2], step));
         // (29): 1 − e^{−k h / τ} of the step after k samples of it.
         let want = 1.0 - (-(k as f64) / 10.0).exp();
-        for i in 0..2 {
-            assert!(
-                (r.f[i] / step[i] - want).abs() < 1e-12,
-                "k = {k}: {:?}",
-                r.f
-            );
+        for ((&f, &df), &x) in r.f.iter().zip(&r.df).zip(&step) {
+            assert!((f / x - want).abs() < 1e-12, "k = {k}: {:?}", r.f);
             // (30): the rate of the filtered signal, 2π f (F − y).
-            let rate = TAU * f_c * (step[i] - r.f[i]);
-            assert!((r.df[i] - rate).abs() < 1e-9 * rate.abs().max(1.0));
+            let rate = TAU * f_c * (x - f);
+            assert!((df - rate).abs() < 1e-9 * rate.abs().max(1.0));
         }
         if k == 10 {
             assert!((r.f[0] / step[0] - (1.0 - (-1f64).exp())).abs() < 1e-12);

@@ -260,8 +260,8 @@ fn run_into(cfg: &LoopConfig, samples: &mut Vec<Sample>) -> Result<(), LoopError
         let (f_ext, df_ext) = cfg.push.at(t);
         let mut truth = plant.truth(f_ext);
         if cfg.force_rate {
-            for i in 0..2 {
-                truth.df[i] += df_ext[i];
+            for (df, d) in truth.df.iter_mut().zip(df_ext) {
+                *df += d;
             }
         }
         let inputs = inputs_of(&sensor.measure(t, &truth));

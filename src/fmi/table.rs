@@ -526,12 +526,27 @@ impl TableBuilder {
 
     /// A discrete Boolean output.
     pub fn boolean_output(&mut self, name: &str, depends_on: Option<Vec<Vr>>, desc: &str) -> Vr {
+        self.discrete_output(name, Value::Boolean(false), depends_on, desc)
+    }
+
+    /// A discrete Integer output (a counter), starting at 0.
+    pub fn integer_output(&mut self, name: &str, depends_on: Option<Vec<Vr>>, desc: &str) -> Vr {
+        self.discrete_output(name, Value::Integer(0), depends_on, desc)
+    }
+
+    fn discrete_output(
+        &mut self,
+        name: &str,
+        start: Value,
+        depends_on: Option<Vec<Vr>>,
+        desc: &str,
+    ) -> Vr {
         let vr = self.push(
             name,
             desc,
             Causality::Output,
             Variability::Discrete,
-            Value::Boolean(false),
+            start,
             None,
         );
         self.vars.last_mut().expect("just pushed").depends_on = depends_on;

@@ -148,7 +148,9 @@ fn build_description() -> ModelDescription {
             "substeps",
             Value::Integer(plant.substeps as i32),
             None,
-            "Rapier physics steps per communication step (accuracy against cost), 1 to 100000",
+            "RK4 steps per millisecond (accuracy against cost), 1 to 100000: a step of length h \
+             takes ceil(h / (1 ms / substeps)) equal RK4 steps, each split where the wall's \
+             contact switches, so no internal step exceeds 1 ms / substeps",
         ),
         SUBSTEPS,
         "substeps",
@@ -317,9 +319,11 @@ enc_link and enc_motor counts per revolution, velocities true or from difference
 white noise of standard deviation F_noise (seeded by sensor_seed), all optionally one step late
 (sensor_delay). p is the true tip.</p>
 <p>d is the penetration depth of the end-effector ball into the wall as Rapier's narrow phase
-reports it, n the wall's outward normal, v the tip velocity. The physics steps (substeps per
-communication step) form a leapfrog for the springs; u and F_ext are held over the step. Outputs
-depend on the state only, except F, which includes F_ext at the same communication point.</p>
+reports it, n the wall's outward normal, v the tip velocity. The state advances by classical RK4
+whose stage accelerations Rapier computes (substeps RK4 steps per millisecond, at least one per
+communication step), each step split where the contact switches; u and F_ext are held over the
+step. Outputs depend on the state only, except F, which includes F_ext at the same communication
+point.</p>
 "#;
 
 fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
@@ -434,17 +438,18 @@ impl Model for PlantFmu {
         let f_ext = ctx.values.real2(F_EXT);
         let time = ctx.time;
         let (plant, sensor) = self.parts()?;
-        // The sample of t is taken as the step from t is: the encoders' counts and the force
-        // filter's state move on only here.
-        sensor.commit(time, &plant.truth(f_ext));
-        plant.step(u, f_ext, h);
-        let x = plant.state().to_array();
-        if !x.iter().all(|v| v.is_finite()) {
-            return Err(status(format!(
-                "the arm's state is no longer finite after the step from t = {time} s \
-                 (u = {u:?} N.m, F_ext = {f_ext:?} N): take smaller steps or more substeps"
-            )));
-        }
+        // The sample of t is what the sensors read before the step from t; it is committed only
+        // once the step is taken, so that a discarded step retried leaves the encoders' counts
+        // and the force filter's state as they were.
+        let truth = plant.truth(f_ext);
+        // The plant is left at t: the master may restore a state or change the inputs and retry.
+        plant.try_step(u, f_ext, h).map_err(|e| {
+            ModelError::discard(
+                "logStatusDiscard",
+                format!("the step from t = {time} s was not taken: {e}"),
+            )
+        })?;
+        sensor.commit(time, &truth);
         Ok(StepOutcome::Complete)
     }
 
@@ -454,8 +459,10 @@ impl Model for PlantFmu {
             out.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
             out.extend_from_slice(&bytes);
         };
-        section(self.plant.as_ref().map(RapierPlant::save_state));
+        // The sensors' part first: its generator state is any 128 bits, so a damaged image is
+        // caught by the plant's part, which ends the image.
         section(self.sensor.as_ref().map(Sensor::save_state));
+        section(self.plant.as_ref().map(RapierPlant::save_state));
     }
 
     fn restore_state(
@@ -463,10 +470,10 @@ impl Model for PlantFmu {
         ctx: &mut Context<'_>,
         r: &mut Reader<'_>,
     ) -> Result<(), ModelError> {
-        let n = r.u64().map_err(status)? as usize;
-        let bytes = r.bytes(n).map_err(status)?;
         let m = r.u64().map_err(status)? as usize;
         let sensor = r.bytes(m).map_err(status)?;
+        let n = r.u64().map_err(status)? as usize;
+        let bytes = r.bytes(n).map_err(status)?;
         // The saved parameters are back in the values: a plant of them, then its state.
         self.parameters_changed(ctx)?;
         if n > 0 {

@@ -16,8 +16,9 @@ use crate::fmi::table::{
     Value,
 };
 use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
+use crate::hil::auth::{Auth, Psk};
 use std::sync::OnceLock;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
@@ -26,17 +27,29 @@ pub const ENTRY: ModelEntry = ModelEntry {
 
 pub use super::arm::io::{DF, DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
 
-// Value references, in table order after the plant interface.
+// Value references, in table order after the plant interface; the link's diagnostics come after
+// every variable the adapter shares with FlexibleJointArm.
 crate::vr_layout! {
     from super::arm::io::END;
     pub DRIVER_HOST: 1,
     pub DRIVER_PORT: 1,
     pub TIMEOUT: 1,
     pub REALTIME: 1,
+    pub KEY_FILE: 1,
+    pub INSECURE: 1,
+    pub LATE_COMMANDS: 1,
+    pub HELD_PERIODS: 1,
+    pub MISSED_DEADLINES: 1,
+    pub OVERRUNS: 1,
+    pub LINK_RTT: 1,
 }
 
 /// Log category of link events that do not fail a step (a command applied late, an overrun).
 pub const LOG_HIL: &str = "logHil";
+
+/// At most one logHil line per this long about link events; the ones in between are counted in
+/// the next line (and always in the outputs).
+const NOTE_INTERVAL: Duration = Duration::from_secs(1);
 
 pub fn description() -> &'static ModelDescription {
     static CELL: OnceLock<ModelDescription> = OnceLock::new();
@@ -124,6 +137,81 @@ fn build_description() -> ModelDescription {
         REALTIME,
         "realtime",
     );
+    expect(
+        b.fixed_parameter(
+            "key_file",
+            Value::String(String::new()),
+            None,
+            "path of the driver's pre-shared key (the file given to `flexjoint driver \
+             --key-file`, made by `flexjoint keygen`; mode 0600): every datagram is \
+             authenticated with it. Required unless insecure",
+        ),
+        KEY_FILE,
+        "key_file",
+    );
+    expect(
+        b.fixed_parameter(
+            "insecure",
+            Value::Boolean(false),
+            None,
+            "no key: only against a simulated robot whose driver runs with --insecure on a \
+             trusted host; refused with a physical robot",
+        ),
+        INSECURE,
+        "insecure",
+    );
+    expect(
+        b.integer_output(
+            "late_commands",
+            Some(vec![]),
+            "link diagnostics, since arming: steps whose command the driver did not apply in its \
+             period (lost, late or reordered), covered by holding the previous torque",
+        ),
+        LATE_COMMANDS,
+        "late_commands",
+    );
+    expect(
+        b.integer_output(
+            "held_periods",
+            Some(vec![]),
+            "link diagnostics, since arming: driver periods run on a held torque (no fresh \
+             command in them), as the driver counts them",
+        ),
+        HELD_PERIODS,
+        "held_periods",
+    );
+    expect(
+        b.integer_output(
+            "missed_deadlines",
+            Some(vec![]),
+            "link diagnostics, since arming: deadlines the driver's 1 kHz loop missed (the \
+             torque was held over them)",
+        ),
+        MISSED_DEADLINES,
+        "missed_deadlines",
+    );
+    expect(
+        b.integer_output(
+            "overruns",
+            Some(vec![]),
+            "link diagnostics, since arming: steps that ended on a later driver tick than t + h \
+             (the co-simulation behind the robot; the next steps catch up)",
+        ),
+        OVERRUNS,
+        "overruns",
+    );
+    expect(
+        b.real_output(
+            "link_rtt",
+            Some("s"),
+            Some(vec![]),
+            "link diagnostics: from sending the last step's command to receiving the \
+             measurement that followed it (the link's round trip plus the wait for the \
+             driver's tick)",
+        ),
+        LINK_RTT,
+        "link_rtt",
+    );
 
     let units = units(&["rad", "rad/s", "N", "N/s", "N.m", "m", "s"]);
 
@@ -131,7 +219,8 @@ fn build_description() -> ModelDescription {
     log_categories.push(LogCategory {
         name: LOG_HIL,
         description: "HIL link events that do not fail a step: a command the driver did not \
-                      apply in time, the co-simulation falling behind the robot",
+                      apply in time, the co-simulation falling behind the robot (at most one line \
+                      a second; every one is counted in the link-diagnostic outputs)",
     });
 
     ModelDescription {
@@ -167,13 +256,18 @@ with the driver named by driver_host and driver_port (Hello, Welcome), arms the 
 first measurement as the outputs at the start time. Each fmi2DoStep(t, h) sends u and F_ext as the
 command answering the measurement of t, then waits for the measurement of the driver tick at
 t + h. h must be a multiple of the driver's period (1 ms by default).</p>
+<p>Every datagram is authenticated with the key in key_file (the driver's --key-file); a session
+belongs to this FMU until it terminates, is reset or freed, or stays silent past the driver's
+lease.</p>
 <ul>
-<li>fmi2OK: the measurement of t + h arrived. If the command was not applied in time, or the
-co-simulation fell behind the robot, a line under logHil says so.</li>
+<li>fmi2OK: the measurement of t + h arrived. If the command was not applied in time (the driver
+held the previous torque), or the co-simulation fell behind the robot, a line under logHil says
+so (at most one a second), and the outputs late_commands, held_periods, missed_deadlines and
+overruns count it: these are events of normal operation, never a warning.</li>
 <li>fmi2Discard: no measurement within timeout; the outputs keep the last one. The driver's
 watchdog zeroes the torque if commands stay away.</li>
-<li>fmi2Error: the driver faulted (watchdog, deflection limit, e-stop, sensor) or is gone. The
-torque is zero; fmi2Reset and a new initialization re-arm the robot.</li>
+<li>fmi2Error: the driver faulted (watchdog, deflection limit, e-stop, sensor), closed the
+session, or is gone. The torque is zero; fmi2Reset and a new initialization re-arm the robot.</li>
 </ul>
 <p>Safety lives in the driver (docs/hil-protocol.md): torque, torque-rate and spring-deflection
 limits, the watchdog and the e-stop hold whatever this FMU or the network does.</p>
@@ -214,14 +308,50 @@ fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, M
     Ok(Box::new(HilFmu {
         cfg: None,
         adapter: None,
+        notes: NoteLimiter::default(),
         _slot: slot,
     }))
+}
+
+/// Link events reach the log at most once per [`NOTE_INTERVAL`], each line saying how many
+/// were not logged since the one before.
+#[derive(Default)]
+struct NoteLimiter {
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl NoteLimiter {
+    fn note(&mut self, log: &dyn Logger, msg: &str) {
+        let now = Instant::now();
+        if self
+            .last
+            .is_some_and(|l| now.duration_since(l) < NOTE_INTERVAL)
+        {
+            self.suppressed += 1;
+            return;
+        }
+        let line = if self.suppressed > 0 {
+            format!(
+                "{msg} ({} more link event{} since the last line; the link-diagnostic outputs \
+                 count every one)",
+                self.suppressed,
+                if self.suppressed == 1 { "" } else { "s" }
+            )
+        } else {
+            msg.to_owned()
+        };
+        log.log(Status::Ok, LOG_HIL, &line);
+        self.last = Some(now);
+        self.suppressed = 0;
+    }
 }
 
 /// One instance of the adapter.
 pub struct HilFmu {
     cfg: Option<AdapterConfig>,
     adapter: Option<HilAdapter>,
+    notes: NoteLimiter,
     /// Released after the adapter (fields drop in order), so that the robot is disarmed first.
     _slot: ProcessSlot,
 }
@@ -245,8 +375,7 @@ impl HilFmu {
             let (host, port) = (cfg.host.clone(), cfg.port);
             let a = HilAdapter::connect(cfg).map_err(|e| {
                 error(format!(
-                    "cannot open a session with the driver at {host}:{port}: {e}; is \
-                     `flexjoint driver` running there?"
+                    "cannot open a session with the driver at {host}:{port}: {e}"
                 ))
             })?;
             self.adapter = Some(a);
@@ -275,11 +404,32 @@ impl Model for HilFmu {
                 "timeout = {timeout} s: must be between 0.001 and 60 s"
             )));
         }
+        let key_file = v.string(KEY_FILE).trim().to_owned();
+        let auth = match (key_file.is_empty(), v.boolean(INSECURE)) {
+            (false, true) => {
+                return Err(error(
+                    "key_file and insecure = true exclude each other: clear one",
+                ))
+            }
+            (false, false) => Auth::Key(
+                Psk::from_file(std::path::Path::new(&key_file))
+                    .map_err(|e| error(format!("key_file: {e}")))?,
+            ),
+            (true, true) => Auth::Insecure,
+            (true, false) => {
+                return Err(error(
+                    "key_file is empty: name the driver's key file (the file given to \
+                     `flexjoint driver --key-file`, made by `flexjoint keygen PATH`), or set \
+                     insecure = true for a simulated driver started with --insecure",
+                ))
+            }
+        };
         let cfg = AdapterConfig {
             host,
             port,
             timeout: Duration::from_secs_f64(timeout),
             realtime: v.boolean(REALTIME),
+            auth,
         };
         if self.cfg.as_ref() != Some(&cfg) {
             self.adapter = None;
@@ -290,23 +440,45 @@ impl Model for HilFmu {
 
     fn exit_initialization(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         let t = ctx.time;
-        let a = self.connected()?;
+        // A failed initialization leaves the instance in initialization mode with nothing
+        // armed: the message says so, since the master's next calls (fmi2Terminate) are refused.
+        let failed = |e: ModelError| {
+            error(format!(
+                "initialization failed and nothing was armed (the torque is zero, and \
+                 fmi2Terminate has nothing to stop: fmi2Reset once the cause is fixed, or \
+                 fmi2FreeInstance): {}",
+                e.message
+            ))
+        };
+        let a = self.connected().map_err(failed)?;
         a.set_push(ctx.values.real2(F_EXT));
         a.arm(t)
-            .map_err(|e| error(format!("cannot arm the robot: {e}")))?;
+            .map_err(|e| failed(error(format!("cannot arm the robot: {e}"))))?;
         let info = a.driver_info();
         ctx.log.log(
             Status::Ok,
             LOG_HIL,
             &format!(
-                "armed: driver period {} µs, watchdog {} ms, limits u_max {:?} N.m, \
-                 du_max {:?} N.m/s, deflection {:?} rad, virtual push {}",
+                "armed: driver period {} µs, watchdog {} ms, lease {} ms, limits u_max {:?} \
+                 N.m, du_max {:?} N.m/s, deflection {:?} rad, f_ext {:?} N, virtual push {}; \
+                 driver loop SCHED_FIFO {}, memory locked {}, CPU {}, spin {} µs; link {}",
                 info.period.as_micros(),
                 info.watchdog.as_millis(),
+                info.lease.as_millis(),
                 info.limits.u_max,
                 info.limits.du_max,
                 info.limits.deflection_max,
-                info.virtual_push
+                info.limits.f_ext_max,
+                info.virtual_push,
+                info.host.realtime,
+                info.host.memory_locked,
+                info.host.cpu.map_or("any".into(), |c| c.to_string()),
+                info.host.spin_ns / 1000,
+                if a.config().auth.is_secure() {
+                    "authenticated (HMAC-SHA-256)"
+                } else {
+                    "INSECURE (no key)"
+                }
             ),
         );
         Ok(())
@@ -329,6 +501,13 @@ impl Model for HilFmu {
         v.set_real2(F, y.f);
         v.set_real2(DF, [0.0; 2]);
         v.set_real2(P, y.p);
+        let l = a.link_stats();
+        let int = |x: u64| i32::try_from(x).unwrap_or(i32::MAX);
+        v.set_integer(LATE_COMMANDS, int(l.late_commands));
+        v.set_integer(HELD_PERIODS, int(l.held_periods.into()));
+        v.set_integer(MISSED_DEADLINES, int(l.missed_deadlines.into()));
+        v.set_integer(OVERRUNS, int(l.overruns));
+        v.set_real(LINK_RTT, l.link_rtt);
         Ok(())
     }
 
@@ -339,8 +518,10 @@ impl Model for HilFmu {
         a.set_push(f_ext);
         match a.do_step(ctx.time, h, u) {
             StepStatus::Ok => Ok(StepOutcome::Complete),
-            StepStatus::Warning(msg) => {
-                ctx.log.log(Status::Warning, LOG_HIL, &msg);
+            // Expected events of normal operation (docs/status-policy.md): the step's result is
+            // the robot's, so the status is OK; the log and the outputs tell what happened.
+            StepStatus::Noted(msg) => {
+                self.notes.note(ctx.log, &msg);
                 Ok(StepOutcome::Complete)
             }
             StepStatus::Discard(msg) => Err(ModelError::discard(model::category::DISCARD, msg)),
@@ -357,15 +538,25 @@ impl Model for HilFmu {
     }
 
     fn reset(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
-        // Dropping the adapter disarms; the next initialization opens a new session and re-arms.
+        // Dropping the adapter closes the session (Bye: torque zero, the robot free); the next
+        // initialization opens a new session and re-arms.
         self.adapter = None;
         self.cfg = None;
+        self.notes = NoteLimiter::default();
         Ok(())
     }
 
-    fn terminate(&mut self, _: &mut Context<'_>) -> Result<(), ModelError> {
+    fn terminate(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
+        // The robot is free for another client at once, rather than after the lease; the last
+        // measurement stays for the outputs a master may still read.
         if let Some(a) = self.adapter.as_mut() {
-            a.disarm();
+            if let Err(e) = a.close() {
+                ctx.log.log(
+                    Status::Ok,
+                    LOG_HIL,
+                    &format!("closing the session: {e}; the driver's lease closes it"),
+                );
+            }
         }
         Ok(())
     }
