@@ -85,6 +85,10 @@ def measured(x, f, df=(0.0, 0.0)):
     return [*x[0:2], *x[2:4], *x[4:6], *x[6:8], *f, *df]
 
 
+#: The paper's torque limits (N.m), far above what its experiment asks.
+PAPER_U_MAX = {"u_max[1]": 25.0, "u_max[2]": 25.0}
+
+
 class Slave:
     """fmpy's FMU2Slave with the variable names resolved."""
 
@@ -172,6 +176,9 @@ def test_simulate_fmu_with_inputs(controller_fmu):
         step_size=1e-3,
         input=signals,
         output=["u[1]", "u[2]", "p[1]", "p[2]", "p_d[1]", "p_d[2]", "saturated"],
+        # The paper's torque limits: these made-up inputs ask more of joint 2 than its drive's
+        # 0.82 N.m, the FMU's default u_max (docs/control-law.md, "The drives").
+        start_values=PAPER_U_MAX,
     )
     time = result["time"]
     assert len(time) == 1001
@@ -247,7 +254,13 @@ def test_fmpy_closed_loop_yields_to_a_push_as_the_impedance(controller_fmu):
     # A constant 3 N push in x from t = 1 s: the tip settles toward dP_x = 3 / K_d = 85.7 mm
     # (docs/control-law.md: 85.0 mm after 1.9 s), and the sensor reports the same push to the
     # controller.
-    log = closed_loop(controller_fmu, push=lambda t: (3.0, 0.0) if t >= 1.0 else (0.0, 0.0), stop=2.9)
+    # The paper's torque limits: under 3 N joint 2 asks 0.91 N.m, more than its drive's 0.82.
+    log = closed_loop(
+        controller_fmu,
+        push=lambda t: (3.0, 0.0) if t >= 1.0 else (0.0, 0.0),
+        stop=2.9,
+        parameters=PAPER_U_MAX,
+    )
     dpx = log[-1, 1] - log[-1, 3]
     assert abs(dpx - 3.0 / 35.0) < 3e-3, dpx
 

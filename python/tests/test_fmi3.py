@@ -157,10 +157,13 @@ def test_simulate_controller_with_inputs():
     signals["theta_m[2]"] = signals["theta[2]"]
     signals["F[1]"] = 1.0
     out = ["u[1]", "u[2]", "p_d[1]", "p_d[2]", "saturated"]
+    # The paper's torque limits: these made-up inputs ask more of joint 2 than its drive's
+    # 0.82 N.m, the FMU's default u_max.
+    limits = {"u_max[1]": 25.0, "u_max[2]": 25.0}
     r3 = simulate_fmu(path3("ImpedanceController"), start_time=0.0, stop_time=1.0, step_size=STEP,
-                      input=signals, output=out)
+                      input=signals, output=out, start_values=limits)
     r2 = simulate_fmu(path2("ImpedanceController"), start_time=0.0, stop_time=1.0, step_size=STEP,
-                      input=signals, output=out)
+                      input=signals, output=out, start_values=limits)
     assert len(r3["time"]) == 1001
     assert np.all(np.isfinite(r3["u[1]"])) and not r3["saturated"].any()
     # fmpy drives both versions the same way, so the results are the same bits.

@@ -94,8 +94,9 @@ def test_fmpy_paper_gains_behind_the_delay_chatter_between_the_limits(ssp):
     result = fmpy_run(ssp, 4.5, stop=1.0)
     u2 = result["controller.u[2]"]
     assert np.all(np.isfinite(u2))
-    # The delayed motor loop of joint 2 is unstable: the torque is held at the 25 N.m limit.
-    assert np.mean(np.abs(u2[200:]) > 24.9) > 0.3
+    # The delayed motor loop of joint 2 is unstable: the torque is held at the limit, the
+    # shipped u_max of joint 2 = its drive's 0.82 N.m.
+    assert np.mean(np.abs(u2[200:]) > 0.8199) > 0.3, np.mean(np.abs(u2[200:]) > 0.8199)
 
 
 def test_libcosim_runs_the_system(ssp):
