@@ -127,7 +127,15 @@ pub fn system_structure(controller: &ControllerParams, plant: &PlantParams) -> S
          </ssd:Annotations>\n",
     );
     s.push_str("  </ssd:System>\n");
-    s.push_str("  <ssd:DefaultExperiment startTime=\"0.0\" stopTime=\"5.0\"/>\n");
+    // OMSimulator warns that content is "wrong/deprecated" when the default experiment carries
+    // no annotation of its own; SSP allows one there too.
+    s.push_str(
+        "  <ssd:DefaultExperiment startTime=\"0.0\" stopTime=\"5.0\">\n    <ssd:Annotations>\n      \
+         <ssc:Annotation type=\"org.openmodelica\">\n        <oms:Annotations>\n          \
+         <oms:SimulationInformation resultFile=\"\" loggingInterval=\"0\" bufferSize=\"1\"/>\n        \
+         </oms:Annotations>\n      </ssc:Annotation>\n    </ssd:Annotations>\n  \
+         </ssd:DefaultExperiment>\n",
+    );
     s.push_str("</ssd:SystemStructureDescription>\n");
     s
 }

@@ -1,0 +1,372 @@
+//! The driver's side of the link: each datagram authenticated, classified and answered (Hello,
+//! Arm, Command, the requests), and what the loop sends back. The loop and its tick are in
+//! `driver.rs`.
+
+use super::*;
+
+impl<R: RobotDriver> DriverLoop<R> {
+    /// Sends in the session of `slot` (nothing if there is none).
+    pub(super) fn send(&mut self, slot: Slot, body: Body) {
+        let s = match slot {
+            Slot::Owner => self.owner.as_mut(),
+            Slot::Offer(i) => self.offers.get_mut(i),
+            Slot::Closed => self.closed.as_mut(),
+            Slot::Hello => None,
+        };
+        let Some(s) = s else {
+            return;
+        };
+        s.tx_seq += 1;
+        let header = Header {
+            session: s.id,
+            seq: s.tx_seq,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns: s.last_peer_ns,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&header, &body, &s.keys.d2c, &mut buf);
+        // A full socket buffer or an unreachable peer must not stop the loop: the client's
+        // timeout and the driver's watchdog handle a link that does not deliver.
+        let _ = self.socket.send_to(&buf[..n], s.peer);
+    }
+
+    pub(super) fn drain_socket(&mut self) {
+        let mut buf = [0u8; MAX_DATAGRAM + 1];
+        // Bounded, so that a flood cannot starve the tick.
+        for _ in 0..256 {
+            match self.socket.recv_from(&mut buf) {
+                Ok((n, from)) => self.receive(&buf[..n], from),
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => return,
+                // ICMP port-unreachable from a vanished client surfaces here on Linux; it is
+                // not ours to act on.
+                Err(_) => continue,
+            }
+        }
+    }
+
+    /// One datagram: authenticated first, with the key its session id selects; nothing else in
+    /// it is read before its tag verifies.
+    fn receive(&mut self, bytes: &[u8], from: SocketAddr) {
+        self.counters.received += 1;
+        let Some(id) = protocol::peek_session(bytes) else {
+            self.counters.corrupt += 1;
+            return;
+        };
+        let slot = if id == 0 {
+            Slot::Hello
+        } else if self.owner.as_ref().is_some_and(|s| s.id == id) {
+            Slot::Owner
+        } else if let Some(i) = self.offers.iter().position(|s| s.id == id) {
+            Slot::Offer(i)
+        } else if self.closed.as_ref().is_some_and(|s| s.id == id) {
+            Slot::Closed
+        } else {
+            self.unauthenticated(bytes);
+            return;
+        };
+        let key = match slot {
+            Slot::Hello => &self.hello_keys.c2d,
+            Slot::Owner => &self.owner.as_ref().expect("slot found").keys.c2d,
+            Slot::Offer(i) => &self.offers[i].keys.c2d,
+            Slot::Closed => &self.closed.as_ref().expect("slot found").keys.c2d,
+        };
+        if !protocol::verify(bytes, key) {
+            self.unauthenticated(bytes);
+            return;
+        }
+        let d = match protocol::decode(bytes) {
+            Ok(d) => d,
+            // Authentic yet malformed: the peer's bug, not the link's.
+            Err(_) => {
+                self.counters.corrupt += 1;
+                return;
+            }
+        };
+        if let Slot::Hello = slot {
+            self.hello(d, from);
+            return;
+        }
+        // The session's own address only, and each sequence number once.
+        let now = protocol::monotonic_ns();
+        let s = match slot {
+            Slot::Owner => self.owner.as_mut(),
+            Slot::Offer(i) => self.offers.get_mut(i),
+            Slot::Closed => self.closed.as_mut(),
+            Slot::Hello => None,
+        }
+        .expect("slot found");
+        if from != s.peer {
+            self.counters.foreign += 1;
+            return;
+        }
+        match s.rx.classify(d.header.seq) {
+            SeqClass::New => {}
+            SeqClass::Duplicate => {
+                self.counters.duplicate += 1;
+                return;
+            }
+            SeqClass::Reordered => {
+                self.counters.reordered += 1;
+                return;
+            }
+            SeqClass::Stale => {
+                self.counters.late += 1;
+                return;
+            }
+        }
+        s.last_peer_ns = d.header.send_ns;
+        s.heard_ns = now;
+        match slot {
+            Slot::Owner => self.request(d),
+            Slot::Offer(i) => {
+                if self.owner.is_some() {
+                    // Another client completed its handshake first.
+                    self.counters.refused += 1;
+                    let request = d.body.kind() as u8;
+                    self.send(slot, refused(request, Fault::Busy));
+                    return;
+                }
+                // The client's first datagram under the session's keys: the handshake is
+                // complete, and the session is the client's until it closes.
+                let s = self.offers.remove(i);
+                self.offers.retain(|o| o.peer != s.peer);
+                self.owner = Some(s);
+                self.counters.sessions += 1;
+                if self.state == DriverState::Idle {
+                    self.state = DriverState::Ready;
+                }
+                self.applied_seq = 0;
+                self.request(d);
+            }
+            Slot::Closed => {
+                self.counters.refused += 1;
+                let request = d.body.kind() as u8;
+                self.send(slot, refused(request, Fault::NoSession));
+            }
+            Slot::Hello => {}
+        }
+    }
+
+    fn unauthenticated(&mut self, bytes: &[u8]) {
+        if protocol::looks_like_other_version(bytes) {
+            self.counters.bad_version += 1;
+        } else {
+            self.counters.unauthenticated += 1;
+        }
+    }
+
+    fn status_body(&self) -> Body {
+        Body::Status {
+            state: self.state,
+            fault: self.fault,
+            estop: self.estop,
+            host: self.host,
+            counters: self.counters,
+        }
+    }
+
+    /// An authentic, new request of the session that holds the robot.
+    fn request(&mut self, d: Datagram) {
+        match d.body {
+            Body::Arm => self.arm(),
+            Body::Disarm => {
+                if self.state == DriverState::Armed {
+                    self.state = DriverState::Ready;
+                    self.zero_torque();
+                }
+                self.send(Slot::Owner, self.status_body());
+            }
+            Body::EStop => {
+                self.estop |= estop::NETWORK;
+                self.latch(Fault::EStop);
+                self.send(Slot::Owner, self.status_body());
+            }
+            Body::Release => {
+                // The session releases its own e-stop; the operator's and the hardware's are
+                // theirs to release.
+                self.estop &= !estop::NETWORK;
+                if self.estop != 0 {
+                    self.send(Slot::Owner, refused(Kind::Release as u8, Fault::EStop));
+                } else {
+                    self.send(Slot::Owner, self.status_body());
+                }
+            }
+            Body::StatusRequest => self.send(Slot::Owner, self.status_body()),
+            Body::Ping => self.send(Slot::Owner, Body::Pong),
+            Body::Command { for_tick, u, f_ext } => self.command(d.header.seq, for_tick, u, f_ext),
+            Body::Bye => {
+                self.close_session();
+                self.send(Slot::Closed, self.status_body());
+            }
+            // Driver-to-client kinds from a client: well-formed but meaningless here.
+            _ => self.counters.rejected += 1,
+        }
+    }
+
+    /// An authentic Hello: an offer of a session, or Busy while one is held.
+    fn hello(&mut self, d: Datagram, from: SocketAddr) {
+        let Body::Hello { nonce } = d.body else {
+            self.counters.rejected += 1;
+            return;
+        };
+        if self.owner.is_some() {
+            self.counters.refused += 1;
+            self.refuse_hello(nonce, d.header.send_ns, from);
+            return;
+        }
+        let (Ok(driver_nonce), Ok(mut id)) = (auth::nonce(), auth::session_id()) else {
+            // No random numbers: no session (the client's retry may find them).
+            return;
+        };
+        while self.offers.iter().any(|o| o.id == id)
+            || self.closed.as_ref().is_some_and(|c| c.id == id)
+        {
+            id = id.wrapping_add(1).max(1);
+        }
+        // One offer per address, the oldest making room: a replayed Hello cannot be
+        // confirmed, and cannot push out the offers of more than MAX_OFFERS addresses.
+        self.offers.retain(|o| o.peer != from);
+        if self.offers.len() >= MAX_OFFERS {
+            self.offers.remove(0);
+        }
+        self.offers.push(Session {
+            id,
+            peer: from,
+            keys: self.cfg.auth.session_keys(&nonce, &driver_nonce, id),
+            rx: SeqWindow::default(),
+            tx_seq: 0,
+            last_peer_ns: d.header.send_ns,
+            heard_ns: protocol::monotonic_ns(),
+        });
+        let welcome = Body::Welcome {
+            client_nonce: nonce,
+            driver_nonce,
+            period_ns: self.period_ns as u32,
+            watchdog_ns: self.watchdog_ns as u32,
+            lease_ms: self.cfg.lease.as_millis() as u32,
+            limits: self.cfg.limits,
+            state: self.state,
+            fault: self.fault,
+            capabilities: if self.info.virtual_push {
+                capabilities::VIRTUAL_PUSH
+            } else {
+                0
+            },
+            host: self.host,
+        };
+        self.send(Slot::Offer(self.offers.len() - 1), welcome);
+    }
+
+    fn refuse_hello(&mut self, nonce: Nonce, echo_ns: u64, to: SocketAddr) {
+        let h = Header {
+            session: 0,
+            seq: 0,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns,
+        };
+        let body = Body::Refused {
+            request: Kind::Hello as u8,
+            reason: Fault::Busy,
+            nonce,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&h, &body, &self.hello_keys.d2c, &mut buf);
+        let _ = self.socket.send_to(&buf[..n], to);
+    }
+
+    /// What keeps the robot from arming in its readings: unusable ones (an I/O failure, a
+    /// value that is not finite), or a deflection beyond its limit.
+    fn readings_refuse(&mut self) -> Option<Fault> {
+        match self.robot.read() {
+            Ok(s) if s.is_finite() => self.deflection_exceeded(&s).then_some(Fault::Deflection),
+            _ => Some(Fault::Sensor),
+        }
+    }
+
+    fn arm(&mut self) {
+        let refuse = if self.estop != 0 || self.robot.estop_engaged() {
+            Some(Fault::EStop)
+        } else {
+            match self.readings_refuse() {
+                // Its cause may be gone with the robot's help: a simulated arm that overflowed
+                // starts again at its initial pose (a physical one has nothing to do here).
+                Some(_) if self.robot.recover().is_ok() => self.readings_refuse(),
+                r => r,
+            }
+        };
+        let refuse = refuse.or_else(|| self.robot.enable().err().map(|_| Fault::Sensor));
+        if let Some(reason) = refuse {
+            self.send(Slot::Owner, refused(Kind::Arm as u8, reason));
+            return;
+        }
+        self.state = DriverState::Armed;
+        self.fault = Fault::None;
+        // Torque restarts from zero, and the rate limit slews away from it; the zero written
+        // now is this period's torque.
+        self.zero_torque();
+        self.u_prev = [0.0; 2];
+        self.fresh_this_period = true;
+        self.last_valid_ns = protocol::monotonic_ns();
+        self.held_since_arm = 0;
+        self.missed_since_arm = 0;
+        self.send(Slot::Owner, self.status_body());
+    }
+
+    fn command(&mut self, seq: u32, for_tick: u64, u_cmd: [f64; 2], f_ext: [f64; 2]) {
+        let l = self.cfg.limits;
+        let push_ok = (0..2).all(|i| f_ext[i].is_finite() && f_ext[i].abs() <= l.f_ext_max[i]);
+        if self.state != DriverState::Armed
+            || !u_cmd.iter().all(|v| v.is_finite())
+            || !push_ok
+            || for_tick > self.tick
+        {
+            self.counters.rejected += 1;
+            return;
+        }
+        if for_tick < self.tick {
+            self.counters.late += 1;
+            return;
+        }
+        let mut u = [0.0; 2];
+        for i in 0..2 {
+            let clipped = u_cmd[i].clamp(-l.u_max[i], l.u_max[i]);
+            if clipped != u_cmd[i] {
+                self.period_flags |= flags::TORQUE_LIMITED;
+            }
+            let step = l.du_max[i] * self.h;
+            u[i] = clipped.clamp(self.u_prev[i] - step, self.u_prev[i] + step);
+            if u[i] != clipped {
+                self.period_flags |= flags::RATE_LIMITED;
+            }
+        }
+        if self.robot.write_torque(u).is_err() {
+            self.latch(Fault::Sensor);
+            return;
+        }
+        self.robot.set_push(f_ext);
+        self.u_now = u;
+        self.fresh_this_period = true;
+        self.applied_seq = seq;
+        self.last_valid_ns = protocol::monotonic_ns();
+        self.counters.applied += 1;
+        self.last_applied_tick = self.tick;
+        if self.pending_applied.len() < self.cfg.record_applied {
+            self.pending_applied.push(Applied {
+                seq,
+                for_tick,
+                tick: self.tick,
+                u_cmd,
+                u,
+                f_ext,
+            });
+        }
+    }
+}
+
+fn refused(request: u8, reason: Fault) -> Body {
+    Body::Refused {
+        request,
+        reason,
+        nonce: [0; protocol::NONCE_LEN],
+    }
+}
