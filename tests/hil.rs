@@ -173,9 +173,20 @@ fn run_through_link(
     adapter: &mut HilAdapter,
     push: &Push,
     steps: usize,
+    after_step: impl FnMut(&HilAdapter),
+) -> (Vec<[f64; 2]>, LoopStats) {
+    run_through_link_with(paper_numbers(), adapter, push, steps, after_step)
+}
+
+/// [`run_through_link`] with a controller of these parameters.
+fn run_through_link_with(
+    params: ControllerParams,
+    adapter: &mut HilAdapter,
+    push: &Push,
+    steps: usize,
     mut after_step: impl FnMut(&HilAdapter),
 ) -> (Vec<[f64; 2]>, LoopStats) {
-    let controller = Controller::new(paper_numbers()).unwrap();
+    let controller = Controller::new(params).unwrap();
     let mut tips = Vec::with_capacity(steps);
     let mut stats = LoopStats::default();
     for k in 0..steps {
@@ -1034,7 +1045,15 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
     let mut a = adapter_to(proxy.addr, d.auth(), timeout_ms);
     a.arm(0.0).expect("arm through the faulty link");
     let mut seen: Vec<Measurement> = Vec::new();
-    let (tips, stats) = run_through_link(&mut a, &Push::paper(), 2000, |a| {
+    // A lossy link holds torques over periods: one-step delays, behind which the paper's
+    // K_theta[2] = 4.5 diverges (docs/control-law.md (24)), and then how far the tip strays
+    // depends on how the delays happen to fall. The shipped gains are stable behind them, so the
+    // tip's bound below tests the link, not the sampled-data margin.
+    let shipped = ControllerParams {
+        gains: flexjoint::control::Gains::shipped(),
+        ..paper_numbers()
+    };
+    let (tips, stats) = run_through_link_with(shipped, &mut a, &Push::paper(), 2000, |a| {
         if let Some(m) = a.last_measurement() {
             seen.push(*m);
         }
