@@ -196,12 +196,16 @@ def test_a_run_releases_the_gil():
     t = threading.Thread(target=tick)
     t.start()
     try:
-        flexjoint.run({"duration": 1.5, "push": []})
+        start = time.perf_counter()
+        flexjoint.run({"duration": 5.0, "push": []})
+        end = time.perf_counter()
     finally:
         stop.set()
         t.join()
-    # With the GIL held for the whole run the thread could not tick meanwhile.
-    assert len(ticks) > 20
+    # With the GIL held for the whole run the thread could not tick meanwhile: at most once at
+    # each end. Released, it ticks about every 5 ms of the run (a third of that on a busy machine).
+    during = [x for x in ticks if start < x < end]
+    assert len(during) >= max(5, 0.3 * (end - start) / 0.005), (len(during), end - start)
 
 
 def test_the_local_sweep_is_the_runners_sweep(tmp_path):
@@ -263,7 +267,12 @@ def test_a_sweep_point_runs_alone_with_its_signals():
     )
     row, run = flexjoint.run_point(points[1], signals=True)
     alone = flexjoint.run_point(points[1])
-    assert math.isnan(row.pop("compliance_ratio")) and math.isnan(alone.pop("compliance_ratio"))  # no push
+    # Without a push the compliance columns are NaN, which equals nothing: compare them apart.
+    nan_row = {k for k, v in row.items() if isinstance(v, float) and math.isnan(v)}
+    nan_alone = {k for k, v in alone.items() if isinstance(v, float) and math.isnan(v)}
+    assert "compliance_ratio" in nan_row and nan_row == nan_alone
+    for k in nan_row:
+        row.pop(k), alone.pop(k)
     assert row == alone
     assert run.name == "sweep" and len(run) == 300
     np.testing.assert_array_equal(flexjoint.run(points[1]).data, run.data)
