@@ -588,7 +588,12 @@ impl Model for ControllerFmu {
         let class = c
             .sampling_ratios(h)
             .map(|r| u8::from(r > 1.0) + u8::from(r >= 2.0));
-        let warnings = c.sampling_check(h);
+        // The warnings (a Vec) only when a class changed: not on every cycle.
+        let warnings = if class != before {
+            c.sampling_check(h)
+        } else {
+            Vec::new()
+        };
         for (i, (&now, &was)) in class.iter().zip(&before).enumerate() {
             if now == was {
                 continue;
