@@ -10,8 +10,11 @@
 //!   the paper's experiment through the link in a closed loop (the simulated Rapier robot at
 //!   1 kHz), with the driver's lateness, missed deadlines, and what it did about them (held
 //!   periods, late commands, watchdog trips);
-//! - the bare loop and the two closed loops take turns in five stretches, so that the three see
-//!   the same machine;
+//! - the bare loop and the two closed loops take turns in stretches of about a second, the bare
+//!   loop for half a stretch before and half after the two drivers in each, so that the three see the same machine (its
+//!   stalls come and go over a run) and the floor brackets the drivers; the missed deadlines are
+//!   compared per 10,000 periods, and the bare loop's two halves are given apart, as the spread
+//!   the machine alone shows;
 //! - the cost of the MAC itself per datagram (tag and verify).
 //!
 //! Short by default so that CI stays cheap: `HIL_BENCH_SECS=10 cargo bench --bench hil_latency`
@@ -55,6 +58,15 @@ fn pcts(mut v: Vec<u64>) -> Pcts {
         p99: percentile(&v, 99.0),
         p999: percentile(&v, 99.9),
         max: v.last().copied().unwrap_or(0) as f64 * 1e-3,
+    }
+}
+
+impl Row {
+    /// Missed deadlines per 10,000 periods, so that loops of slightly different lengths compare
+    /// (the bare loop counts its wake-ups, a driver its closed-loop steps). A missed deadline
+    /// has no wake-up of its own, so the periods are the wake-ups and the missed ones together.
+    fn missed_rate(&self) -> f64 {
+        1e4 * self.missed as f64 / (self.periods as u64 + self.missed).max(1) as f64
     }
 }
 
@@ -195,7 +207,11 @@ impl Part {
     }
 }
 
-fn bare(s: &Setup, secs: f64) -> Part {
+/// How long after each deadline the bare loop's peer sends, with traffic: about when the
+/// client's command reaches the driver in the closed loop (the measurement's round trip).
+const TRAFFIC_AFTER: Duration = Duration::from_micros(50);
+
+fn bare(s: &Setup, secs: f64, traffic: bool) -> Part {
     let r = driver::bare_loop(&BareLoop {
         period: Duration::from_millis(1),
         spin: s.spin,
@@ -203,6 +219,7 @@ fn bare(s: &Setup, secs: f64) -> Part {
         realtime: true,
         cpu: s.cpu,
         lock_memory: true,
+        traffic: traffic.then_some(TRAFFIC_AFTER),
     })
     .expect("bare loop");
     Part {
@@ -214,11 +231,12 @@ fn bare(s: &Setup, secs: f64) -> Part {
     }
 }
 
-fn bare_row(load: &'static str, p: Part) -> Row {
+fn bare_row(load: &'static str, p: Part, traffic: bool) -> Row {
     Row {
         load,
         what: format!(
-            "bare loop (SCHED_FIFO {}, memory {})",
+            "bare loop{} (SCHED_FIFO {}, memory {})",
+            if traffic { ", a datagram a period" } else { "" },
             if p.realtime { "granted" } else { "refused" },
             if p.locked { "locked" } else { "not locked" }
         ),
@@ -421,7 +439,9 @@ fn main() {
                             ..setup
                         },
                         setup.secs,
+                        false,
                     ),
+                    false,
                 );
                 println!(
                     "hil_latency: margin sweep, {load}, bare loop spinning the last {margin:3} µs: lateness p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.0} µs, missed {} of {}",
@@ -432,10 +452,14 @@ fn main() {
         }
     }
 
-    // The bare loop and the two drivers take turns in short stretches, so that all three see
-    // the same machine (its hiccups come and go over a run).
-    const STRETCHES: usize = 5;
+    // The bare loop and the two drivers take turns in stretches of about a second, so that all
+    // three see the same machine: its stalls come in bursts of seconds. The bare loop runs before
+    // and after the drivers in each stretch, so that the floor brackets them; its two halves
+    // apart show how much the machine alone varies between neighbouring seconds.
+    let stretches = (setup.secs.round() as usize).max(5);
+    let stretch = setup.secs / stretches as f64;
     let mut rows = Vec::new();
+    let mut halves = Vec::new();
     for (load, on) in [("idle", false), ("two busy loops", true)] {
         busy.set(on);
         // Let the scheduler settle with the load.
@@ -443,29 +467,51 @@ fn main() {
         let key = Auth::generate().unwrap();
         let [rtt_mac, rtt_plain] = alternating_pings(&setup, &key);
         let (mut b, mut m, mut p) = (Part::default(), Part::default(), Part::default());
-        let stretch = setup.secs / STRETCHES as f64;
-        for _ in 0..STRETCHES {
-            b.add(bare(&setup, stretch));
+        let mut t = Part::default();
+        let (mut before, mut after) = (0u64, 0u64);
+        for _ in 0..stretches {
+            let first = bare(&setup, stretch / 2.0, false);
+            before += first.missed;
+            b.add(first);
             m.add(through_driver(&key, &setup, stretch));
             p.add(through_driver(&Auth::Insecure, &setup, stretch));
+            t.add(bare(&setup, stretch, true));
+            let second = bare(&setup, stretch / 2.0, false);
+            after += second.missed;
+            b.add(second);
         }
-        rows.push(bare_row(load, b));
+        halves.push((load, stretches, before, after));
+        rows.push(bare_row(load, b, false));
         rows.push(driver_row(load, true, m, rtt_mac, setup.pings));
         rows.push(driver_row(load, false, p, rtt_plain, setup.pings));
+        rows.push(bare_row(load, t, true));
         busy.set(false);
     }
 
     println!("hil_latency: period lateness after each deadline (µs) and round trip of a Ping through the driver's loop (µs):");
-    println!("| load | loop | periods | lateness p50 | p99 | p99.9 | max | missed deadlines | RTT p50 | p99 | p99.9 |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| load | loop | periods | lateness p50 | p99 | p99.9 | max | missed deadlines | per 10,000 periods | RTT p50 | p99 | p99.9 |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         let l = r.lateness;
         let rtt = r.rtt.map_or("– | – | –".to_owned(), |t| {
             format!("{:.1} | {:.1} | {:.1}", t.p50, t.p99, t.p999)
         });
         println!(
-            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.0} | {} | {rtt} |",
-            r.load, r.what, r.periods, l.p50, l.p99, l.p999, l.max, r.missed
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.0} | {} | {:.1} | {rtt} |",
+            r.load,
+            r.what,
+            r.periods,
+            l.p50,
+            l.p99,
+            l.p999,
+            l.max,
+            r.missed,
+            r.missed_rate()
+        );
+    }
+    for (load, stretches, before, after) in &halves {
+        println!(
+            "hil_latency: {load}, the bare loop alone, before and after the drivers in each of the {stretches} stretches: {before} and {after} missed deadlines (the machine's own spread)"
         );
     }
     for r in &rows {
@@ -476,12 +522,12 @@ fn main() {
             );
         }
     }
-    for chunk in rows.chunks(3) {
-        let (b, mac, plain) = (&chunk[0], &chunk[1], &chunk[2]);
+    for chunk in rows.chunks(4) {
+        let (b, mac, plain, traffic) = (&chunk[0], &chunk[1], &chunk[2], &chunk[3]);
         let within = |d: f64, f: f64| d <= (1.2 * f).max(f + 5.0);
         for r in [mac, plain] {
             println!(
-                "hil_latency: {}, {} against the bare loop: lateness p50 {:.1} vs {:.1} µs ({}), p99 {:.1} vs {:.1} µs ({}); missed deadlines {} vs {} ({})",
+                "hil_latency: {}, {} against the bare loop: lateness p50 {:.1} vs {:.1} µs ({}), p99 {:.1} vs {:.1} µs ({}); missed deadlines per 10,000 periods {:.1} vs {:.1} ({})",
                 b.load,
                 r.what,
                 r.lateness.p50,
@@ -490,11 +536,19 @@ fn main() {
                 r.lateness.p99,
                 b.lateness.p99,
                 if within(r.lateness.p99, b.lateness.p99) { "within 1.2× or 5 µs" } else { "BEYOND 1.2× and 5 µs" },
-                r.missed,
-                b.missed,
-                if r.missed <= b.missed { "no more" } else { "MORE" },
+                r.missed_rate(),
+                b.missed_rate(),
+                if r.missed_rate() <= b.missed_rate() { "no more" } else { "MORE" },
             );
         }
+        println!(
+            "hil_latency: {}, missed deadlines per 10,000 periods: bare loop {:.1}, with a datagram a period {:.1}, driver with the MAC {:.1}, without {:.1} (what the link's mid-period wake-ups cost, apart from the driver's work)",
+            b.load,
+            b.missed_rate(),
+            traffic.missed_rate(),
+            mac.missed_rate(),
+            plain.missed_rate()
+        );
         if let (Some(m), Some(p)) = (mac.rtt, plain.rtt) {
             println!(
                 "hil_latency: {}: the MAC adds {:+.1} µs to the round trip at p50, {:+.1} µs at p99, {:+.1} µs at p99.9 (pings in alternating blocks; two tags and two verifications per round trip)",
