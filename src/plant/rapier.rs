@@ -33,7 +33,7 @@
 //!   contact mode is held over each step and the step is split where it switches
 //!   (src/plant/rk4.rs).
 
-use super::rk4::{self, Flow, State};
+use super::rk4::{self, Flow, Held, State};
 use super::{ArmState, PlantParams, StepError};
 use crate::model::ParamError;
 use rapier2d_f64::prelude::*;
@@ -332,7 +332,7 @@ impl RapierPlant {
     pub fn set_state(&mut self, s: &ArmState) {
         self.put_state(&s.to_array());
         self.detect_here();
-        self.own.contact = rk4::contact_at(&mut Held::at_rest(self), &s.to_array());
+        self.own.contact = rk4::contact_at(&mut Held::at_rest(&mut *self), &s.to_array());
     }
 
     /// Puts a state (in the order of [`ArmState::to_array`]) into the multibody and the rotor
@@ -615,7 +615,7 @@ impl RapierPlant {
         let mut x = start;
         let mut contact = self.own.contact;
         let mut flow = Held {
-            plant: self,
+            plant: &mut *self,
             u,
             f_ext,
         };
@@ -691,24 +691,7 @@ impl RapierPlant {
     }
 }
 
-/// The Rapier plant's flow with the inputs of a step held.
-struct Held<'a> {
-    plant: &'a mut RapierPlant,
-    u: [f64; 2],
-    f_ext: [f64; 2],
-}
-
-impl<'a> Held<'a> {
-    fn at_rest(plant: &'a mut RapierPlant) -> Self {
-        Held {
-            plant,
-            u: [0.0; 2],
-            f_ext: [0.0; 2],
-        }
-    }
-}
-
-impl Flow for Held<'_> {
+impl Flow for Held<&mut RapierPlant> {
     fn rate(&mut self, x: &State, contact: bool) -> Option<State> {
         Some(self.plant.rate(x, self.u, self.f_ext, contact))
     }

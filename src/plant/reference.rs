@@ -4,7 +4,7 @@
 //! whose accuracy is about 1e-9 rad at one RK4 step per millisecond: the reference must be far
 //! below that, so it never takes fewer than [`MIN_SUBSTEPS`] per millisecond.
 
-use super::rk4::{self, Flow, State};
+use super::rk4::{self, Flow, Held, State};
 use super::{ArmState, PlantParams};
 use crate::model::{ParamError, Vec2};
 
@@ -43,7 +43,7 @@ impl ReferencePlant {
     }
     pub fn set_state(&mut self, state: ArmState) {
         self.state = state;
-        self.contact = rk4::contact_at(&mut Held::at_rest(self), &state.to_array());
+        self.contact = rk4::contact_at(&mut Held::at_rest(&*self), &state.to_array());
     }
     pub fn time(&self) -> f64 {
         self.time
@@ -130,7 +130,7 @@ impl ReferencePlant {
         let mut x = self.state.to_array();
         let mut contact = self.contact;
         let mut flow = Held {
-            plant: self,
+            plant: &*self,
             u,
             f_ext,
         };
@@ -156,24 +156,7 @@ impl ReferencePlant {
     }
 }
 
-/// The reference plant's flow with the inputs of a step held.
-struct Held<'a> {
-    plant: &'a ReferencePlant,
-    u: [f64; 2],
-    f_ext: [f64; 2],
-}
-
-impl<'a> Held<'a> {
-    fn at_rest(plant: &'a ReferencePlant) -> Self {
-        Held {
-            plant,
-            u: [0.0; 2],
-            f_ext: [0.0; 2],
-        }
-    }
-}
-
-impl Flow for Held<'_> {
+impl Flow for Held<&ReferencePlant> {
     fn rate(&mut self, x: &State, contact: bool) -> Option<State> {
         let dx = self
             .plant

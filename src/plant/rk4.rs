@@ -20,6 +20,23 @@ const MAX_SWITCHES: usize = 4;
 /// Bisection steps of a switch location: 2⁻⁶⁰ of a step is below the time's own round-off.
 const LOCATE_ITERATIONS: usize = 60;
 
+/// A plant's flow with the inputs of a step held: each plant implements [`Flow`] for it.
+pub(crate) struct Held<P> {
+    pub plant: P,
+    pub u: [f64; 2],
+    pub f_ext: [f64; 2],
+}
+
+impl<P> Held<P> {
+    pub fn at_rest(plant: P) -> Self {
+        Held {
+            plant,
+            u: [0.0; 2],
+            f_ext: [0.0; 2],
+        }
+    }
+}
+
 /// What a plant gives the integrator.
 pub(crate) trait Flow {
     /// ẋ at `x` with the inputs held and the contact mode held (`contact`: the wall pushes by
