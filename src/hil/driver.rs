@@ -20,6 +20,7 @@ use super::protocol::{
     HostInfo, Kind, Limits, Measurement, Nonce, SeqClass, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
+use crate::plant::sensor::Reading;
 use std::collections::VecDeque;
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
@@ -34,30 +35,8 @@ mod link;
 
 pub use bare::{bare_loop, BareLoop, BareLoopResult};
 
-/// One reading of the robot's sensors.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Sensors {
-    /// Link angles q from the link-side encoders (rad; q2 relative to link 1).
-    pub q: [f64; 2],
-    /// Link velocities (rad/s).
-    pub qd: [f64; 2],
-    /// Motor angles after the gear θ_M, from the motor encoders (rad).
-    pub theta_m: [f64; 2],
-    /// Motor velocities (rad/s).
-    pub dtheta_m: [f64; 2],
-    /// Force sensor reading: the force acting on the robot's end effector, workspace frame (N),
-    /// without a virtual push.
-    pub force: [f64; 2],
-}
-
-impl Sensors {
-    fn is_finite(&self) -> bool {
-        [self.q, self.qd, self.theta_m, self.dtheta_m, self.force]
-            .iter()
-            .flatten()
-            .all(|v| v.is_finite())
-    }
-}
+/// One reading of the robot's sensors, in the conventions that [`RobotDriver::read`] states.
+pub type Sensors = Reading;
 
 /// A failure of the robot's I/O; the driver latches [`Fault::Sensor`] on it.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -72,8 +51,9 @@ pub struct RobotError(pub String);
 ///   docs/control-law.md (q2 relative to link 1, motor angles after the gear, zero at the
 ///   calibrated pose), velocities (a tachometer, or differences of encoder counts filtered by the
 ///   backend: the law differentiates nothing), and the force sensor's reading transformed to the
-///   workspace frame as the force acting on the robot, with the sensor's offset removed at
-///   start-up. It returns `Err` on any bus or device failure rather than stale values.
+///   workspace frame as the force acting on the robot (without a virtual push), with the
+///   sensor's offset removed at start-up; `df` is 0, since nothing measures a force rate and the
+///   driver reports none. It returns `Err` on any bus or device failure rather than stale values.
 /// - `write_torque` sets the motor torques (after the gear, N·m), converting to amplifier
 ///   current through the motor constants and gear ratios, and holds them until the next call.
 ///   The driver has already applied its limits; the backend applies the amplifier's own.
@@ -754,7 +734,7 @@ impl<R: RobotDriver> DriverLoop<R> {
             m.dtheta = s.qd;
             m.theta_m = s.theta_m;
             m.dtheta_m = s.dtheta_m;
-            m.force = s.force;
+            m.force = s.f;
             m.p = self.info.arm.tip(&Vec2(s.q)).0;
         }
         self.last = m;

@@ -113,19 +113,15 @@ impl<P: SimPlant> RobotDriver for SimRobot<P> {
     }
     fn read(&mut self) -> Result<Sensors, RobotError> {
         // Once per tick: the sample is taken and committed at once. The driver reports no force
-        // rate, so the truth's is not needed.
+        // rate, so the truth's is not needed, and the reading's is 0 as a robot's is.
         let truth = Truth {
             state: self.plant.arm_state(),
             f: self.plant.contact_force(),
             df: [0.0; 2],
         };
-        let r = self.sensor.sample(self.t, &truth);
         Ok(Sensors {
-            q: r.q,
-            qd: r.qd,
-            theta_m: r.theta_m,
-            dtheta_m: r.dtheta_m,
-            force: r.f,
+            df: [0.0; 2],
+            ..self.sensor.sample(self.t, &truth)
         })
     }
     fn write_torque(&mut self, u: [f64; 2]) -> Result<(), RobotError> {

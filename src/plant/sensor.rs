@@ -161,7 +161,7 @@ pub struct Truth {
     pub df: [f64; 2],
 }
 
-/// What the sensors deliver at one sample.
+/// What the sensors deliver at one sample: the sensor model's, or a robot's to the HIL driver.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Reading {
     pub q: [f64; 2],
@@ -171,6 +171,22 @@ pub struct Reading {
     pub f: [f64; 2],
     /// The measured force rate; 0 where the sensor gives none (see the module docs).
     pub df: [f64; 2],
+}
+
+impl Reading {
+    pub fn is_finite(&self) -> bool {
+        [
+            self.q,
+            self.qd,
+            self.theta_m,
+            self.dtheta_m,
+            self.f,
+            self.df,
+        ]
+        .iter()
+        .flatten()
+        .all(|v| v.is_finite())
+    }
 }
 
 /// What is kept of the last committed sample.
