@@ -9,7 +9,7 @@ use super::auth::{self, Auth, KeyPair, Nonce};
 use super::os;
 use super::protocol::{
     self, capabilities, Body, Counters, DriverState, Fault, Header, HostInfo, Kind, Limits,
-    Measurement, SeqClass, SeqWindow, MAX_DATAGRAM,
+    Measurement, SeqWindow, MAX_DATAGRAM,
 };
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};

@@ -17,7 +17,7 @@ use super::auth::{self, Auth, KeyPair};
 use super::os;
 use super::protocol::{
     self, capabilities, estop, flags, Body, Counters, Datagram, DriverState, Fault, Header,
-    HostInfo, Kind, Limits, Measurement, Nonce, SeqClass, SeqWindow, MAX_DATAGRAM,
+    HostInfo, Kind, Limits, Measurement, Nonce, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
 use crate::plant::sensor::Reading;

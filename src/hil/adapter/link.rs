@@ -230,20 +230,14 @@ impl HilAdapter {
                 // A Welcome offering a session: adopted by the handshake.
                 return Ok(Event::Datagram(d));
             }
-            match self.rx.classify(d.header.seq) {
-                SeqClass::New => {}
-                SeqClass::Duplicate => {
-                    self.counters.duplicate += 1;
-                    continue;
-                }
-                SeqClass::Reordered => {
-                    self.counters.reordered += 1;
-                    continue;
-                }
-                SeqClass::Stale => {
-                    self.counters.superseded += 1;
-                    continue;
-                }
+            let c = &mut self.counters;
+            if !self.rx.admit(
+                d.header.seq,
+                &mut c.duplicate,
+                &mut c.reordered,
+                &mut c.superseded,
+            ) {
+                continue;
             }
             self.last_peer_ns = d.header.send_ns;
             return Ok(Event::Datagram(d));

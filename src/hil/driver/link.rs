@@ -99,20 +99,14 @@ impl<R: RobotDriver> DriverLoop<R> {
             self.counters.foreign += 1;
             return;
         }
-        match s.rx.classify(d.header.seq) {
-            SeqClass::New => {}
-            SeqClass::Duplicate => {
-                self.counters.duplicate += 1;
-                return;
-            }
-            SeqClass::Reordered => {
-                self.counters.reordered += 1;
-                return;
-            }
-            SeqClass::Stale => {
-                self.counters.late += 1;
-                return;
-            }
+        let c = &mut self.counters;
+        if !s.rx.admit(
+            d.header.seq,
+            &mut c.duplicate,
+            &mut c.reordered,
+            &mut c.late,
+        ) {
+            return;
         }
         s.last_peer_ns = d.header.send_ns;
         s.heard_ns = now;

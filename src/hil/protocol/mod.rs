@@ -539,6 +539,26 @@ impl SeqWindow {
         SeqClass::Reordered
     }
 
+    /// Classifies `seq` and counts a datagram that is not new under its class: true when it is
+    /// new. Both ends count duplicates and reordered datagrams alike; what a stale one is
+    /// depends on the end (`late` at the driver, `superseded` at the adapter).
+    pub fn admit(
+        &mut self,
+        seq: u32,
+        duplicate: &mut u64,
+        reordered: &mut u64,
+        stale: &mut u64,
+    ) -> bool {
+        let counter = match self.classify(seq) {
+            SeqClass::New => return true,
+            SeqClass::Duplicate => duplicate,
+            SeqClass::Reordered => reordered,
+            SeqClass::Stale => stale,
+        };
+        *counter += 1;
+        false
+    }
+
     pub fn newest(&self) -> u32 {
         self.newest
     }
