@@ -321,15 +321,19 @@ pub enum ScenarioError {
     Invalid { path: String, source: ParamError },
 }
 
+/// The text of a scenario or sweep file.
+pub(super) fn read_file(path: &std::path::Path) -> Result<String, ScenarioError> {
+    std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
 impl Scenario {
     pub fn from_file(path: &std::path::Path) -> Result<RunSpec, ScenarioError> {
-        let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            path: shown.clone(),
-            source,
-        })?;
+        let text = read_file(path)?;
         let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
-        Self::parse(&text, &shown, stem)
+        Self::parse(&text, &path.display().to_string(), stem)
     }
 
     /// Parses and resolves a scenario; `origin` names it in errors.

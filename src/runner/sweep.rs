@@ -20,7 +20,7 @@
 //! A field is named by its path in the scenario file; `[i]` picks the i-th (from 1) element of a
 //! pair: `gains.K_theta[2]` is the second element of `K_theta` in `[gains]`.
 
-use super::scenario::{RunSpec, Scenario, ScenarioError};
+use super::scenario::{read_file, RunSpec, Scenario, ScenarioError};
 use super::{simulate, RunOutput};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Deserialize;
@@ -243,13 +243,10 @@ impl SplitMix {
 
 impl Sweep {
     pub fn from_file(path: &Path) -> Result<Sweep, ScenarioError> {
-        let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            path: shown.clone(),
-            source,
-        })?;
+        let text = read_file(path)?;
         let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
-        Self::parse(&text, &shown, path.parent().unwrap_or(Path::new(".")), stem)
+        let dir = path.parent().unwrap_or(Path::new("."));
+        Self::parse(&text, &path.display().to_string(), dir, stem)
     }
 
     /// Parses a sweep file's text; `origin` names it in errors, `base` is read relative to `dir`,
@@ -269,11 +266,8 @@ impl Sweep {
         let mut base = match &file.base {
             Some(b) => {
                 let p = dir.join(b);
-                let t = std::fs::read_to_string(&p).map_err(|source| ScenarioError::Io {
-                    path: p.display().to_string(),
-                    source,
-                })?;
-                t.parse::<toml::Table>()
+                read_file(&p)?
+                    .parse::<toml::Table>()
                     .map_err(|e| syntax(format!("base {}: {e}", p.display())))?
             }
             None => toml::Table::new(),
