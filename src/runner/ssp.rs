@@ -60,6 +60,24 @@ fn connectors(out: &mut String, list: &[(&str, &str)]) {
     out.push_str("        </ssd:Connectors>\n");
 }
 
+/// One FMU of the system, from `resources/<fmu>`, with its connectors and shipped parameters.
+fn component(
+    out: &mut String,
+    name: &str,
+    fmu: &str,
+    ports: &[(&str, &str)],
+    params: &[(String, Value)],
+) {
+    let _ = writeln!(
+        out,
+        "      <ssd:Component name=\"{name}\" type=\"application/x-fmu-sharedlibrary\" \
+         source=\"resources/{fmu}\">"
+    );
+    connectors(out, ports);
+    parameter_binding(out, "shipped", params);
+    out.push_str("      </ssd:Component>\n");
+}
+
 /// `SystemStructure.ssd`: the two components, their connections, the parameters as inline
 /// parameter bindings, and the default experiment (0 to 5 s).
 pub fn system_structure(controller: &ControllerParams, plant: &PlantParams) -> String {
@@ -84,23 +102,24 @@ pub fn system_structure(controller: &ControllerParams, plant: &PlantParams) -> S
     let mut ctl_conn: Vec<(&str, &str)> = CONTROLLER_IN.iter().map(|n| (*n, "input")).collect();
     ctl_conn
         .extend(["u[1]", "u[2]", "p[1]", "p[2]", "p_d[1]", "p_d[2]", "V"].map(|n| (n, "output")));
-    s.push_str(
-        "      <ssd:Component name=\"controller\" type=\"application/x-fmu-sharedlibrary\" \
-         source=\"resources/ImpedanceController.fmu\">\n",
+    component(
+        &mut s,
+        "controller",
+        "ImpedanceController.fmu",
+        &ctl_conn,
+        &controller_parameters(controller),
     );
-    connectors(&mut s, &ctl_conn);
-    parameter_binding(&mut s, "shipped", &controller_parameters(controller));
-    s.push_str("      </ssd:Component>\n");
 
     let mut plant_conn: Vec<(&str, &str)> = vec![("u[1]", "input"), ("u[2]", "input")];
     plant_conn.extend(PLANT_OUT_TO_CONTROLLER.iter().map(|n| (*n, "output")));
-    s.push_str(
-        "      <ssd:Component name=\"plant\" type=\"application/x-fmu-sharedlibrary\" \
-         source=\"resources/FlexibleJointArm.fmu\">\n",
+    component(
+        &mut s,
+        "plant",
+        "FlexibleJointArm.fmu",
+        &plant_conn,
+        &plant_parameters(plant),
     );
-    connectors(&mut s, &plant_conn);
-    parameter_binding(&mut s, "shipped", &plant_parameters(plant));
-    s.push_str("      </ssd:Component>\n    </ssd:Elements>\n    <ssd:Connections>\n");
+    s.push_str("    </ssd:Elements>\n    <ssd:Connections>\n");
     for (from, to) in PLANT_OUT_TO_CONTROLLER.iter().zip(CONTROLLER_IN) {
         let _ = writeln!(
             s,
