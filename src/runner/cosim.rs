@@ -6,7 +6,7 @@ use super::results::Record;
 use super::scenario::RunSpec;
 use crate::closed_loop::gains_at;
 use crate::closed_loop::Coupling;
-use crate::control::{ControllerParams, EstimatorParams, Gains, Path};
+use crate::control::{ControllerParams, EstimatorParams, Gains, Inputs, Path};
 use crate::model::ArmParams;
 use crate::plant::{PlantParams, SensorParams};
 use fmi::fmi2::import::Fmi2Import;
@@ -382,6 +382,8 @@ fn run_into(
         // The push is the plant's input at t; its sensor output F depends on it directly.
         plant.put(&plant_in[2..], &f_ext, t)?;
         plant.get(&plant_out, &mut y, t)?;
+        // The plant's first twelve outputs are the controller's inputs, in their order.
+        let measured = Inputs::from_array(std::array::from_fn(|i| y[i]));
         ctl.put(&ctl_in, &y[..12], t)?;
         ctl.get(&ctl_out, &mut c, t)?;
         let u = [c[0], c[1]];
@@ -393,11 +395,11 @@ fn run_into(
         plant.put(&plant_in[..2], &applied, t)?;
         records.push(Record {
             t,
-            theta: [y[0], y[1]],
-            dtheta: [y[2], y[3]],
-            theta_m: [y[4], y[5]],
-            dtheta_m: [y[6], y[7]],
-            f: [y[8], y[9]],
+            theta: measured.theta,
+            dtheta: measured.dtheta,
+            theta_m: measured.theta_m,
+            dtheta_m: measured.dtheta_m,
+            f: measured.f,
             p: [y[12], y[13]],
             f_ext,
             u,
