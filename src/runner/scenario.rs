@@ -113,35 +113,20 @@ pub struct ArmSpec {
 }
 
 impl ArmSpec {
-    fn apply(&self, mut a: ArmParams) -> ArmParams {
-        if let Some(v) = self.l {
-            a.l = v;
+    /// `a` with the fields given here in their place. A literal, not `..a`, so that a new arm
+    /// parameter does not compile until a scenario can set it.
+    fn apply(&self, a: ArmParams) -> ArmParams {
+        ArmParams {
+            l: self.l.unwrap_or(a.l),
+            m: self.m.unwrap_or(a.m),
+            lc: self.lc.unwrap_or(a.lc),
+            inertia: self.inertia.unwrap_or(a.inertia),
+            m_elbow: self.m_elbow.unwrap_or(a.m_elbow),
+            m_tip: self.m_tip.unwrap_or(a.m_tip),
+            g: self.g.unwrap_or(a.g),
+            k: self.k.unwrap_or(a.k),
+            i_m: self.i_m.unwrap_or(a.i_m),
         }
-        if let Some(v) = self.m {
-            a.m = v;
-        }
-        if let Some(v) = self.lc {
-            a.lc = v;
-        }
-        if let Some(v) = self.inertia {
-            a.inertia = v;
-        }
-        if let Some(v) = self.m_elbow {
-            a.m_elbow = v;
-        }
-        if let Some(v) = self.m_tip {
-            a.m_tip = v;
-        }
-        if let Some(v) = self.g {
-            a.g = v;
-        }
-        if let Some(v) = self.k {
-            a.k = v;
-        }
-        if let Some(v) = self.i_m {
-            a.i_m = v;
-        }
-        a
     }
 }
 
