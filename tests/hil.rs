@@ -18,8 +18,8 @@ use flexjoint::hil::driver::{
 };
 use flexjoint::hil::os::try_realtime;
 use flexjoint::hil::protocol::{
-    self, estop, Body, Datagram, DriverState, Fault, Header, Kind, Limits, Measurement,
-    MAX_DATAGRAM,
+    self, estop, Body, Datagram, DriverState, DriverStatus, Fault, Header, Kind, Limits,
+    Measurement, MAX_DATAGRAM,
 };
 use flexjoint::hil::sim::SimRobot;
 use flexjoint::hil::{AdapterConfig, HilAdapter, HilError, StepStatus};
@@ -434,7 +434,7 @@ impl RawClient {
     fn confirm(&mut self) -> Option<Datagram> {
         self.send(Body::StatusRequest);
         self.recv_until(Duration::from_millis(300), |d| {
-            matches!(d.body, Body::Status { .. } | Body::Refused { .. })
+            matches!(d.body, Body::Status(_) | Body::Refused { .. })
         })
     }
 
@@ -446,7 +446,7 @@ impl RawClient {
                 _ => continue,
             }
             match self.confirm().map(|d| d.body) {
-                Some(Body::Status { .. }) => return Ok(()),
+                Some(Body::Status(_)) => return Ok(()),
                 Some(Body::Refused { reason, .. }) => return Err(Some(reason)),
                 _ => continue,
             }
@@ -545,17 +545,17 @@ impl RawClient {
         self.drain();
         self.send(body);
         self.recv_until(Duration::from_secs(2), |d| {
-            matches!(d.body, Body::Status { .. } | Body::Refused { .. })
+            matches!(d.body, Body::Status(_) | Body::Refused { .. })
         })
         .map(|d| d.body)
     }
 
     fn arm(&mut self) {
         match self.request(Body::Arm) {
-            Some(Body::Status {
+            Some(Body::Status(DriverStatus {
                 state: DriverState::Armed,
                 ..
-            }) => {}
+            })) => {}
             other => panic!("not armed: {other:?}"),
         }
     }
@@ -1810,7 +1810,7 @@ fn a_stranger_cannot_release_or_take_a_session_after_its_estop() {
     let mut c = RawClient::connect(d.addr(), d.auth());
     c.arm();
     c.apply(&d, [0.2, 0.1]);
-    assert!(matches!(c.request(Body::EStop), Some(Body::Status { .. })));
+    assert!(matches!(c.request(Body::EStop), Some(Body::Status(_))));
     let before = wait_for(&d, Duration::from_secs(2), |s| s.fault == Fault::EStop);
     assert_eq!(
         (before.state, before.estop, before.torque),
@@ -1830,7 +1830,7 @@ fn a_stranger_cannot_release_or_take_a_session_after_its_estop() {
     ));
     assert!(matches!(
         c.request(Body::Release),
-        Some(Body::Status { estop: 0, .. })
+        Some(Body::Status(DriverStatus { estop: 0, .. }))
     ));
     c.arm();
     c.apply(&d, [0.2, 0.1]);
@@ -1857,7 +1857,7 @@ fn the_handshake_race_is_never_won_by_a_stranger_or_a_replayed_hello() {
             x.send(&earlier.hello);
         }
         match c.confirm().map(|d| d.body) {
-            Some(Body::Status { .. }) => {}
+            Some(Body::Status(_)) => {}
             other => panic!("attempt {attempt}: the client lost its handshake: {other:?}"),
         }
         c.arm();
@@ -1866,7 +1866,7 @@ fn the_handshake_race_is_never_won_by_a_stranger_or_a_replayed_hello() {
         let s = wait_for(&d, Duration::from_secs(1), |s| s.session == mine);
         assert_eq!(s.session, mine, "attempt {attempt}");
         won += 1;
-        assert!(matches!(c.request(Body::Bye), Some(Body::Status { .. })));
+        assert!(matches!(c.request(Body::Bye), Some(Body::Status(_))));
         let _ = x.answers();
     }
     assert_eq!(won, 5);
@@ -1910,10 +1910,10 @@ fn forged_tags_and_datagrams_of_an_earlier_session_move_only_counters() {
     c.arm();
     c.apply(&d, [0.2, 0.1]);
     let first = c.sent.clone();
-    assert!(matches!(c.request(Body::Bye), Some(Body::Status { .. })));
+    assert!(matches!(c.request(Body::Bye), Some(Body::Status(_))));
     c.open().unwrap();
     let second = c.sent.clone();
-    assert!(matches!(c.request(Body::Bye), Some(Body::Status { .. })));
+    assert!(matches!(c.request(Body::Bye), Some(Body::Status(_))));
     // The third session: the first is two sessions back (no key kept), the second the one
     // closed last (its keys kept to answer NoSession).
     c.open().unwrap();
@@ -2005,10 +2005,7 @@ fn the_lease_keeps_a_silent_client_its_robot_and_then_frees_it() {
     other.open().expect("the robot is free");
     other.arm();
     other.apply(&d, [0.1, 0.1]);
-    assert!(matches!(
-        other.request(Body::Bye),
-        Some(Body::Status { .. })
-    ));
+    assert!(matches!(other.request(Body::Bye), Some(Body::Status(_))));
 
     // The adapter opens a new session by itself when it arms after the lease ran out.
     let mut a = adapter_of(&d, 500);
@@ -2099,7 +2096,7 @@ fn estops_are_released_only_by_who_may() {
     c.arm();
 
     // The session's own e-stop: the operator may release it too.
-    assert!(matches!(c.request(Body::EStop), Some(Body::Status { .. })));
+    assert!(matches!(c.request(Body::EStop), Some(Body::Status(_))));
     wait_for(&d, Duration::from_secs(2), |s| s.estop == estop::NETWORK);
     d.operator(Operator::Release);
     wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);

@@ -7,9 +7,10 @@
 
 use super::auth::{self, Auth, KeyPair, Nonce};
 use super::os;
+pub use super::protocol::DriverStatus;
 use super::protocol::{
-    self, capabilities, Body, Counters, DriverState, Fault, Header, HostInfo, Kind, Limits,
-    Measurement, SeqWindow, MAX_DATAGRAM,
+    self, capabilities, Body, DriverState, Fault, Header, HostInfo, Kind, Limits, Measurement,
+    SeqWindow, MAX_DATAGRAM,
 };
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
@@ -149,17 +150,6 @@ pub struct DriverInfo {
     pub host: HostInfo,
 }
 
-/// A driver's answer to a status request.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DriverStatus {
-    pub state: DriverState,
-    pub fault: Fault,
-    /// [`protocol::estop`] bits.
-    pub estop: u8,
-    pub host: HostInfo,
-    pub counters: Counters,
-}
-
 /// A connected, possibly armed, session with a driver.
 pub struct HilAdapter {
     cfg: AdapterConfig,
@@ -271,10 +261,10 @@ impl HilAdapter {
                 let until = (protocol::monotonic_ns() + retry).min(deadline);
                 while let Event::Datagram(d) = self.next(until)? {
                     match d.body {
-                        Body::Status {
+                        Body::Status(DriverStatus {
                             state: DriverState::Armed,
                             ..
-                        } => armed = true,
+                        }) => armed = true,
                         Body::Refused {
                             reason: Fault::NoSession,
                             ..
@@ -357,7 +347,7 @@ impl HilAdapter {
             while let Event::Datagram(d) = self.next(until)? {
                 if matches!(
                     d.body,
-                    Body::Status { .. }
+                    Body::Status(_)
                         | Body::Refused {
                             reason: Fault::NoSession,
                             ..
@@ -388,21 +378,7 @@ impl HilAdapter {
             let until = (protocol::monotonic_ns() + retry).min(deadline);
             while let Event::Datagram(d) = self.next(until)? {
                 match d.body {
-                    Body::Status {
-                        state,
-                        fault,
-                        estop,
-                        host,
-                        counters,
-                    } => {
-                        return Ok(DriverStatus {
-                            state,
-                            fault,
-                            estop,
-                            host,
-                            counters,
-                        })
-                    }
+                    Body::Status(status) => return Ok(status),
                     Body::Refused {
                         reason: Fault::NoSession,
                         ..

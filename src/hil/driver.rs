@@ -16,8 +16,8 @@
 use super::auth::{self, Auth, KeyPair};
 use super::os;
 use super::protocol::{
-    self, capabilities, estop, flags, Body, Counters, Datagram, DriverState, Fault, Header,
-    HostInfo, Kind, Limits, Measurement, Nonce, SeqWindow, MAX_DATAGRAM,
+    self, capabilities, estop, flags, Body, Counters, Datagram, DriverState, DriverStatus, Fault,
+    Header, HostInfo, Kind, Limits, Measurement, Nonce, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
 use crate::plant::sensor::Reading;

@@ -91,7 +91,7 @@ impl HilAdapter {
             while let Event::Datagram(d) = self.next(until)? {
                 match d.body {
                     // A measurement goes only to the session that holds the robot.
-                    Body::Status { .. } | Body::Measurement(_) => return Ok(()),
+                    Body::Status(_) | Body::Measurement(_) => return Ok(()),
                     Body::Refused { reason, .. } => {
                         self.session = 0;
                         self.keys = None;

@@ -150,13 +150,13 @@ impl<R: RobotDriver> DriverLoop<R> {
     }
 
     fn status_body(&self) -> Body {
-        Body::Status {
+        Body::Status(DriverStatus {
             state: self.state,
             fault: self.fault,
             estop: self.estop,
             host: self.host,
             counters: self.counters,
-        }
+        })
     }
 
     /// An authentic, new request of the session that holds the robot.

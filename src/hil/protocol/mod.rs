@@ -393,6 +393,17 @@ impl Counters {
     }
 }
 
+/// The driver's state, as a Status datagram carries it (the answer to a request).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriverStatus {
+    pub state: DriverState,
+    pub fault: Fault,
+    /// [`estop`] bits of the e-stops engaged.
+    pub estop: u8,
+    pub host: HostInfo,
+    pub counters: Counters,
+}
+
 /// The payload of a datagram.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Body {
@@ -432,14 +443,7 @@ pub enum Body {
     },
     Measurement(Measurement),
     StatusRequest,
-    Status {
-        state: DriverState,
-        fault: Fault,
-        /// [`estop`] bits of the e-stops engaged.
-        estop: u8,
-        host: HostInfo,
-        counters: Counters,
-    },
+    Status(DriverStatus),
     /// Latency probe; answered at once by a Pong whose header `echo_ns` is the Ping's `send_ns`.
     Ping,
     Pong,
@@ -466,7 +470,7 @@ impl Body {
             Body::Command { .. } => Kind::Command,
             Body::Measurement(_) => Kind::Measurement,
             Body::StatusRequest => Kind::StatusRequest,
-            Body::Status { .. } => Kind::Status,
+            Body::Status(_) => Kind::Status,
             Body::Ping => Kind::Ping,
             Body::Pong => Kind::Pong,
             Body::Refused { .. } => Kind::Refused,

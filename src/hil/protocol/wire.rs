@@ -166,19 +166,13 @@ pub fn encode(header: &Header, body: &Body, key: &MacKey, buf: &mut [u8; MAX_DAT
                 w.f64s(&v);
             }
         }
-        Body::Status {
-            state,
-            fault,
-            estop,
-            host,
-            counters,
-        } => {
-            w.u8(*state as u8);
-            w.u8(*fault as u8);
-            w.u8(*estop);
+        Body::Status(s) => {
+            w.u8(s.state as u8);
+            w.u8(s.fault as u8);
+            w.u8(s.estop);
             w.u8(0);
-            w.host(host);
-            for c in counters.to_array() {
+            w.host(&s.host);
+            for c in s.counters.to_array() {
                 w.u64(c);
             }
         }
@@ -389,13 +383,13 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
             let _reserved = r.u8();
             let host = r.host();
             let counters = Counters::from_array(std::array::from_fn(|_| r.u64()));
-            Body::Status {
+            Body::Status(DriverStatus {
                 state,
                 fault,
                 estop,
                 host,
                 counters,
-            }
+            })
         }
         Kind::Refused => Body::Refused {
             request: r.u8(),
@@ -491,7 +485,7 @@ mod tests {
             missed: 1,
             ..Default::default()
         }));
-        roundtrip(Body::Status {
+        roundtrip(Body::Status(DriverStatus {
             state: DriverState::Faulted,
             fault: Fault::Deflection,
             estop: estop::OPERATOR,
@@ -502,7 +496,7 @@ mod tests {
                 expired: 2,
                 ..Default::default()
             },
-        });
+        }));
         roundtrip(Body::Refused {
             request: Kind::Hello as u8,
             reason: Fault::Busy,
