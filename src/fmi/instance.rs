@@ -597,22 +597,18 @@ impl<V: Version> Instance<V> {
                  false)",
             ));
         }
-        for &vr in unknowns {
-            let v = self.variable(vr, Type::Real)?;
-            if v.causality != Causality::Output {
-                return Err(err(format!(
-                    "unknown `{}` (value reference {vr}) is no output",
-                    v.name
-                )));
-            }
-        }
-        for &vr in knowns {
-            let v = self.variable(vr, Type::Real)?;
-            if v.causality != Causality::Input {
-                return Err(err(format!(
-                    "known `{}` (value reference {vr}) is no input",
-                    v.name
-                )));
+        for (vrs, role, causality, kind) in [
+            (unknowns, "unknown", Causality::Output, "output"),
+            (knowns, "known", Causality::Input, "input"),
+        ] {
+            for &vr in vrs {
+                let v = self.variable(vr, Type::Real)?;
+                if v.causality != causality {
+                    return Err(err(format!(
+                        "{role} `{}` (value reference {vr}) is no {kind}",
+                        v.name
+                    )));
+                }
             }
         }
         if let Some(x) = seed.iter().find(|x| !x.is_finite()) {

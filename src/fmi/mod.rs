@@ -51,17 +51,18 @@
 //!    `Values` is saved and restored byte-exactly by `save_state`/`restore_state` (FMU state and
 //!    its serialization are then free).
 //! 3. **One line in `crate::fmus::MODELS`**, with a [`ModelEntry`] `{ description, instantiate }`
-//!    exported by the model's file.
+//!    exported by the model's file (`instantiate` is [`model::instantiate_default`] for a model
+//!    whose new instance is its `Default` value).
 //!
 //! ```ignore
 //! // src/fmus/<model>.rs
-//! pub const ENTRY: ModelEntry = ModelEntry { description, instantiate };
+//! pub const ENTRY: ModelEntry = ModelEntry {
+//!     description,
+//!     instantiate: model::instantiate_default::<MyFmu>,
+//! };
 //! pub fn description() -> &'static ModelDescription {
 //!     static CELL: OnceLock<ModelDescription> = OnceLock::new();
 //!     model::cached(&CELL, build_description)
-//! }
-//! fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
-//!     Ok(Box::new(MyFmu::default()))
 //! }
 //! impl Model for MyFmu {
 //!     fn parameters_changed(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> { … }

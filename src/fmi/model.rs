@@ -60,6 +60,15 @@ pub fn err(message: impl Into<String>) -> ModelError {
 /// Makes a new instance of a model, with every variable at its start value.
 pub type Instantiate = fn(&InstanceArgs<'_>, &dyn Logger) -> Result<Box<dyn Model>, ModelError>;
 
+/// The [`Instantiate`] of a model that needs nothing from its arguments: a new instance is its
+/// `Default` value.
+pub fn instantiate_default<M: Model + Default + 'static>(
+    _: &InstanceArgs<'_>,
+    _: &dyn Logger,
+) -> Result<Box<dyn Model>, ModelError> {
+    Ok(Box::new(M::default()))
+}
+
 /// One model, as the list of a library's FMUs holds it (`crate::fmus::MODELS` for this project).
 #[derive(Clone, Copy)]
 pub struct ModelEntry {

@@ -494,14 +494,7 @@ impl TableBuilder {
         variability: Variability,
         desc: &str,
     ) -> Vr {
-        self.push(
-            name,
-            desc,
-            Causality::Parameter,
-            variability,
-            Value::Real(start),
-            Some(unit),
-        )
+        self.parameter(name, variability, Value::Real(start), Some(unit), desc)
     }
 
     /// A continuous Real output computed by the model; `depends_on` as in [`Variable`].
@@ -512,43 +505,34 @@ impl TableBuilder {
         depends_on: Option<Vec<Vr>>,
         desc: &str,
     ) -> Vr {
-        let vr = self.push(
-            name,
-            desc,
-            Causality::Output,
-            Variability::Continuous,
-            Value::Real(0.0),
-            unit,
-        );
-        self.vars.last_mut().expect("just pushed").depends_on = depends_on;
-        vr
+        self.output(name, Value::Real(0.0), unit, depends_on, desc)
     }
 
     /// A discrete Boolean output.
     pub fn boolean_output(&mut self, name: &str, depends_on: Option<Vec<Vr>>, desc: &str) -> Vr {
-        self.discrete_output(name, Value::Boolean(false), depends_on, desc)
+        self.output(name, Value::Boolean(false), None, depends_on, desc)
     }
 
     /// A discrete Integer output (a counter), starting at 0.
     pub fn integer_output(&mut self, name: &str, depends_on: Option<Vec<Vr>>, desc: &str) -> Vr {
-        self.discrete_output(name, Value::Integer(0), depends_on, desc)
+        self.output(name, Value::Integer(0), None, depends_on, desc)
     }
 
-    fn discrete_output(
+    /// An output of the type of `start`: continuous if a Real, discrete otherwise (only Reals
+    /// may be continuous).
+    fn output(
         &mut self,
         name: &str,
         start: Value,
+        unit: Option<&'static str>,
         depends_on: Option<Vec<Vr>>,
         desc: &str,
     ) -> Vr {
-        let vr = self.push(
-            name,
-            desc,
-            Causality::Output,
-            Variability::Discrete,
-            start,
-            None,
-        );
+        let variability = match start {
+            Value::Real(_) => Variability::Continuous,
+            _ => Variability::Discrete,
+        };
+        let vr = self.push(name, desc, Causality::Output, variability, start, unit);
         self.vars.last_mut().expect("just pushed").depends_on = depends_on;
         vr
     }
@@ -561,14 +545,18 @@ impl TableBuilder {
         unit: Option<&'static str>,
         desc: &str,
     ) -> Vr {
-        self.push(
-            name,
-            desc,
-            Causality::Parameter,
-            Variability::Fixed,
-            start,
-            unit,
-        )
+        self.parameter(name, Variability::Fixed, start, unit, desc)
+    }
+
+    fn parameter(
+        &mut self,
+        name: &str,
+        variability: Variability,
+        start: Value,
+        unit: Option<&'static str>,
+        desc: &str,
+    ) -> Vr {
+        self.push(name, desc, Causality::Parameter, variability, start, unit)
     }
 
     /// Any variable, for the cases the helpers do not cover (an explicit `initial`). Its `vr` is

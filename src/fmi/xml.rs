@@ -6,7 +6,9 @@
 //! Deterministic (no generation date): the checked-in copy at the repository root is compared
 //! byte for byte with this output by the tests.
 
-use super::table::{Causality, Initial, ModelDescription, Type, Value, Variability, Variable};
+use super::table::{
+    Capabilities, Causality, Initial, ModelDescription, Type, Value, Variability, Variable,
+};
 use std::fmt::Write as _;
 
 /// Escapes text for an XML attribute value.
@@ -116,9 +118,85 @@ fn initial_unknowns(desc: &ModelDescription) -> Vec<(&Variable, Option<Vec<u32>>
         .collect()
 }
 
-/// `UnitDefinitions` and `LogCategories`, the same in both versions but for how a description's
-/// text is written (`text`).
-fn units_and_categories(s: &mut String, desc: &ModelDescription, text: fn(&str) -> String) {
+/// The root element's opening tag and the start of `<CoSimulation`, alike in both versions but
+/// for the version, the attribute of the token, what follows `variableNamingConvention` (`tail`)
+/// and how a description's text is written (`text`).
+fn open_description(
+    s: &mut String,
+    desc: &ModelDescription,
+    (fmi_version, token): (&str, &str),
+    tail: &str,
+    text: fn(&str) -> String,
+) {
+    let _ = write!(
+        s,
+        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n\
+         <fmiModelDescription\n  fmiVersion=\"{fmi_version}\"\n  modelName=\"{}\"\n  \
+         {token}=\"{}\"\n  description=\"{}\"\n  version=\"{}\"\n  \
+         generationTool=\"flexjoint {}\"\n  license=\"{}\"\n  \
+         variableNamingConvention=\"structured\"{tail}>\n",
+        escape(desc.model_name),
+        desc.guid,
+        escape(&text(desc.description)),
+        env!("CARGO_PKG_VERSION"),
+        env!("CARGO_PKG_VERSION"),
+        env!("CARGO_PKG_LICENSE"),
+    );
+    let _ = write!(
+        s,
+        "  <CoSimulation\n    modelIdentifier=\"{}\"",
+        escape(desc.model_identifier)
+    );
+}
+
+/// The capability flags both versions declare in this order; `fmu_state` is how the version
+/// spells "FMU state" (`FMUstate`, `FMUState`).
+fn state_and_derivative_flags(s: &mut String, c: &Capabilities, fmu_state: &str) {
+    flag(
+        s,
+        "canBeInstantiatedOnlyOncePerProcess",
+        c.can_be_instantiated_only_once_per_process,
+    );
+    flag(
+        s,
+        &format!("canGetAndSet{fmu_state}"),
+        c.can_get_and_set_fmu_state,
+    );
+    flag(
+        s,
+        &format!("canSerialize{fmu_state}"),
+        c.can_serialize_fmu_state,
+    );
+    flag(
+        s,
+        "providesDirectionalDerivative",
+        c.provides_directional_derivative,
+    );
+}
+
+fn max_output_derivative_order(s: &mut String, c: &Capabilities) {
+    if c.max_output_derivative_order > 0 {
+        let _ = write!(
+            s,
+            "\n    maxOutputDerivativeOrder=\"{}\"",
+            c.max_output_derivative_order
+        );
+    }
+}
+
+/// The log categories' names and descriptions, escaped, the descriptions written by `text`.
+fn escaped_categories(
+    desc: &ModelDescription,
+    text: fn(&str) -> String,
+) -> impl Iterator<Item = (String, String)> + '_ {
+    desc.log_categories
+        .iter()
+        .map(move |c| (escape(c.name), escape(&text(c.description))))
+}
+
+/// `UnitDefinitions`, `LogCategories` and `DefaultExperiment`, the same in both versions but for
+/// how a description's text is written (`text`).
+fn units_categories_experiment(s: &mut String, desc: &ModelDescription, text: fn(&str) -> String) {
     s.push_str("  <UnitDefinitions>\n");
     for u in &desc.units {
         let mut base = String::new();
@@ -138,69 +216,13 @@ fn units_and_categories(s: &mut String, desc: &ModelDescription, text: fn(&str) 
     }
     s.push_str("  </UnitDefinitions>\n");
     s.push_str("  <LogCategories>\n");
-    for cat in &desc.log_categories {
+    for (name, description) in escaped_categories(desc, text) {
         let _ = writeln!(
             s,
-            "    <Category name=\"{}\" description=\"{}\"/>",
-            escape(cat.name),
-            escape(&text(cat.description))
+            "    <Category name=\"{name}\" description=\"{description}\"/>"
         );
     }
     s.push_str("  </LogCategories>\n");
-}
-
-/// The FMI 2.0 model description.
-pub fn fmi2_model_description(desc: &ModelDescription) -> String {
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n\
-         <fmiModelDescription\n  fmiVersion=\"2.0\"\n  modelName=\"{}\"\n  guid=\"{}\"\n  \
-         description=\"{}\"\n  version=\"{}\"\n  generationTool=\"flexjoint {}\"\n  \
-         license=\"{}\"\n  variableNamingConvention=\"structured\"\n  \
-         numberOfEventIndicators=\"0\">\n",
-        escape(desc.model_name),
-        desc.guid,
-        escape(desc.description),
-        env!("CARGO_PKG_VERSION"),
-        env!("CARGO_PKG_VERSION"),
-        env!("CARGO_PKG_LICENSE"),
-    );
-    let c = &desc.capabilities;
-    let _ = write!(
-        s,
-        "  <CoSimulation\n    modelIdentifier=\"{}\"",
-        escape(desc.model_identifier)
-    );
-    flag(
-        &mut s,
-        "canHandleVariableCommunicationStepSize",
-        c.can_handle_variable_communication_step_size,
-    );
-    flag(&mut s, "canInterpolateInputs", c.can_interpolate_inputs);
-    if c.max_output_derivative_order > 0 {
-        let _ = write!(
-            s,
-            "\n    maxOutputDerivativeOrder=\"{}\"",
-            c.max_output_derivative_order
-        );
-    }
-    flag(
-        &mut s,
-        "canBeInstantiatedOnlyOncePerProcess",
-        c.can_be_instantiated_only_once_per_process,
-    );
-    flag(&mut s, "canGetAndSetFMUstate", c.can_get_and_set_fmu_state);
-    flag(&mut s, "canSerializeFMUstate", c.can_serialize_fmu_state);
-    flag(
-        &mut s,
-        "providesDirectionalDerivative",
-        c.provides_directional_derivative,
-    );
-    s.push_str("/>\n");
-
-    units_and_categories(&mut s, desc, str::to_owned);
-
     let e = &desc.default_experiment;
     let _ = writeln!(
         s,
@@ -209,34 +231,76 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
         real(e.stop_time),
         real(e.step_size)
     );
+}
+
+/// A variable's attributes from `name` to `initial`, the same in both versions but for how its
+/// description is written (`text`).
+fn variable_attributes(s: &mut String, v: &Variable, text: fn(&str) -> String) {
+    let _ = write!(
+        s,
+        " name=\"{}\" valueReference=\"{}\" description=\"{}\" causality=\"{}\" \
+         variability=\"{}\"",
+        escape(&v.name),
+        v.vr,
+        escape(&text(&v.description)),
+        causality_name(v.causality),
+        variability_name(v.variability)
+    );
+    if let Some(init) = v.initial {
+        let _ = write!(s, " initial=\"{}\"", initial_name(init));
+    }
+}
+
+/// The unit and bounds of a variable's type element, the same in both versions.
+fn unit_and_bounds(s: &mut String, v: &Variable) {
+    if let Some(u) = v.unit {
+        let _ = write!(s, " unit=\"{}\"", escape(u));
+    }
+    // Integer bounds are integers in the schema (`min="1"`, not `1.0`).
+    if let Some(m) = v.min {
+        let _ = write!(s, " min=\"{}\"", bound_text(v.ty(), m));
+    }
+    if let Some(m) = v.max {
+        let _ = write!(s, " max=\"{}\"", bound_text(v.ty(), m));
+    }
+}
+
+/// One entry of `ModelStructure`: `open` (the element and the variable it names), then the
+/// variables it depends on, each named by `id`.
+fn structure_entry(s: &mut String, open: &str, deps: Option<&[u32]>, id: impl Fn(u32) -> String) {
+    s.push_str(open);
+    if let Some(deps) = deps {
+        let list: Vec<String> = deps.iter().map(|&d| id(d)).collect();
+        let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
+    }
+    s.push_str("/>\n");
+}
+
+/// The FMI 2.0 model description.
+pub fn fmi2_model_description(desc: &ModelDescription) -> String {
+    let mut s = String::new();
+    let same = str::to_owned;
+    let events = "\n  numberOfEventIndicators=\"0\"";
+    open_description(&mut s, desc, ("2.0", "guid"), events, same);
+    let c = &desc.capabilities;
+    flag(
+        &mut s,
+        "canHandleVariableCommunicationStepSize",
+        c.can_handle_variable_communication_step_size,
+    );
+    flag(&mut s, "canInterpolateInputs", c.can_interpolate_inputs);
+    max_output_derivative_order(&mut s, c);
+    state_and_derivative_flags(&mut s, c, "FMUstate");
+    s.push_str("/>\n");
+
+    units_categories_experiment(&mut s, desc, same);
 
     s.push_str("  <ModelVariables>\n");
     for (i, v) in desc.variables.iter().enumerate() {
-        let _ = write!(
-            s,
-            "    <!-- {} -->\n    <ScalarVariable name=\"{}\" valueReference=\"{}\" \
-             description=\"{}\" causality=\"{}\" variability=\"{}\"",
-            i + 1,
-            escape(&v.name),
-            v.vr,
-            escape(&v.description),
-            causality_name(v.causality),
-            variability_name(v.variability)
-        );
-        if let Some(init) = v.initial {
-            let _ = write!(s, " initial=\"{}\"", initial_name(init));
-        }
+        let _ = write!(s, "    <!-- {} -->\n    <ScalarVariable", i + 1);
+        variable_attributes(&mut s, v, same);
         let _ = write!(s, ">\n      <{}", v.ty().fmi2_name());
-        if let Some(u) = v.unit {
-            let _ = write!(s, " unit=\"{}\"", escape(u));
-        }
-        // Integer bounds are integers in the schema (`min="1"`, not `1.0`).
-        if let Some(m) = v.min {
-            let _ = write!(s, " min=\"{}\"", bound_text(v.ty(), m));
-        }
-        if let Some(m) = v.max {
-            let _ = write!(s, " max=\"{}\"", bound_text(v.ty(), m));
-        }
+        unit_and_bounds(&mut s, v);
         if v.declares_start() {
             let _ = write!(s, " start=\"{}\"", start_text(v));
         }
@@ -245,19 +309,13 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
     s.push_str("  </ModelVariables>\n");
 
     s.push_str("  <ModelStructure>\n");
+    let index = |vr| index_of(desc, vr).to_string();
+    let unknown = |vr| format!("      <Unknown index=\"{}\"", index(vr));
     let outputs: Vec<&Variable> = desc.outputs().collect();
     if !outputs.is_empty() {
         s.push_str("    <Outputs>\n");
         for v in &outputs {
-            let _ = write!(s, "      <Unknown index=\"{}\"", index_of(desc, v.vr));
-            if let Some(deps) = &v.depends_on {
-                let list: Vec<String> = deps
-                    .iter()
-                    .map(|&d| index_of(desc, d).to_string())
-                    .collect();
-                let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
-            }
-            s.push_str("/>\n");
+            structure_entry(&mut s, &unknown(v.vr), v.depends_on.as_deref(), index);
         }
         s.push_str("    </Outputs>\n");
     }
@@ -265,15 +323,7 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
     if !initial.is_empty() {
         s.push_str("    <InitialUnknowns>\n");
         for (v, deps) in initial {
-            let _ = write!(s, "      <Unknown index=\"{}\"", index_of(desc, v.vr));
-            if let Some(deps) = deps {
-                let list: Vec<String> = deps
-                    .iter()
-                    .map(|&d| index_of(desc, d).to_string())
-                    .collect();
-                let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
-            }
-            s.push_str("/>\n");
+            structure_entry(&mut s, &unknown(v.vr), deps.as_deref(), index);
         }
         s.push_str("    </InitialUnknowns>\n");
     }
@@ -314,64 +364,20 @@ pub fn fmi3_text(s: &str) -> String {
 /// with the same names and value references (module docs of `fmi::fmi3`: why not arrays).
 pub fn fmi3_model_description(desc: &ModelDescription) -> String {
     let mut s = String::new();
-    let _ = write!(
-        s,
-        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n\
-         <fmiModelDescription\n  fmiVersion=\"3.0\"\n  modelName=\"{}\"\n  \
-         instantiationToken=\"{}\"\n  description=\"{}\"\n  version=\"{}\"\n  \
-         generationTool=\"flexjoint {}\"\n  license=\"{}\"\n  \
-         variableNamingConvention=\"structured\">\n",
-        escape(desc.model_name),
-        desc.guid,
-        escape(&fmi3_text(desc.description)),
-        env!("CARGO_PKG_VERSION"),
-        env!("CARGO_PKG_VERSION"),
-        env!("CARGO_PKG_LICENSE"),
-    );
+    open_description(&mut s, desc, ("3.0", "instantiationToken"), "", fmi3_text);
     let c = &desc.capabilities;
-    let _ = write!(
-        s,
-        "  <CoSimulation\n    modelIdentifier=\"{}\"",
-        escape(desc.model_identifier)
-    );
     // canInterpolateInputs has no FMI 3.0 counterpart: a model that takes input derivatives
     // declares them as ordinary inputs too, which FMI 3.0 masters set directly.
-    flag(
-        &mut s,
-        "canBeInstantiatedOnlyOncePerProcess",
-        c.can_be_instantiated_only_once_per_process,
-    );
-    flag(&mut s, "canGetAndSetFMUState", c.can_get_and_set_fmu_state);
-    flag(&mut s, "canSerializeFMUState", c.can_serialize_fmu_state);
-    flag(
-        &mut s,
-        "providesDirectionalDerivative",
-        c.provides_directional_derivative,
-    );
+    state_and_derivative_flags(&mut s, c, "FMUState");
     flag(
         &mut s,
         "canHandleVariableCommunicationStepSize",
         c.can_handle_variable_communication_step_size,
     );
-    if c.max_output_derivative_order > 0 {
-        let _ = write!(
-            s,
-            "\n    maxOutputDerivativeOrder=\"{}\"",
-            c.max_output_derivative_order
-        );
-    }
+    max_output_derivative_order(&mut s, c);
     s.push_str("/>\n");
 
-    units_and_categories(&mut s, desc, fmi3_text);
-
-    let e = &desc.default_experiment;
-    let _ = writeln!(
-        s,
-        "  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" stepSize=\"{}\"/>",
-        real(e.start_time),
-        real(e.stop_time),
-        real(e.step_size)
-    );
+    units_categories_experiment(&mut s, desc, fmi3_text);
 
     s.push_str("  <ModelVariables>\n");
     // The unit only where the table declares seconds (UnitDefinitions must hold every unit used).
@@ -388,28 +394,9 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
     );
     for v in &desc.variables {
         let ty = v.ty().fmi3_name();
-        let _ = write!(
-            s,
-            "    <{ty} name=\"{}\" valueReference=\"{}\" description=\"{}\" causality=\"{}\" \
-             variability=\"{}\"",
-            escape(&v.name),
-            v.vr,
-            escape(&fmi3_text(&v.description)),
-            causality_name(v.causality),
-            variability_name(v.variability)
-        );
-        if let Some(init) = v.initial {
-            let _ = write!(s, " initial=\"{}\"", initial_name(init));
-        }
-        if let Some(u) = v.unit {
-            let _ = write!(s, " unit=\"{}\"", escape(u));
-        }
-        if let Some(m) = v.min {
-            let _ = write!(s, " min=\"{}\"", bound_text(v.ty(), m));
-        }
-        if let Some(m) = v.max {
-            let _ = write!(s, " max=\"{}\"", bound_text(v.ty(), m));
-        }
+        let _ = write!(s, "    <{ty}");
+        variable_attributes(&mut s, v, fmi3_text);
+        unit_and_bounds(&mut s, v);
         match (&v.start, v.declares_start()) {
             // FMI 3.0 gives a String its start as a child element (strings may hold anything).
             (Value::String(x), true) => {
@@ -428,21 +415,14 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
     s.push_str("  </ModelVariables>\n");
 
     s.push_str("  <ModelStructure>\n");
+    let vr = |vr: u32| vr.to_string();
     for v in desc.outputs() {
-        let _ = write!(s, "    <Output valueReference=\"{}\"", v.vr);
-        if let Some(deps) = &v.depends_on {
-            let list: Vec<String> = deps.iter().map(|d| d.to_string()).collect();
-            let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
-        }
-        s.push_str("/>\n");
+        let open = format!("    <Output valueReference=\"{}\"", v.vr);
+        structure_entry(&mut s, &open, v.depends_on.as_deref(), vr);
     }
     for (v, deps) in initial_unknowns(desc) {
-        let _ = write!(s, "    <InitialUnknown valueReference=\"{}\"", v.vr);
-        if let Some(deps) = deps {
-            let list: Vec<String> = deps.iter().map(|d| d.to_string()).collect();
-            let _ = write!(s, " dependencies=\"{}\"", list.join(" "));
-        }
-        s.push_str("/>\n");
+        let open = format!("    <InitialUnknown valueReference=\"{}\"", v.vr);
+        structure_entry(&mut s, &open, deps.as_deref(), vr);
     }
     s.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
     s
@@ -511,13 +491,8 @@ fn documentation(
         );
     }
     s.push_str("</table>\n<h2>Log categories</h2>\n<ul>\n");
-    for c in &desc.log_categories {
-        let _ = writeln!(
-            s,
-            "<li><code>{}</code>: {}</li>",
-            escape(c.name),
-            escape(&text(c.description))
-        );
+    for (name, description) in escaped_categories(desc, text) {
+        let _ = writeln!(s, "<li><code>{name}</code>: {description}</li>");
     }
     s.push_str("</ul>\n</body>\n</html>\n");
     s

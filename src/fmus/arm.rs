@@ -7,8 +7,15 @@
 //!   only the descriptions differ (a simulation, a robot).
 
 use crate::fmi::model::Values;
-use crate::fmi::table::{expect, pair, TableBuilder, Variability, Vr};
+use crate::fmi::table::{expect, pair, DefaultExperiment, TableBuilder, Variability, Vr};
 use crate::model::ArmParams;
+
+/// The default experiment of the controller and the plants: the paper's 5 s at its 1 ms period.
+pub const EXPERIMENT: DefaultExperiment = DefaultExperiment {
+    start_time: 0.0,
+    stop_time: 5.0,
+    step_size: 0.001,
+};
 
 /// The joints and axes, as descriptions name them.
 pub const JOINT: [&str; 2] = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];

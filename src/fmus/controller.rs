@@ -22,19 +22,17 @@ use crate::control::{
     Controller, ControllerParams, CosineLine, Estimator, EstimatorParams, GainFilter, Gains,
     Inputs, Path,
 };
-use crate::fmi::model::{
-    self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
-};
+use crate::fmi::model::{self, Context, Model, ModelEntry, ModelError, Reader, StepOutcome};
 use crate::fmi::table::{
-    expect, pair, units, Capabilities, DefaultExperiment, LogCategory, ModelDescription,
-    TableBuilder, Value, Variability, Vr,
+    expect, pair, units, Capabilities, LogCategory, ModelDescription, TableBuilder, Value,
+    Variability, Vr,
 };
 use num_dual::Dual64;
 use std::sync::OnceLock;
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
-    instantiate,
+    instantiate: model::instantiate_default::<ControllerFmu>,
 };
 
 // Value references, in table order (checked when the table is built).
@@ -303,19 +301,14 @@ fn build_description() -> ModelDescription {
         guid: String::new(),
         units,
         log_categories,
-        default_experiment: DefaultExperiment {
-            start_time: 0.0,
-            stop_time: 5.0,
-            step_size: STEP_SIZE,
-        },
+        default_experiment: super::arm::EXPERIMENT,
         capabilities: Capabilities {
             can_handle_variable_communication_step_size: true,
             can_interpolate_inputs: true,
-            max_output_derivative_order: 0,
             can_get_and_set_fmu_state: true,
             can_serialize_fmu_state: true,
             provides_directional_derivative: true,
-            can_be_instantiated_only_once_per_process: false,
+            ..Capabilities::default()
         },
         variables: b.into_variables(),
         equations_html: EQUATIONS_HTML,
@@ -432,10 +425,6 @@ default I_M[2] = 0.003 and K_theta[2] = 4.5 at h = 1 ms the ratio is 1.5: stable
 plant in the same step, divergent behind a one-step delay (a Jacobi master). K_theta[2] = 2 is
 stable either way.</p>
 "#;
-
-fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
-    Ok(Box::new(ControllerFmu::default()))
-}
 
 /// One instance of the controller.
 #[derive(Debug, Default)]
@@ -787,7 +776,7 @@ impl Model for ControllerFmu {
 }
 
 /// The default experiment's communication step (s), the paper's 1 ms.
-const STEP_SIZE: f64 = 0.001;
+const STEP_SIZE: f64 = super::arm::EXPERIMENT.step_size;
 
 /// How many numbers the estimator's and the gain filter's states take in the FMU state.
 const ESTIMATOR_STATE: usize = 13;

@@ -6,12 +6,9 @@
 //! communication point. The FMU state is the whole Rapier world plus the plant's own state.
 
 use super::arm::{AXIS, JOINT};
-use crate::fmi::model::{
-    self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
-};
+use crate::fmi::model::{self, Context, Model, ModelEntry, ModelError, Reader, StepOutcome};
 use crate::fmi::table::{
-    expect, pair, units, Capabilities, DefaultExperiment, ModelDescription, TableBuilder, Value,
-    Variability, Vr,
+    expect, pair, units, Capabilities, ModelDescription, TableBuilder, Value, Variability, Vr,
 };
 use crate::model::ArmParams;
 use crate::plant::{PlantParams, RapierPlant, Sensor, SensorParams, Wall};
@@ -19,7 +16,7 @@ use std::sync::OnceLock;
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
-    instantiate,
+    instantiate: model::instantiate_default::<PlantFmu>,
 };
 
 pub use super::arm::io::{DF, DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
@@ -196,19 +193,12 @@ fn build_description() -> ModelDescription {
         guid: String::new(),
         units,
         log_categories: model::standard_log_categories(),
-        default_experiment: DefaultExperiment {
-            start_time: 0.0,
-            stop_time: 5.0,
-            step_size: 0.001,
-        },
+        default_experiment: super::arm::EXPERIMENT,
         capabilities: Capabilities {
             can_handle_variable_communication_step_size: true,
-            can_interpolate_inputs: false,
-            max_output_derivative_order: 0,
             can_get_and_set_fmu_state: true,
             can_serialize_fmu_state: true,
-            provides_directional_derivative: false,
-            can_be_instantiated_only_once_per_process: false,
+            ..Capabilities::default()
         },
         variables: b.into_variables(),
         equations_html: EQUATIONS_HTML,
@@ -325,10 +315,6 @@ communication step), each step split where the contact switches; u and F_ext are
 step. Outputs depend on the state only, except F, which includes F_ext at the same communication
 point.</p>
 "#;
-
-fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
-    Ok(Box::new(PlantFmu::default()))
-}
 
 /// One instance of the plant.
 #[derive(Debug, Default)]

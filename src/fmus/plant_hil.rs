@@ -12,8 +12,7 @@ use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
 use crate::fmi::table::{
-    expect, units, Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder,
-    Value,
+    expect, units, Capabilities, LogCategory, ModelDescription, TableBuilder, Value,
 };
 use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
 use crate::hil::auth::{Auth, Psk};
@@ -231,19 +230,11 @@ fn build_description() -> ModelDescription {
         guid: String::new(),
         units,
         log_categories,
-        default_experiment: DefaultExperiment {
-            start_time: 0.0,
-            stop_time: 5.0,
-            step_size: 0.001,
-        },
+        default_experiment: super::arm::EXPERIMENT,
         capabilities: Capabilities {
             can_handle_variable_communication_step_size: true,
-            can_interpolate_inputs: false,
-            max_output_derivative_order: 0,
-            can_get_and_set_fmu_state: false,
-            can_serialize_fmu_state: false,
-            provides_directional_derivative: false,
             can_be_instantiated_only_once_per_process: true,
+            ..Capabilities::default()
         },
         variables: b.into_variables(),
         equations_html: EQUATIONS_HTML,
