@@ -6,6 +6,7 @@
 //! instance stays usable.
 #![allow(non_snake_case)]
 #![allow(clippy::too_many_arguments)] // the signatures are the standard's
+#![allow(unused_variables)] // each function refuses, reading nothing but the instance
 
 use super::fmi3::status;
 use super::guard;
@@ -26,12 +27,19 @@ fn unsupported(c: fmi3Instance, function: &str, why: &str) -> fmi3Status {
     }))
 }
 
-/// Logs a refused instantiation through the master's callback (there is no instance yet).
-fn refuse(log: fmi3LogMessageCallback, env: fmi3InstanceEnvironment, function: &str, msg: &str) {
+/// A refused instantiation: NULL, and a log line through the master's callback (there is no
+/// instance yet).
+fn refuse(
+    log: fmi3LogMessageCallback,
+    env: fmi3InstanceEnvironment,
+    function: &str,
+    msg: &str,
+) -> fmi3Instance {
     let _ = catch_unwind(AssertUnwindSafe(|| {
         Log::new(Fmi3Sink::boxed(log, env), true, None)
             .status(Status::Error, &format!("{function}: {msg}"))
     }));
+    std::ptr::null_mut()
 }
 
 const NO_MODEL_EXCHANGE: &str =
@@ -50,20 +58,12 @@ pub extern "C" fn fmi3InstantiateModelExchange(
     instanceEnvironment: fmi3InstanceEnvironment,
     logMessage: fmi3LogMessageCallback,
 ) -> fmi3Instance {
-    let _ = (
-        instanceName,
-        instantiationToken,
-        resourcePath,
-        visible,
-        loggingOn,
-    );
     refuse(
         logMessage,
         instanceEnvironment,
         "fmi3InstantiateModelExchange",
         NO_MODEL_EXCHANGE,
-    );
-    std::ptr::null_mut()
+    )
 }
 
 #[no_mangle]
@@ -79,23 +79,12 @@ pub extern "C" fn fmi3InstantiateScheduledExecution(
     lockPreemption: fmi3LockPreemptionCallback,
     unlockPreemption: fmi3UnlockPreemptionCallback,
 ) -> fmi3Instance {
-    let _ = (
-        instanceName,
-        instantiationToken,
-        resourcePath,
-        visible,
-        loggingOn,
-        clockUpdate,
-        lockPreemption,
-        unlockPreemption,
-    );
     refuse(
         logMessage,
         instanceEnvironment,
         "fmi3InstantiateScheduledExecution",
         "it is a Co-Simulation FMU only (no <ScheduledExecution> in its modelDescription.xml)",
-    );
-    std::ptr::null_mut()
+    )
 }
 
 #[no_mangle]
@@ -115,16 +104,6 @@ pub extern "C" fn fmi3GetAdjointDerivative(
     sensitivity: *mut fmi3Float64,
     nSensitivity: usize,
 ) -> fmi3Status {
-    let _ = (
-        unknowns,
-        nUnknowns,
-        knowns,
-        nKnowns,
-        seed,
-        nSeed,
-        sensitivity,
-        nSensitivity,
-    );
     unsupported(
         instance,
         "fmi3GetAdjointDerivative",
@@ -159,7 +138,6 @@ pub extern "C" fn fmi3GetIntervalDecimal(
     intervals: *mut fmi3Float64,
     qualifiers: *mut fmi3IntervalQualifier,
 ) -> fmi3Status {
-    let _ = (valueReferences, nValueReferences, intervals, qualifiers);
     unsupported(instance, "fmi3GetIntervalDecimal", NO_CLOCKS)
 }
 
@@ -172,13 +150,6 @@ pub extern "C" fn fmi3GetIntervalFraction(
     resolutions: *mut fmi3UInt64,
     qualifiers: *mut fmi3IntervalQualifier,
 ) -> fmi3Status {
-    let _ = (
-        valueReferences,
-        nValueReferences,
-        counters,
-        resolutions,
-        qualifiers,
-    );
     unsupported(instance, "fmi3GetIntervalFraction", NO_CLOCKS)
 }
 
@@ -189,7 +160,6 @@ pub extern "C" fn fmi3GetShiftDecimal(
     nValueReferences: usize,
     shifts: *mut fmi3Float64,
 ) -> fmi3Status {
-    let _ = (valueReferences, nValueReferences, shifts);
     unsupported(instance, "fmi3GetShiftDecimal", NO_CLOCKS)
 }
 
@@ -201,7 +171,6 @@ pub extern "C" fn fmi3GetShiftFraction(
     counters: *mut fmi3UInt64,
     resolutions: *mut fmi3UInt64,
 ) -> fmi3Status {
-    let _ = (valueReferences, nValueReferences, counters, resolutions);
     unsupported(instance, "fmi3GetShiftFraction", NO_CLOCKS)
 }
 
@@ -212,7 +181,6 @@ pub extern "C" fn fmi3SetIntervalDecimal(
     nValueReferences: usize,
     intervals: *const fmi3Float64,
 ) -> fmi3Status {
-    let _ = (valueReferences, nValueReferences, intervals);
     unsupported(instance, "fmi3SetIntervalDecimal", NO_CLOCKS)
 }
 
@@ -224,7 +192,6 @@ pub extern "C" fn fmi3SetIntervalFraction(
     counters: *const fmi3UInt64,
     resolutions: *const fmi3UInt64,
 ) -> fmi3Status {
-    let _ = (valueReferences, nValueReferences, counters, resolutions);
     unsupported(instance, "fmi3SetIntervalFraction", NO_CLOCKS)
 }
 
@@ -235,7 +202,6 @@ pub extern "C" fn fmi3SetShiftDecimal(
     nValueReferences: usize,
     shifts: *const fmi3Float64,
 ) -> fmi3Status {
-    let _ = (valueReferences, nValueReferences, shifts);
     unsupported(instance, "fmi3SetShiftDecimal", NO_CLOCKS)
 }
 
@@ -247,7 +213,6 @@ pub extern "C" fn fmi3SetShiftFraction(
     counters: *const fmi3UInt64,
     resolutions: *const fmi3UInt64,
 ) -> fmi3Status {
-    let _ = (valueReferences, nValueReferences, counters, resolutions);
     unsupported(instance, "fmi3SetShiftFraction", NO_CLOCKS)
 }
 
@@ -270,14 +235,6 @@ pub extern "C" fn fmi3UpdateDiscreteStates(
     nextEventTimeDefined: *mut fmi3Boolean,
     nextEventTime: *mut fmi3Float64,
 ) -> fmi3Status {
-    let _ = (
-        discreteStatesNeedUpdate,
-        terminateSimulation,
-        nominalsOfContinuousStatesChanged,
-        valuesOfContinuousStatesChanged,
-        nextEventTimeDefined,
-        nextEventTime,
-    );
     unsupported(instance, "fmi3UpdateDiscreteStates", NO_EVENTS)
 }
 
@@ -293,17 +250,11 @@ pub extern "C" fn fmi3CompletedIntegratorStep(
     enterEventMode: *mut fmi3Boolean,
     terminateSimulation: *mut fmi3Boolean,
 ) -> fmi3Status {
-    let _ = (
-        noSetFMUStatePriorToCurrentPoint,
-        enterEventMode,
-        terminateSimulation,
-    );
     unsupported(instance, "fmi3CompletedIntegratorStep", NO_MODEL_EXCHANGE)
 }
 
 #[no_mangle]
 pub extern "C" fn fmi3SetTime(instance: fmi3Instance, time: fmi3Float64) -> fmi3Status {
-    let _ = time;
     unsupported(instance, "fmi3SetTime", NO_MODEL_EXCHANGE)
 }
 
@@ -313,7 +264,6 @@ pub extern "C" fn fmi3SetContinuousStates(
     continuousStates: *const fmi3Float64,
     nContinuousStates: usize,
 ) -> fmi3Status {
-    let _ = (continuousStates, nContinuousStates);
     unsupported(instance, "fmi3SetContinuousStates", NO_MODEL_EXCHANGE)
 }
 
@@ -323,7 +273,6 @@ pub extern "C" fn fmi3GetContinuousStateDerivatives(
     derivatives: *mut fmi3Float64,
     nContinuousStates: usize,
 ) -> fmi3Status {
-    let _ = (derivatives, nContinuousStates);
     unsupported(
         instance,
         "fmi3GetContinuousStateDerivatives",
@@ -337,7 +286,6 @@ pub extern "C" fn fmi3GetEventIndicators(
     eventIndicators: *mut fmi3Float64,
     nEventIndicators: usize,
 ) -> fmi3Status {
-    let _ = (eventIndicators, nEventIndicators);
     unsupported(instance, "fmi3GetEventIndicators", NO_MODEL_EXCHANGE)
 }
 
@@ -347,7 +295,6 @@ pub extern "C" fn fmi3GetContinuousStates(
     continuousStates: *mut fmi3Float64,
     nContinuousStates: usize,
 ) -> fmi3Status {
-    let _ = (continuousStates, nContinuousStates);
     unsupported(instance, "fmi3GetContinuousStates", NO_MODEL_EXCHANGE)
 }
 
@@ -357,7 +304,6 @@ pub extern "C" fn fmi3GetNominalsOfContinuousStates(
     nominals: *mut fmi3Float64,
     nContinuousStates: usize,
 ) -> fmi3Status {
-    let _ = (nominals, nContinuousStates);
     unsupported(
         instance,
         "fmi3GetNominalsOfContinuousStates",
@@ -370,7 +316,6 @@ pub extern "C" fn fmi3GetNumberOfEventIndicators(
     instance: fmi3Instance,
     nEventIndicators: *mut usize,
 ) -> fmi3Status {
-    let _ = nEventIndicators;
     unsupported(
         instance,
         "fmi3GetNumberOfEventIndicators",
@@ -383,7 +328,6 @@ pub extern "C" fn fmi3GetNumberOfContinuousStates(
     instance: fmi3Instance,
     nContinuousStates: *mut usize,
 ) -> fmi3Status {
-    let _ = nContinuousStates;
     unsupported(
         instance,
         "fmi3GetNumberOfContinuousStates",
@@ -404,7 +348,6 @@ pub extern "C" fn fmi3ActivateModelPartition(
     clockReference: fmi3ValueReference,
     activationTime: fmi3Float64,
 ) -> fmi3Status {
-    let _ = (clockReference, activationTime);
     unsupported(
         instance,
         "fmi3ActivateModelPartition",

@@ -1,14 +1,11 @@
 //! The masters' logger callbacks as [`Sink`]s: one unsafe call each. What reaches them (which
 //! categories, when) is decided once, in `crate::fmi::log`.
 
+use crate::fmi::instance::c_string;
 use crate::fmi::log::Sink;
 use crate::fmi::model::Status;
 use fmi_sys::{fmi2, fmi3};
 use std::ffi::{c_void, CString};
-
-fn c_string(s: &str) -> CString {
-    CString::new(s.replace('\0', "\u{fffd}")).expect("NULs were replaced")
-}
 
 /// A log line's category and message as C strings (a NUL inside becomes U+FFFD).
 fn c_line(category: &str, message: &str) -> (CString, CString) {

@@ -101,7 +101,8 @@ pub struct StepReport {
     pub last_successful_time: f64,
 }
 
-fn c_string(s: &str) -> CString {
+/// `s` as a C string, a NUL inside it replaced by U+FFFD (a C string ends at its first NUL).
+pub fn c_string(s: &str) -> CString {
     CString::new(s.replace('\0', "\u{fffd}")).expect("NULs were replaced")
 }
 

@@ -40,6 +40,7 @@ pub mod io {
         pub END: 0,
     }
 
+    use crate::fmi::model::Values;
     use crate::fmi::table::{pair, TableBuilder, Vr};
 
     /// The variables of the plant interface: (first value reference, name, unit, input).
@@ -73,6 +74,17 @@ pub mod io {
                     b.real_output(n, Some(unit), Some(deps), &d)
                 }
             });
+        }
+    }
+
+    /// Writes the outputs, given in table order: `[theta, dtheta, theta_m, dtheta_m, F, p, dF]`.
+    pub fn set_outputs(v: &mut Values, outputs: [[f64; 2]; 7]) {
+        let vrs = VARIABLES
+            .iter()
+            .filter(|&&(_, _, _, input)| !input)
+            .map(|&(vr, ..)| vr);
+        for (vr, x) in vrs.zip(outputs) {
+            v.set_real2(vr, x);
         }
     }
 }

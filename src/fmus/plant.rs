@@ -408,14 +408,8 @@ impl Model for PlantFmu {
         // function of the samples committed so far, so it can be asked again at the same t.
         let y = sensor.measure(time, &plant.truth(f_ext));
         let p = plant.tip();
-        let v = &mut *ctx.values;
-        v.set_real2(THETA, y.q);
-        v.set_real2(DTHETA, y.qd);
-        v.set_real2(THETA_M, y.theta_m);
-        v.set_real2(DTHETA_M, y.dtheta_m);
-        v.set_real2(F, y.f);
-        v.set_real2(DF, y.df);
-        v.set_real2(P, p);
+        let outputs = [y.q, y.qd, y.theta_m, y.dtheta_m, y.f, p, y.df];
+        super::arm::io::set_outputs(ctx.values, outputs);
         Ok(())
     }
 

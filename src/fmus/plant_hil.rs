@@ -484,14 +484,11 @@ impl Model for HilFmu {
                 .map_err(|e| error(format!("no measurement from the driver: {e}")))?;
         }
         let y = a.outputs();
+        // The driver measures no force rate: dF is 0, which the controller reads as unknown.
+        let df = [0.0; 2];
+        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, y.p, df];
+        super::arm::io::set_outputs(ctx.values, outputs);
         let v = &mut *ctx.values;
-        v.set_real2(THETA, y.theta);
-        v.set_real2(DTHETA, y.dtheta);
-        v.set_real2(THETA_M, y.theta_m);
-        v.set_real2(DTHETA_M, y.dtheta_m);
-        v.set_real2(F, y.f);
-        v.set_real2(DF, [0.0; 2]);
-        v.set_real2(P, y.p);
         let l = a.link_stats();
         let int = |x: u64| i32::try_from(x).unwrap_or(i32::MAX);
         v.set_integer(LATE_COMMANDS, int(l.late_commands));
