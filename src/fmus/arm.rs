@@ -4,7 +4,8 @@
 //!   and descriptions, at consecutive value references;
 //! - the plant's inputs and outputs ([`io`]), which FlexibleJointArm and FlexibleJointArmHIL
 //!   declare at the same value references, so that one replaces the other without rewiring;
-//!   only the descriptions differ (a simulation, a robot).
+//!   only the descriptions differ (a simulation, a robot);
+//! - the default experiment of all three ([`EXPERIMENT`]).
 
 use crate::fmi::model::Values;
 use crate::fmi::table::{expect, pair, DefaultExperiment, TableBuilder, Variability, Vr};

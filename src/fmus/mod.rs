@@ -3,7 +3,8 @@
 //! - [`controller`]: ImpedanceController, the law of `crate::control`;
 //! - [`plant`]: FlexibleJointArm, the Rapier arm of `crate::plant`;
 //! - [`plant_hil`]: FlexibleJointArmHIL, the same interface over the HIL link of `crate::hil`;
-//! - [`arm`]: what they share: the arm-model parameters, and the plant's inputs and outputs.
+//! - [`arm`]: what they share: the arm-model parameters, the plant's inputs and outputs, and the
+//!   default experiment.
 //!
 //! [`MODELS`] lists them: packaging writes one FMU per entry, and the exported instantiation
 //! functions (`crate::abi`) pick the entry whose GUID the master gives.
