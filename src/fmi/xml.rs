@@ -124,7 +124,8 @@ fn initial_unknowns(desc: &ModelDescription) -> Vec<(&Variable, Option<Vec<u32>>
 fn open_description(
     s: &mut String,
     desc: &ModelDescription,
-    (fmi_version, token): (&str, &str),
+    fmi_version: &str,
+    token: &str,
     tail: &str,
     text: fn(&str) -> String,
 ) {
@@ -279,9 +280,10 @@ fn structure_entry(s: &mut String, open: &str, deps: Option<&[u32]>, id: impl Fn
 /// The FMI 2.0 model description.
 pub fn fmi2_model_description(desc: &ModelDescription) -> String {
     let mut s = String::new();
-    let same = str::to_owned;
+    // The table's texts are in FMI 2.0's words already.
+    let as_written = str::to_owned;
     let events = "\n  numberOfEventIndicators=\"0\"";
-    open_description(&mut s, desc, ("2.0", "guid"), events, same);
+    open_description(&mut s, desc, "2.0", "guid", events, as_written);
     let c = &desc.capabilities;
     flag(
         &mut s,
@@ -293,12 +295,12 @@ pub fn fmi2_model_description(desc: &ModelDescription) -> String {
     state_and_derivative_flags(&mut s, c, "FMUstate");
     s.push_str("/>\n");
 
-    units_categories_experiment(&mut s, desc, same);
+    units_categories_experiment(&mut s, desc, as_written);
 
     s.push_str("  <ModelVariables>\n");
     for (i, v) in desc.variables.iter().enumerate() {
         let _ = write!(s, "    <!-- {} -->\n    <ScalarVariable", i + 1);
-        variable_attributes(&mut s, v, same);
+        variable_attributes(&mut s, v, as_written);
         let _ = write!(s, ">\n      <{}", v.ty().fmi2_name());
         unit_and_bounds(&mut s, v);
         if v.declares_start() {
@@ -364,7 +366,7 @@ pub fn fmi3_text(s: &str) -> String {
 /// with the same names and value references (module docs of `fmi::fmi3`: why not arrays).
 pub fn fmi3_model_description(desc: &ModelDescription) -> String {
     let mut s = String::new();
-    open_description(&mut s, desc, ("3.0", "instantiationToken"), "", fmi3_text);
+    open_description(&mut s, desc, "3.0", "instantiationToken", "", fmi3_text);
     let c = &desc.capabilities;
     // canInterpolateInputs has no FMI 3.0 counterpart: a model that takes input derivatives
     // declares them as ordinary inputs too, which FMI 3.0 masters set directly.
@@ -415,14 +417,14 @@ pub fn fmi3_model_description(desc: &ModelDescription) -> String {
     s.push_str("  </ModelVariables>\n");
 
     s.push_str("  <ModelStructure>\n");
-    let vr = |vr: u32| vr.to_string();
+    let by_vr = |vr: u32| vr.to_string();
     for v in desc.outputs() {
         let open = format!("    <Output valueReference=\"{}\"", v.vr);
-        structure_entry(&mut s, &open, v.depends_on.as_deref(), vr);
+        structure_entry(&mut s, &open, v.depends_on.as_deref(), by_vr);
     }
     for (v, deps) in initial_unknowns(desc) {
         let open = format!("    <InitialUnknown valueReference=\"{}\"", v.vr);
-        structure_entry(&mut s, &open, deps.as_deref(), vr);
+        structure_entry(&mut s, &open, deps.as_deref(), by_vr);
     }
     s.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
     s
