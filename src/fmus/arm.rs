@@ -4,11 +4,19 @@
 //!   and descriptions, at consecutive value references;
 //! - the plant's inputs and outputs ([`io`]), which FlexibleJointArm and FlexibleJointArmHIL
 //!   declare at the same value references, so that one replaces the other without rewiring;
-//!   only the descriptions differ (a simulation, a robot).
+//!   only the descriptions differ (a simulation, a robot);
+//! - the default experiment of all three ([`EXPERIMENT`]).
 
 use crate::fmi::model::Values;
-use crate::fmi::table::{expect, pair, TableBuilder, Variability, Vr};
+use crate::fmi::table::{expect, pair, DefaultExperiment, TableBuilder, Variability, Vr};
 use crate::model::ArmParams;
+
+/// The default experiment of the controller and the plants: the paper's 5 s at its 1 ms period.
+pub const EXPERIMENT: DefaultExperiment = DefaultExperiment {
+    start_time: 0.0,
+    stop_time: 5.0,
+    step_size: 0.001,
+};
 
 /// The joints and axes, as descriptions name them.
 pub const JOINT: [&str; 2] = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
@@ -33,6 +41,7 @@ pub mod io {
         pub END: 0,
     }
 
+    use crate::fmi::model::Values;
     use crate::fmi::table::{pair, TableBuilder, Vr};
 
     /// The variables of the plant interface: (first value reference, name, unit, input).
@@ -66,6 +75,17 @@ pub mod io {
                     b.real_output(n, Some(unit), Some(deps), &d)
                 }
             });
+        }
+    }
+
+    /// Writes the outputs, given in table order: `[theta, dtheta, theta_m, dtheta_m, F, p, dF]`.
+    pub fn set_outputs(v: &mut Values, outputs: [[f64; 2]; 7]) {
+        let vrs = VARIABLES
+            .iter()
+            .filter(|&&(_, _, _, input)| !input)
+            .map(|&(vr, ..)| vr);
+        for (vr, x) in vrs.zip(outputs) {
+            v.set_real2(vr, x);
         }
     }
 }

@@ -6,12 +6,9 @@
 //! communication point. The FMU state is the whole Rapier world plus the plant's own state.
 
 use super::arm::{AXIS, JOINT};
-use crate::fmi::model::{
-    self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, StepOutcome,
-};
+use crate::fmi::model::{self, Context, Model, ModelEntry, ModelError, Reader, StepOutcome};
 use crate::fmi::table::{
-    expect, pair, units, Capabilities, DefaultExperiment, ModelDescription, TableBuilder, Value,
-    Variability, Vr,
+    expect, pair, units, Capabilities, ModelDescription, TableBuilder, Value, Variability, Vr,
 };
 use crate::model::ArmParams;
 use crate::plant::{PlantParams, RapierPlant, Sensor, SensorParams, Wall};
@@ -19,7 +16,7 @@ use std::sync::OnceLock;
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
-    instantiate,
+    instantiate: model::instantiate_default::<PlantFmu>,
 };
 
 pub use super::arm::io::{DF, DTHETA, DTHETA_M, F, F_EXT, P, THETA, THETA_M, U};
@@ -196,19 +193,12 @@ fn build_description() -> ModelDescription {
         guid: String::new(),
         units,
         log_categories: model::standard_log_categories(),
-        default_experiment: DefaultExperiment {
-            start_time: 0.0,
-            stop_time: 5.0,
-            step_size: 0.001,
-        },
+        default_experiment: super::arm::EXPERIMENT,
         capabilities: Capabilities {
             can_handle_variable_communication_step_size: true,
-            can_interpolate_inputs: false,
-            max_output_derivative_order: 0,
             can_get_and_set_fmu_state: true,
             can_serialize_fmu_state: true,
-            provides_directional_derivative: false,
-            can_be_instantiated_only_once_per_process: false,
+            ..Capabilities::default()
         },
         variables: b.into_variables(),
         equations_html: EQUATIONS_HTML,
@@ -326,10 +316,6 @@ step. Outputs depend on the state only, except F, which includes F_ext at the sa
 point.</p>
 "#;
 
-fn instantiate(_: &InstanceArgs<'_>, _: &dyn Logger) -> Result<Box<dyn Model>, ModelError> {
-    Ok(Box::new(PlantFmu::default()))
-}
-
 /// One instance of the plant.
 #[derive(Debug, Default)]
 pub struct PlantFmu {
@@ -422,14 +408,8 @@ impl Model for PlantFmu {
         // function of the samples committed so far, so it can be asked again at the same t.
         let y = sensor.measure(time, &plant.truth(f_ext));
         let p = plant.tip();
-        let v = &mut *ctx.values;
-        v.set_real2(THETA, y.q);
-        v.set_real2(DTHETA, y.qd);
-        v.set_real2(THETA_M, y.theta_m);
-        v.set_real2(DTHETA_M, y.dtheta_m);
-        v.set_real2(F, y.f);
-        v.set_real2(DF, y.df);
-        v.set_real2(P, p);
+        let outputs = [y.q, y.qd, y.theta_m, y.dtheta_m, y.f, p, y.df];
+        super::arm::io::set_outputs(ctx.values, outputs);
         Ok(())
     }
 

@@ -12,8 +12,7 @@ use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
 use crate::fmi::table::{
-    expect, units, Capabilities, DefaultExperiment, LogCategory, ModelDescription, TableBuilder,
-    Value,
+    expect, units, Capabilities, LogCategory, ModelDescription, TableBuilder, Value,
 };
 use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
 use crate::hil::auth::{Auth, Psk};
@@ -231,19 +230,11 @@ fn build_description() -> ModelDescription {
         guid: String::new(),
         units,
         log_categories,
-        default_experiment: DefaultExperiment {
-            start_time: 0.0,
-            stop_time: 5.0,
-            step_size: 0.001,
-        },
+        default_experiment: super::arm::EXPERIMENT,
         capabilities: Capabilities {
             can_handle_variable_communication_step_size: true,
-            can_interpolate_inputs: false,
-            max_output_derivative_order: 0,
-            can_get_and_set_fmu_state: false,
-            can_serialize_fmu_state: false,
-            provides_directional_derivative: false,
             can_be_instantiated_only_once_per_process: true,
+            ..Capabilities::default()
         },
         variables: b.into_variables(),
         equations_html: EQUATIONS_HTML,
@@ -493,14 +484,11 @@ impl Model for HilFmu {
                 .map_err(|e| error(format!("no measurement from the driver: {e}")))?;
         }
         let y = a.outputs();
+        // The driver measures no force rate: dF is 0, which the controller reads as unknown.
+        let df = [0.0; 2];
+        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, y.p, df];
+        super::arm::io::set_outputs(ctx.values, outputs);
         let v = &mut *ctx.values;
-        v.set_real2(THETA, y.theta);
-        v.set_real2(DTHETA, y.dtheta);
-        v.set_real2(THETA_M, y.theta_m);
-        v.set_real2(DTHETA_M, y.dtheta_m);
-        v.set_real2(F, y.f);
-        v.set_real2(DF, [0.0; 2]);
-        v.set_real2(P, y.p);
         let l = a.link_stats();
         let int = |x: u64| i32::try_from(x).unwrap_or(i32::MAX);
         v.set_integer(LATE_COMMANDS, int(l.late_commands));
