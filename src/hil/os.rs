@@ -57,7 +57,7 @@ pub fn lock_memory() -> Result<(), LockError> {
     let root = unsafe { libc::geteuid() } == 0;
     if !root && (r != 0 || lim.rlim_cur != libc::RLIM_INFINITY) {
         return Err(LockError(format!(
-            "not locked: RLIMIT_MEMLOCK is {} KiB and this is not root; run as root, or raise the              limit (`ulimit -l unlimited`, or memlock in /etc/security/limits.conf)",
+            "not locked: RLIMIT_MEMLOCK is {} KiB and this is not root; run as root, or raise the limit (`ulimit -l unlimited`, or memlock in /etc/security/limits.conf)",
             lim.rlim_cur / 1024
         )));
     }
