@@ -179,6 +179,8 @@ struct Setup {
 #[derive(Default)]
 struct Part {
     lateness: Vec<u64>,
+    /// How long each tick took (the driver's own work).
+    tick: Vec<u64>,
     missed: u64,
     applied: u64,
     late: u64,
@@ -194,6 +196,7 @@ struct Part {
 impl Part {
     fn add(&mut self, o: Part) {
         self.lateness.extend(o.lateness);
+        self.tick.extend(o.tick);
         self.missed += o.missed;
         self.applied += o.applied;
         self.late += o.late;
@@ -339,6 +342,7 @@ fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
     drop(drv);
     Part {
         lateness: snap.lateness_ns,
+        tick: snap.tick_ns,
         missed: c.missed_deadlines - before.missed_deadlines,
         applied: c.applied - before.applied,
         late: c.late - before.late,
@@ -353,11 +357,25 @@ fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
 }
 
 fn driver_row(load: &'static str, secure: bool, p: Part, rtt: Vec<u64>, pings: usize) -> Row {
+    let tick = pcts(p.tick);
     let closed_loop = format!(
         "{} steps: {} commands applied, {} late, {} periods held ({} of them overslept: \
          the {} missed deadlines, each held and counted), {} watchdog trips; {} steps noted \
-         (fmi2OK with a logHil line), {} failed",
-        p.steps, p.applied, p.late, p.held, p.missed, p.missed, p.faults, p.noted, p.failed
+         (fmi2OK with a logHil line), {} failed; a tick took p50 {:.1} µs, p99 {:.1} µs, \
+         p99.9 {:.1} µs, max {:.0} µs (the simulated robot's physics included)",
+        p.steps,
+        p.applied,
+        p.late,
+        p.held,
+        p.missed,
+        p.missed,
+        p.faults,
+        p.noted,
+        p.failed,
+        tick.p50,
+        tick.p99,
+        tick.p999,
+        tick.max
     );
     Row {
         load,

@@ -2312,3 +2312,37 @@ fn the_operator_at_the_driver_engages_and_releases_its_estop_on_stdin() {
     child.kill().unwrap();
     child.wait().unwrap();
 }
+
+/// What the bench reads: while capture is on, one lateness and one tick duration per tick, the
+/// ticks taking some time but not the whole period on an idle link; off, nothing more; cleared,
+/// nothing.
+#[test]
+fn capture_records_each_ticks_lateness_and_duration_and_stops_when_off() {
+    let d = reference_driver(quiet());
+    wait_for(&d, Duration::from_secs(2), |s| s.started);
+    d.capture_lateness(true);
+    let s = wait_for(&d, Duration::from_secs(5), |s| s.tick_ns.len() >= 100);
+    d.capture_lateness(false);
+    assert!(s.tick_ns.len() >= 100, "{} ticks captured", s.tick_ns.len());
+    assert_eq!(s.lateness_ns.len(), s.tick_ns.len());
+    assert!(s.tick_ns.iter().all(|&t| t > 0));
+    // The reference robot's step and an idle socket: the median tick is far below 1 ms even on
+    // a loaded machine.
+    let mut t = s.tick_ns.clone();
+    t.sort_unstable();
+    assert!(
+        t[t.len() / 2] < 500_000,
+        "median tick {} ns",
+        t[t.len() / 2]
+    );
+    // Off: what the loop published last is all there is.
+    std::thread::sleep(Duration::from_millis(20));
+    let n = d.snapshot().tick_ns.len();
+    std::thread::sleep(Duration::from_millis(50));
+    let after = d.snapshot();
+    assert_eq!(after.tick_ns.len(), n);
+    assert_eq!(after.lateness_ns.len(), n);
+    d.clear_logs();
+    let cleared = d.snapshot();
+    assert!(cleared.tick_ns.is_empty() && cleared.lateness_ns.is_empty());
+}

@@ -213,9 +213,19 @@ pub struct Snapshot {
     pub realtime: bool,
     /// Wake-up lateness of each tick after its deadline (ns), when `lateness` capture is on.
     pub lateness_ns: Vec<u64>,
+    /// How long each of those ticks took, from the wake-up to the measurement sent and the
+    /// snapshot about to be published (ns): the loop's own work, a simulated robot's included.
+    pub tick_ns: Vec<u64>,
     pub applied: Vec<Applied>,
     /// The loop ended with this error.
     pub error: Option<String>,
+}
+
+/// What the loop recorded since it last published, while capture is on.
+#[derive(Default)]
+struct Captured {
+    lateness: Vec<u64>,
+    tick: Vec<u64>,
 }
 
 /// A running driver (its own thread); dropping it stops the loop and zeroes the torque.
@@ -243,7 +253,7 @@ impl DriverHandle {
             .unwrap_or_else(|e| e.into_inner())
             .clone()
     }
-    /// Starts or stops recording each tick's wake-up lateness (for the bench).
+    /// Starts or stops recording each tick's wake-up lateness and duration (for the bench).
     pub fn capture_lateness(&self, on: bool) {
         self.capture.store(on, Ordering::Relaxed);
     }
@@ -251,6 +261,7 @@ impl DriverHandle {
     pub fn clear_logs(&self) {
         let mut s = self.shared.lock().unwrap_or_else(|e| e.into_inner());
         s.lateness_ns.clear();
+        s.tick_ns.clear();
         s.applied.clear();
     }
     /// A command of the operator at the driver, carried out before the next tick.
@@ -511,8 +522,8 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.zero_torque();
         let mut pacer = os::Pacer::new(self.cfg.spin.as_nanos() as u64)?;
         let fd = self.socket.as_raw_fd();
-        let mut lateness = Vec::new();
-        self.publish(shared, &mut lateness);
+        let mut captured = Captured::default();
+        self.publish(shared, &mut captured);
         let start = protocol::monotonic_ns();
         let result = loop {
             if stop.load(Ordering::Relaxed) {
@@ -547,17 +558,20 @@ impl<R: RobotDriver> DriverLoop<R> {
             }
             self.run_tick(n);
             if capture.load(Ordering::Relaxed) {
-                lateness.push(now - (start + passed * self.period_ns));
+                captured
+                    .lateness
+                    .push(now - (start + passed * self.period_ns));
+                captured.tick.push(protocol::monotonic_ns() - now);
             }
-            self.publish(shared, &mut lateness);
+            self.publish(shared, &mut captured);
         };
         self.zero_torque();
         self.robot.disable();
-        self.publish(shared, &mut lateness);
+        self.publish(shared, &mut captured);
         result
     }
 
-    fn publish(&mut self, shared: &Mutex<Snapshot>, lateness: &mut Vec<u64>) {
+    fn publish(&mut self, shared: &Mutex<Snapshot>, captured: &mut Captured) {
         let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
         s.state = self.state;
         s.fault = self.fault;
@@ -575,7 +589,8 @@ impl<R: RobotDriver> DriverLoop<R> {
             s.host_notes = self.host_notes.clone();
         }
         s.realtime = self.host.realtime;
-        s.lateness_ns.append(lateness);
+        s.lateness_ns.append(&mut captured.lateness);
+        s.tick_ns.append(&mut captured.tick);
         let room = self.cfg.record_applied.saturating_sub(s.applied.len());
         let n = self.pending_applied.len().min(room);
         s.applied.extend(self.pending_applied.drain(..n));
