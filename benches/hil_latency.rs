@@ -5,20 +5,22 @@
 //! - the floor: a bare loop with the driver's own wait (the hybrid wait: asleep to the deadline
 //!   minus the spin margin, spinning the rest), set up as the driver sets itself up (SCHED_FIFO,
 //!   memory locked), and its wake-up lateness after each absolute deadline and missed deadlines;
+//! - the same bare loop with a peer sending it a datagram 50 µs after each deadline: what the
+//!   link's mid-period wake-ups cost, without any of the driver's work;
 //! - the driver with the MAC (HMAC-SHA-256, the default) and without it (`--insecure`): the
 //!   round trip of a Ping through its loop (in blocks alternating between the two drivers), then
 //!   the paper's experiment through the link in a closed loop (the simulated Rapier robot at
-//!   1 kHz), with the driver's lateness, missed deadlines, and what it did about them (held
-//!   periods, late commands, watchdog trips);
-//! - the bare loop and the two closed loops take turns in stretches of about a second, the bare
-//!   loop for half a stretch before and half after the two drivers in each, so that the three see the same machine (its
-//!   stalls come and go over a run) and the floor brackets the drivers; the missed deadlines are
+//!   1 kHz), with the driver's lateness, missed deadlines, what it did about them (held periods,
+//!   late commands, watchdog trips) and how long its ticks took;
+//! - the loops take turns in stretches of about a second, the bare loop for half a stretch
+//!   before and half after the two drivers in each, so that all see the same machine (its stalls
+//!   come and go over a run) and the floor brackets the drivers; the missed deadlines are
 //!   compared per 10,000 periods, and the bare loop's two halves are given apart, as the spread
 //!   the machine alone shows;
 //! - the cost of the MAC itself per datagram (tag and verify).
 //!
 //! Short by default so that CI stays cheap: `HIL_BENCH_SECS=10 cargo bench --bench hil_latency`
-//! runs 10 s per measurement (about 70 s in all). `HIL_BENCH_SPIN_US` sets the spin margin
+//! runs 10 s per measurement (about 85 s in all). `HIL_BENCH_SPIN_US` sets the spin margin
 //! (default the driver's), `HIL_BENCH_CPU` pins the driver and the bare loop to a CPU, and
 //! `HIL_BENCH_SWEEP=1` first runs the bare loop at several margins (how the default was chosen).
 
