@@ -484,6 +484,22 @@ pub fn write_outputs(
     Ok(csv)
 }
 
+/// The result columns of a `summary.csv` row, after `run`, `coupling` and the swept fields.
+pub const RESULT_COLUMNS: [&str; 12] = [
+    "free_error_m",
+    "compliance_ratio",
+    "peak_u1",
+    "peak_u2",
+    "saturated_s",
+    "saturated1_s",
+    "saturated2_s",
+    "ripple1",
+    "ripple2",
+    "compliance2_ratio",
+    "completed",
+    "stable",
+];
+
 fn write_csv(
     path: &Path,
     fields: &[String],
@@ -492,23 +508,7 @@ fn write_csv(
     let mut w = csv::Writer::from_path(path)?;
     let mut header: Vec<String> = vec!["run".into(), "coupling".into()];
     header.extend(fields.iter().cloned());
-    header.extend(
-        [
-            "free_error_m",
-            "compliance_ratio",
-            "peak_u1",
-            "peak_u2",
-            "saturated_s",
-            "saturated1_s",
-            "saturated2_s",
-            "ripple1",
-            "ripple2",
-            "compliance2_ratio",
-            "completed",
-            "stable",
-        ]
-        .map(String::from),
-    );
+    header.extend(RESULT_COLUMNS.map(String::from));
     w.write_record(&header)?;
     for (k, r) in rows.iter().enumerate() {
         let mut rec = vec![k.to_string(), r.point.coupling.clone()];

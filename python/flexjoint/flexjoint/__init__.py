@@ -285,21 +285,7 @@ def sweep_points(sweep: Source) -> list:
 
 #: The result columns of a sweep row, after ``run``, ``coupling`` and the swept fields; the
 #: columns of the runner's summary.csv, plus ``error``.
-RESULT_COLUMNS = (
-    "free_error_m",
-    "compliance_ratio",
-    "peak_u1",
-    "peak_u2",
-    "saturated_s",
-    "saturated1_s",
-    "saturated2_s",
-    "ripple1",
-    "ripple2",
-    "compliance2_ratio",
-    "completed",
-    "stable",
-    "error",
-)
+RESULT_COLUMNS = (*_native.RESULT_COLUMNS, "error")
 
 
 def _row(point: Point, results: Mapping[str, Any]) -> dict:

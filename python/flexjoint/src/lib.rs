@@ -483,6 +483,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ScenarioError", py.get_type::<ScenarioError>())?;
     m.add("RunError", py.get_type::<RunError>())?;
     m.add("COLUMNS", PyList::new(py, Record::COLUMNS)?)?;
+    m.add("RESULT_COLUMNS", PyList::new(py, sweep::RESULT_COLUMNS)?)?;
     m.add("SSP_FILE", rs::ssp::FILE_NAME)?;
     m.add_function(wrap_pyfunction!(run, m)?)?;
     m.add_function(wrap_pyfunction!(check_scenario, m)?)?;
