@@ -24,7 +24,7 @@
 //! (default the driver's), `HIL_BENCH_CPU` pins the driver and the bare loop to a CPU, and
 //! `HIL_BENCH_SWEEP=1` first runs the bare loop at several margins (how the default was chosen).
 
-use flexjoint::control::{Controller, ControllerParams, Inputs};
+use flexjoint::control::{Controller, ControllerParams};
 use flexjoint::hil::auth::Auth;
 use flexjoint::hil::driver::{self, BareLoop, DriverConfig, DEFAULT_SPIN_US};
 use flexjoint::hil::os::try_realtime;
@@ -315,15 +315,7 @@ fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
             adapter.arm(0.0).expect("re-arm");
             t = 0.0;
         }
-        let y = adapter.outputs();
-        let x = Inputs {
-            theta: y.theta,
-            dtheta: y.dtheta,
-            theta_m: y.theta_m,
-            dtheta_m: y.dtheta_m,
-            f: y.f,
-            df: [0.0; 2],
-        };
+        let x = adapter.outputs().signals;
         let u = controller.evaluate(t, &x).map(|o| o.u).unwrap_or([0.0; 2]);
         match adapter.do_step(t, h, u) {
             StepStatus::Ok => {}

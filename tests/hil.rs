@@ -10,7 +10,7 @@
 
 use flexjoint::closed_loop::{self, LoopConfig, Push};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
-use flexjoint::hil::adapter::{AdapterCounters, PlantOutputs};
+use flexjoint::hil::adapter::AdapterCounters;
 use flexjoint::hil::auth::{Auth, KeyPair, Psk};
 use flexjoint::hil::driver::{
     self, DriverConfig, DriverHandle, Operator, RobotDriver, RobotError, RobotInfo, Sensors,
@@ -136,17 +136,6 @@ fn adapter_of(d: &DriverHandle, timeout_ms: u64) -> HilAdapter {
     adapter_to(d.addr(), d.auth(), timeout_ms)
 }
 
-fn inputs(y: &PlantOutputs) -> Inputs {
-    Inputs {
-        theta: y.theta,
-        dtheta: y.dtheta,
-        theta_m: y.theta_m,
-        dtheta_m: y.dtheta_m,
-        f: y.f,
-        df: [0.0; 2],
-    }
-}
-
 /// Polls the driver until `pred` holds, at most `limit`.
 fn wait_for(d: &DriverHandle, limit: Duration, pred: impl Fn(&Snapshot) -> bool) -> Snapshot {
     let start = Instant::now();
@@ -195,7 +184,7 @@ fn run_through_link_with(
         let y = adapter.outputs();
         tips.push(y.p);
         let u = controller
-            .evaluate(t, &inputs(&y))
+            .evaluate(t, &y.signals)
             .expect("finite measurements")
             .u;
         match adapter.do_step(t, H, u) {
@@ -1250,7 +1239,7 @@ fn a_dead_driver_fails_the_step_within_the_timeout() {
     let controller = Controller::new(paper_numbers()).unwrap();
     for k in 200..205 {
         let t = k as f64 * H;
-        let u = controller.evaluate(t, &inputs(&a.outputs())).unwrap().u;
+        let u = controller.evaluate(t, &a.outputs().signals).unwrap().u;
         let start = Instant::now();
         let r = a.do_step(t, H, u);
         let took = start.elapsed();

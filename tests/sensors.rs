@@ -46,7 +46,7 @@ fn ideal_sensors_read_the_truth_bit_for_bit() {
             [t, -2.0 * t],
         );
         let r = s.sample(t, &x);
-        assert_eq!((r.q, r.qd), (x.state.q, x.state.qd));
+        assert_eq!((r.theta, r.dtheta), (x.state.q, x.state.qd));
         assert_eq!((r.theta_m, r.dtheta_m), (x.state.theta_m, x.state.dtheta_m));
         assert_eq!((r.f, r.df), (x.f, x.df));
     }
@@ -69,7 +69,7 @@ fn encoders_quantize_to_their_step_within_half_a_count() {
         let q = [0.2 * t + 0.01 * (7.0 * t).sin(), ZERO[1] - 0.13 * t];
         let r = s.sample(t, &truth(q, [0.0; 2], [0.0; 2]));
         for i in 0..2 {
-            for (meas, step) in [(r.q[i], dl[i]), (r.theta_m[i], dm[i])] {
+            for (meas, step) in [(r.theta[i], dl[i]), (r.theta_m[i], dm[i])] {
                 let e = meas - q[i];
                 assert!(e.abs() <= 0.5 * step * (1.0 + 1e-9), "error {e} > step/2");
                 // On the grid through the zero pose.
@@ -77,7 +77,7 @@ fn encoders_quantize_to_their_step_within_half_a_count() {
                 assert!((n - n.round()).abs() < 1e-6, "off the grid: {n}");
             }
         }
-        err.push((r.q[0] - q[0]) / dl[0]);
+        err.push((r.theta[0] - q[0]) / dl[0]);
     }
     // Uniform over one count: standard deviation 1/√12 of a count, mean 0.
     let (m, sd) = mean_std(&err);
@@ -85,7 +85,7 @@ fn encoders_quantize_to_their_step_within_half_a_count() {
     assert!((sd - 12f64.sqrt().recip()).abs() < 0.01, "std {sd} counts");
     // The start pose reads exactly.
     let s = Sensor::new(p, ZERO).unwrap();
-    assert_eq!(s.measure(0.0, &truth(ZERO, [0.0; 2], [0.0; 2])).q, ZERO);
+    assert_eq!(s.measure(0.0, &truth(ZERO, [0.0; 2], [0.0; 2])).theta, ZERO);
     assert_eq!(quantize(1.0, 0.0, 0.0), 1.0);
 }
 
@@ -105,21 +105,21 @@ fn velocities_from_counts_are_differences_of_the_quantized_angles() {
         let q = [0.5 * t * t, ZERO[1] + 0.3 * t];
         let r = s.sample(t, &truth(q, [t, 0.3], [0.0; 2]));
         match last {
-            None => assert_eq!((r.qd, r.dtheta_m), ([0.0; 2], [0.0; 2])),
+            None => assert_eq!((r.dtheta, r.dtheta_m), ([0.0; 2], [0.0; 2])),
             Some((lt, lq, lm)) => {
                 // Over the interval between the sample times, which k H rounds.
                 let dt = t - lt;
                 for i in 0..2 {
-                    assert_eq!(r.qd[i], (r.q[i] - lq[i]) / dt);
+                    assert_eq!(r.dtheta[i], (r.theta[i] - lq[i]) / dt);
                     assert_eq!(r.dtheta_m[i], (r.theta_m[i] - lm[i]) / dt);
                     // A velocity from counts is a whole number of counts per interval.
-                    let counts = r.qd[i] * dt / (TAU / 4096.0);
+                    let counts = r.dtheta[i] * dt / (TAU / 4096.0);
                     assert!((counts - counts.round()).abs() < 1e-6, "{counts}");
                     moved += usize::from(counts.round() != 0.0);
                 }
             }
         }
-        last = Some((t, r.q, r.theta_m));
+        last = Some((t, r.theta, r.theta_m));
     }
     assert!(moved > 100, "the angles crossed counts only {moved} times");
 }
@@ -472,16 +472,16 @@ fn the_simulated_robot_reads_through_the_sensor_model() {
         let r = robot.read().unwrap();
         let want = twin.sample(t, &shadow.truth([0.0; 2]));
         for i in 0..2 {
-            for (x, step) in [(r.q[i], dl[i]), (r.theta_m[i], dm[i])] {
+            for (x, step) in [(r.theta[i], dl[i]), (r.theta_m[i], dm[i])] {
                 let n = (x - plant.theta_0[i]) / step;
                 assert!((n - n.round()).abs() < 1e-6, "off the grid: {n}");
             }
         }
         assert_eq!(
-            (r.q, r.qd, r.theta_m, r.dtheta_m),
-            (want.q, want.qd, want.theta_m, want.dtheta_m)
+            (r.theta, r.dtheta, r.theta_m, r.dtheta_m),
+            (want.theta, want.dtheta, want.theta_m, want.dtheta_m)
         );
-        moved |= r.qd != [0.0; 2];
+        moved |= r.dtheta != [0.0; 2];
         robot.write_torque([0.3, 0.05]).unwrap();
         robot.advance(H);
         shadow.step([0.3, 0.05], [0.0; 2], H);

@@ -9,7 +9,6 @@ use crate::control::{
     Inputs, Outputs,
 };
 use crate::model::{positive, ParamError};
-use crate::plant::sensor::Reading;
 use crate::plant::{PlantParams, ReferencePlant, Sensor, SensorParams};
 
 /// How the controller's command reaches the plant.
@@ -264,7 +263,7 @@ fn run_into(cfg: &LoopConfig, samples: &mut Vec<Sample>) -> Result<(), LoopError
                 *df += d;
             }
         }
-        let inputs = inputs_of(&sensor.measure(t, &truth));
+        let inputs = sensor.measure(t, &truth);
         let target = gains_at(&base, &cfg.gain_schedule, t);
         controller.set_gains(gain_filter.current(t, &target));
         let outputs = controller
@@ -288,18 +287,6 @@ fn run_into(cfg: &LoopConfig, samples: &mut Vec<Sample>) -> Result<(), LoopError
         });
     }
     Ok(())
-}
-
-/// The controller's inputs from a sensor reading (the plant FMU's outputs of the same names).
-pub fn inputs_of(r: &Reading) -> Inputs {
-    Inputs {
-        theta: r.q,
-        dtheta: r.qd,
-        theta_m: r.theta_m,
-        dtheta_m: r.dtheta_m,
-        f: r.f,
-        df: r.df,
-    }
 }
 
 /// The controller's inputs from the plant's state and sensor, ideal: the exact state, the

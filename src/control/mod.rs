@@ -131,72 +131,10 @@ impl ControllerParams {
     }
 }
 
-/// The measurements at one sample (the FMU's inputs).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Inputs {
-    /// Link angles q (rad).
-    pub theta: [f64; 2],
-    /// Link velocities q̇ (rad/s).
-    pub dtheta: [f64; 2],
-    /// Motor angles after the gear θ_M (rad).
-    pub theta_m: [f64; 2],
-    /// Motor velocities θ̇_M (rad/s).
-    pub dtheta_m: [f64; 2],
-    /// Force on the end effector, workspace frame (N).
-    pub f: [f64; 2],
-    /// Its rate Ḟ (N/s); 0 when unknown.
-    pub df: [f64; 2],
-}
-
-impl Default for Inputs {
-    /// The arm's default pose (0, π/2) at rest with relaxed springs (docs/interface.md).
-    fn default() -> Self {
-        let pose = [0.0, std::f64::consts::FRAC_PI_2];
-        Inputs {
-            theta: pose,
-            dtheta: [0.0; 2],
-            theta_m: pose,
-            dtheta_m: [0.0; 2],
-            f: [0.0; 2],
-            df: [0.0; 2],
-        }
-    }
-}
+/// The measurements at one sample (the FMU's inputs): the arm's signals.
+pub type Inputs = crate::model::Signals;
 
 impl Inputs {
-    /// The twelve inputs in FMU order, with their docs/interface.md names.
-    pub fn named(&self) -> [(&'static str, f64); 12] {
-        [
-            ("theta[1]", self.theta[0]),
-            ("theta[2]", self.theta[1]),
-            ("dtheta[1]", self.dtheta[0]),
-            ("dtheta[2]", self.dtheta[1]),
-            ("theta_m[1]", self.theta_m[0]),
-            ("theta_m[2]", self.theta_m[1]),
-            ("dtheta_m[1]", self.dtheta_m[0]),
-            ("dtheta_m[2]", self.dtheta_m[1]),
-            ("F[1]", self.f[0]),
-            ("F[2]", self.f[1]),
-            ("dF[1]", self.df[0]),
-            ("dF[2]", self.df[1]),
-        ]
-    }
-
-    pub fn to_array(&self) -> [f64; 12] {
-        self.named().map(|(_, v)| v)
-    }
-
-    pub fn from_array(a: [f64; 12]) -> Self {
-        Inputs {
-            theta: [a[0], a[1]],
-            dtheta: [a[2], a[3]],
-            theta_m: [a[4], a[5]],
-            dtheta_m: [a[6], a[7]],
-            f: [a[8], a[9]],
-            df: [a[10], a[11]],
-        }
-    }
-
     /// The same measurements in any scalar type (no derivative parts).
     pub fn lift<T: Scalar>(&self) -> InputsOf<T> {
         InputsOf::from_array(self.to_array().map(c::<T>))

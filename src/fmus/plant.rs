@@ -408,7 +408,7 @@ impl Model for PlantFmu {
         // function of the samples committed so far, so it can be asked again at the same t.
         let y = sensor.measure(time, &plant.truth(f_ext));
         let p = plant.tip();
-        let outputs = [y.q, y.qd, y.theta_m, y.dtheta_m, y.f, p, y.df];
+        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, p, y.df];
         super::arm::io::set_outputs(ctx.values, outputs);
         Ok(())
     }

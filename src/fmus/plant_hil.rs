@@ -14,7 +14,7 @@ use crate::fmi::model::{
 use crate::fmi::table::{
     expect, units, Capabilities, LogCategory, ModelDescription, TableBuilder, Value,
 };
-use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
+use crate::hil::adapter::{AdapterConfig, HilAdapter, PlantOutputs, StepStatus};
 use crate::hil::auth::{Auth, Psk};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -483,10 +483,8 @@ impl Model for HilFmu {
             a.refresh()
                 .map_err(|e| error(format!("no measurement from the driver: {e}")))?;
         }
-        let y = a.outputs();
-        // The driver measures no force rate: dF is 0, which the controller reads as unknown.
-        let df = [0.0; 2];
-        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, y.p, df];
+        let PlantOutputs { signals: y, p } = a.outputs();
+        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, p, y.df];
         super::arm::io::set_outputs(ctx.values, outputs);
         let v = &mut *ctx.values;
         let l = a.link_stats();

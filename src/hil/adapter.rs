@@ -12,6 +12,7 @@ use super::protocol::{
     self, capabilities, Body, DriverState, Fault, Header, HostInfo, Kind, Limits, Measurement,
     SeqWindow, MAX_DATAGRAM,
 };
+use crate::model::Signals;
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::os::fd::AsRawFd;
@@ -129,13 +130,12 @@ pub struct LinkStats {
 }
 
 /// The plant's outputs (docs/interface.md, FlexibleJointArm).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantOutputs {
-    pub theta: [f64; 2],
-    pub dtheta: [f64; 2],
-    pub theta_m: [f64; 2],
-    pub dtheta_m: [f64; 2],
-    pub f: [f64; 2],
+    /// The arm's signals. The driver measures no force rate: `df` is 0, which the controller
+    /// reads as unknown.
+    pub signals: Signals,
+    /// End-effector position from the encoders (m).
     pub p: [f64; 2],
 }
 
@@ -600,7 +600,11 @@ impl HilAdapter {
     /// force when the robot is simulated (as the plant FMU's `F` includes `F_ext` at t).
     pub fn outputs(&self) -> PlantOutputs {
         let Some(m) = self.last else {
-            return PlantOutputs::default();
+            // Nothing measured yet: every output is 0.
+            return PlantOutputs {
+                signals: Signals::from_array([0.0; 12]),
+                p: [0.0; 2],
+            };
         };
         let push = if self.info.virtual_push {
             self.f_ext
@@ -608,11 +612,14 @@ impl HilAdapter {
             [0.0; 2]
         };
         PlantOutputs {
-            theta: m.theta,
-            dtheta: m.dtheta,
-            theta_m: m.theta_m,
-            dtheta_m: m.dtheta_m,
-            f: [m.force[0] + push[0], m.force[1] + push[1]],
+            signals: Signals {
+                theta: m.theta,
+                dtheta: m.dtheta,
+                theta_m: m.theta_m,
+                dtheta_m: m.dtheta_m,
+                f: [m.force[0] + push[0], m.force[1] + push[1]],
+                df: [0.0; 2],
+            },
             p: m.p,
         }
     }

@@ -20,7 +20,6 @@ use super::protocol::{
     Header, HostInfo, Kind, Limits, Measurement, Nonce, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
-use crate::plant::sensor::Reading;
 use std::collections::VecDeque;
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
@@ -36,7 +35,7 @@ mod link;
 pub use bare::{bare_loop, BareLoop, BareLoopResult};
 
 /// One reading of the robot's sensors, in the conventions that [`RobotDriver::read`] states.
-pub type Sensors = Reading;
+pub type Sensors = crate::model::Signals;
 
 /// A failure of the robot's I/O; the driver latches [`Fault::Sensor`] on it.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -722,7 +721,7 @@ impl<R: RobotDriver> DriverLoop<R> {
     }
 
     fn deflection_exceeded(&self, s: &Sensors) -> bool {
-        (0..2).any(|i| (s.theta_m[i] - s.q[i]).abs() > self.cfg.limits.deflection_max[i])
+        (0..2).any(|i| (s.theta_m[i] - s.theta[i]).abs() > self.cfg.limits.deflection_max[i])
     }
 
     fn send_measurement(
@@ -745,12 +744,12 @@ impl<R: RobotDriver> DriverLoop<R> {
             ..self.last
         };
         if let Some(s) = sensors {
-            m.theta = s.q;
-            m.dtheta = s.qd;
+            m.theta = s.theta;
+            m.dtheta = s.dtheta;
             m.theta_m = s.theta_m;
             m.dtheta_m = s.dtheta_m;
             m.force = s.f;
-            m.p = self.info.arm.tip(&Vec2(s.q)).0;
+            m.p = self.info.arm.tip(&Vec2(s.theta)).0;
         }
         self.last = m;
         self.send(Slot::Owner, Body::Measurement(m));

@@ -174,7 +174,7 @@ mod tests {
         }
         let broken = r.read().unwrap();
         assert!(
-            ![broken.q, broken.qd]
+            ![broken.theta, broken.dtheta]
                 .iter()
                 .flatten()
                 .all(|v| v.is_finite()),

@@ -7,9 +7,11 @@
 //! correctness is tested against finite differences of P.
 
 pub mod mat2;
+pub mod signals;
 
 pub use mat2::{c, Mat2, Scalar, Vec2};
 use num_dual::Dual;
+pub use signals::Signals;
 
 /// An invalid parameter, named as in docs/interface.md.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

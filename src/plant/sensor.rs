@@ -40,7 +40,7 @@
 //! truth, bit for bit.
 
 use super::ArmState;
-use crate::model::{finite, non_negative, ParamError};
+use crate::model::{finite, non_negative, ParamError, Signals};
 use rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -161,34 +161,6 @@ pub struct Truth {
     pub df: [f64; 2],
 }
 
-/// What the sensors deliver at one sample: the sensor model's, or a robot's to the HIL driver.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Reading {
-    pub q: [f64; 2],
-    pub qd: [f64; 2],
-    pub theta_m: [f64; 2],
-    pub dtheta_m: [f64; 2],
-    pub f: [f64; 2],
-    /// The measured force rate; 0 where the sensor gives none (see the module docs).
-    pub df: [f64; 2],
-}
-
-impl Reading {
-    pub fn is_finite(&self) -> bool {
-        [
-            self.q,
-            self.qd,
-            self.theta_m,
-            self.dtheta_m,
-            self.f,
-            self.df,
-        ]
-        .iter()
-        .flatten()
-        .all(|v| v.is_finite())
-    }
-}
-
 /// What is kept of the last committed sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Last {
@@ -199,7 +171,7 @@ struct Last {
     /// The low-pass state y.
     y: [f64; 2],
     /// What was read at that sample (before the delay).
-    reading: Reading,
+    reading: Signals,
 }
 
 /// The sensors of one robot: parameters, the encoders' zero, and the state between samples.
@@ -254,7 +226,7 @@ impl Sensor {
     }
 
     /// The reading of sample k at `t` and the new sample's memory, without committing it.
-    fn evaluate(&self, t: f64, truth: &Truth) -> (Reading, Last) {
+    fn evaluate(&self, t: f64, truth: &Truth) -> (Signals, Last) {
         let p = &self.params;
         let (dl, dm) = p.steps();
         let s = &truth.state;
@@ -270,7 +242,7 @@ impl Sensor {
                     std::array::from_fn(|i| (q[i] - l.q[i]) / dt),
                     std::array::from_fn(|i| (theta_m[i] - l.theta_m[i]) / dt),
                 ),
-                (Some(l), _) => (l.reading.qd, l.reading.dtheta_m),
+                (Some(l), _) => (l.reading.dtheta, l.reading.dtheta_m),
                 (None, _) => ([0.0; 2], [0.0; 2]),
             }
         } else {
@@ -298,9 +270,9 @@ impl Sensor {
         } else {
             truth.df
         };
-        let reading = Reading {
-            q,
-            qd,
+        let reading = Signals {
+            theta: q,
+            dtheta: qd,
             theta_m,
             dtheta_m,
             f,
@@ -320,7 +292,7 @@ impl Sensor {
 
     /// What the sensors deliver at `t` for this truth, given the samples committed so far: a
     /// pure function, so it may be asked again and again at the same sample.
-    pub fn measure(&self, t: f64, truth: &Truth) -> Reading {
+    pub fn measure(&self, t: f64, truth: &Truth) -> Signals {
         let (now, _) = self.evaluate(t, truth);
         match (self.params.delay, self.last) {
             (true, Some(l)) => l.reading,
@@ -337,7 +309,7 @@ impl Sensor {
     }
 
     /// [`Self::measure`] and [`Self::commit`] at once: a robot's driver reading once per tick.
-    pub fn sample(&mut self, t: f64, truth: &Truth) -> Reading {
+    pub fn sample(&mut self, t: f64, truth: &Truth) -> Signals {
         let r = self.measure(t, truth);
         self.commit(t, truth);
         r
@@ -352,12 +324,12 @@ impl Sensor {
             None => put(f64::NAN),
             Some(l) => {
                 put(l.t);
-                let r = &l.reading;
-                for a in [
-                    l.q, l.theta_m, l.y, r.q, r.qd, r.theta_m, r.dtheta_m, r.f, r.df,
-                ] {
-                    a.iter().copied().for_each(&mut put);
-                }
+                [l.q, l.theta_m, l.y]
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .for_each(&mut put);
+                l.reading.to_array().into_iter().for_each(&mut put);
             }
         }
         let mut rng = Vec::new();
@@ -378,14 +350,11 @@ impl Sensor {
         } else {
             let mut pair = || -> Result<[f64; 2], String> { Ok([get()?, get()?]) };
             let (q, theta_m, y) = (pair()?, pair()?, pair()?);
-            let reading = Reading {
-                q: pair()?,
-                qd: pair()?,
-                theta_m: pair()?,
-                dtheta_m: pair()?,
-                f: pair()?,
-                df: pair()?,
-            };
+            let mut reading = [0.0; 12];
+            for r in &mut reading {
+                *r = get()?;
+            }
+            let reading = Signals::from_array(reading);
             Some(Last {
                 t,
                 q,

@@ -2,7 +2,7 @@
 //! crate exactly as a tool would: unzip, load the binary, instantiate, set parameters by name,
 //! initialize, then step at the communication step in the chosen coupling order.
 
-use super::results::Record;
+use super::results::{self, Record};
 use super::scenario::RunSpec;
 use crate::closed_loop::gains_at;
 use crate::closed_loop::Coupling;
@@ -395,11 +395,7 @@ fn run_into(
         plant.put(&plant_in[..2], &applied, t)?;
         records.push(Record {
             t,
-            theta: measured.theta,
-            dtheta: measured.dtheta,
-            theta_m: measured.theta_m,
-            dtheta_m: measured.dtheta_m,
-            f: measured.f,
+            signals: results::unrecorded_rate(measured),
             p: [y[12], y[13]],
             f_ext,
             u,

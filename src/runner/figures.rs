@@ -123,8 +123,8 @@ pub fn write_all(
         "t (s)",
         "F (N)",
         &[
-            over_time(r, "F x", |r| r.f[0]),
-            over_time(r, "F y", |r| r.f[1]),
+            over_time(r, "F x", |r| r.signals.f[0]),
+            over_time(r, "F y", |r| r.signals.f[1]),
         ],
         false,
     )?;
@@ -147,10 +147,10 @@ pub fn write_all(
         "t (s)",
         "angle (rad)",
         &[
-            over_time(r, "theta 1", |r| r.theta[0]),
-            over_time(r, "theta_m 1", |r| r.theta_m[0]),
-            over_time(r, "theta 2", |r| r.theta[1]),
-            over_time(r, "theta_m 2", |r| r.theta_m[1]),
+            over_time(r, "theta 1", |r| r.signals.theta[0]),
+            over_time(r, "theta_m 1", |r| r.signals.theta_m[0]),
+            over_time(r, "theta 2", |r| r.signals.theta[1]),
+            over_time(r, "theta_m 2", |r| r.signals.theta_m[1]),
         ],
         false,
     )?;

@@ -4,18 +4,16 @@
 use super::scenario::RunSpec;
 use crate::closed_loop::Sample;
 use crate::control::DRIVE_LIMITS;
+use crate::model::Signals;
 use std::io::Write;
 
 /// One communication point: the plant's outputs, the controller's outputs, the push.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Record {
     pub t: f64,
-    pub theta: [f64; 2],
-    pub dtheta: [f64; 2],
-    pub theta_m: [f64; 2],
-    pub dtheta_m: [f64; 2],
-    /// Sensor force (contact plus push), on the robot.
-    pub f: [f64; 2],
+    /// The plant's measured signals; `f` is the sensor force (contact plus push) on the robot.
+    /// The force rate is not recorded: `df` is 0.
+    pub signals: Signals,
     pub p: [f64; 2],
     pub f_ext: [f64; 2],
     pub u: [f64; 2],
@@ -31,11 +29,7 @@ impl Record {
     pub fn from_sample(s: &Sample) -> Self {
         Record {
             t: s.t,
-            theta: s.inputs.theta,
-            dtheta: s.inputs.dtheta,
-            theta_m: s.inputs.theta_m,
-            dtheta_m: s.inputs.dtheta_m,
-            f: s.inputs.f,
+            signals: unrecorded_rate(s.inputs),
             p: s.outputs.p,
             f_ext: s.f_ext,
             u: s.outputs.u,
@@ -53,10 +47,8 @@ impl Record {
 
     /// Spring deflection θ_M − θ.
     pub fn deflection(&self) -> [f64; 2] {
-        [
-            self.theta_m[0] - self.theta[0],
-            self.theta_m[1] - self.theta[1],
-        ]
+        let s = &self.signals;
+        [s.theta_m[0] - s.theta[0], s.theta_m[1] - s.theta[1]]
     }
 
     pub const COLUMNS: [&'static str; 27] = [
@@ -91,47 +83,25 @@ impl Record {
 
     /// The values of [`Record::COLUMNS`], in order (`saturated` as 0 or 1).
     pub fn row(&self) -> [f64; 27] {
-        let dp = self.dp();
-        [
-            self.t,
-            self.theta[0],
-            self.theta[1],
-            self.dtheta[0],
-            self.dtheta[1],
-            self.theta_m[0],
-            self.theta_m[1],
-            self.dtheta_m[0],
-            self.dtheta_m[1],
-            self.f[0],
-            self.f[1],
-            self.p[0],
-            self.p[1],
-            self.f_ext[0],
-            self.f_ext[1],
-            self.u[0],
-            self.u[1],
-            self.p_d[0],
-            self.p_d[1],
-            self.tau_d[0],
-            self.tau_d[1],
-            self.e_tau[0],
-            self.e_tau[1],
-            self.v,
-            f64::from(u8::from(self.saturated)),
-            dp[0],
-            dp[1],
-        ]
+        let measured = &self.signals.to_array()[..10];
+        let pairs = [self.p, self.f_ext, self.u, self.p_d, self.tau_d, self.e_tau];
+        let tail = [self.v, f64::from(u8::from(self.saturated))];
+        let values: Vec<f64> = std::iter::once(self.t)
+            .chain(measured.iter().copied())
+            .chain(pairs.into_iter().flatten())
+            .chain(tail)
+            .chain(self.dp())
+            .collect();
+        values.try_into().expect("27 columns")
     }
 
     /// The inverse of [`Record::row`] (`dP` is derived from `p` and `p_d`, not read).
     pub fn from_row(v: &[f64; 27]) -> Self {
         Record {
             t: v[0],
-            theta: [v[1], v[2]],
-            dtheta: [v[3], v[4]],
-            theta_m: [v[5], v[6]],
-            dtheta_m: [v[7], v[8]],
-            f: [v[9], v[10]],
+            signals: Signals::from_array(std::array::from_fn(
+                |i| if i < 10 { v[1 + i] } else { 0.0 },
+            )),
             p: [v[11], v[12]],
             f_ext: [v[13], v[14]],
             u: [v[15], v[16]],
@@ -142,6 +112,11 @@ impl Record {
             saturated: v[24] != 0.0,
         }
     }
+}
+
+/// The signals as a record keeps them: without the force rate, which the CSV has no column for.
+pub fn unrecorded_rate(s: Signals) -> Signals {
+    Signals { df: [0.0; 2], ..s }
 }
 
 /// Writes the records as CSV with the FMU variable names as header.
@@ -240,7 +215,7 @@ impl Summary {
         // standard deviations of its noise (a wall's contact).
         let bias = spec.sensor.force_bias;
         let threshold = 1e-9 + 6.0 * spec.sensor.force_noise;
-        let sensed = |r: &Record| [r.f[0] - bias[0], r.f[1] - bias[1]];
+        let sensed = |r: &Record| [r.signals.f[0] - bias[0], r.signals.f[1] - bias[1]];
         let mut last_force = f64::NEG_INFINITY;
         let mut free_error: f64 = 0.0;
         let mut peak_u = [0.0f64; 2];
