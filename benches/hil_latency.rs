@@ -68,7 +68,32 @@ impl Row {
     /// (the bare loop counts its wake-ups, a driver its closed-loop steps). A missed deadline
     /// has no wake-up of its own, so the periods are the wake-ups and the missed ones together.
     fn missed_rate(&self) -> f64 {
-        1e4 * self.missed as f64 / (self.periods as u64 + self.missed).max(1) as f64
+        1e4 * self.missed as f64 / self.exposure().max(1) as f64
+    }
+
+    fn exposure(&self) -> u64 {
+        self.periods as u64 + self.missed
+    }
+
+    /// How likely this row would miss at least as many deadlines as it did against `floor`'s
+    /// count if both missed at the same rate: given the two counts' sum n, this row's count is
+    /// then binomial over n with its share of the periods. Misses come a few in 10,000 periods,
+    /// so "more than the floor" by one or two is what equal rates give half of the time.
+    fn chance_of_as_many(&self, floor: &Row) -> f64 {
+        let (a, n) = (self.missed, self.missed + floor.missed);
+        let share = self.exposure() as f64 / (self.exposure() + floor.exposure()) as f64;
+        // P(X ≥ a) for X ~ Binomial(n, share), summed in logs: n reaches the hundreds on a
+        // busy host.
+        let ln_choose =
+            |n: u64, k: u64| -> f64 { (1..=k).map(|i| ((n - k + i) as f64 / i as f64).ln()).sum() };
+        (a..=n)
+            .map(|k| {
+                let ln =
+                    ln_choose(n, k) + k as f64 * share.ln() + (n - k) as f64 * (1.0 - share).ln();
+                ln.exp()
+            })
+            .sum::<f64>()
+            .min(1.0)
     }
 }
 
@@ -539,7 +564,7 @@ fn main() {
         let within = |d: f64, f: f64| d <= (1.2 * f).max(f + 5.0);
         for r in [mac, plain] {
             println!(
-                "hil_latency: {}, {} against the bare loop: lateness p50 {:.1} vs {:.1} µs ({}), p99 {:.1} vs {:.1} µs ({}); missed deadlines per 10,000 periods {:.1} vs {:.1} ({})",
+                "hil_latency: {}, {} against the bare loop: lateness p50 {:.1} vs {:.1} µs ({}), p99 {:.1} vs {:.1} µs ({}); missed deadlines per 10,000 periods {:.1} vs {:.1} ({}; at equal rates as many or more with probability {:.2})",
                 b.load,
                 r.what,
                 r.lateness.p50,
@@ -551,6 +576,7 @@ fn main() {
                 r.missed_rate(),
                 b.missed_rate(),
                 if r.missed_rate() <= b.missed_rate() { "no more" } else { "MORE" },
+                r.chance_of_as_many(b),
             );
         }
         println!(

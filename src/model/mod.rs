@@ -13,6 +13,18 @@ pub use mat2::{c, Mat2, Scalar, Vec2};
 use num_dual::Dual;
 pub use signals::Signals;
 
+/// The pairs (one value per joint or axis) one after the other, as the FMUs order them.
+pub fn flatten<const N: usize, const M: usize>(pairs: [[f64; 2]; N]) -> [f64; M] {
+    const { assert!(M == 2 * N) };
+    std::array::from_fn(|i| pairs[i / 2][i % 2])
+}
+
+/// The inverse of [`flatten`].
+pub fn pairs<const N: usize, const M: usize>(a: [f64; M]) -> [[f64; 2]; N] {
+    const { assert!(M == 2 * N) };
+    std::array::from_fn(|k| [a[2 * k], a[2 * k + 1]])
+}
+
 /// An invalid parameter, named as in docs/interface.md.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("parameter `{name}` = {value} is invalid: {reason}")]

@@ -3,6 +3,8 @@
 //! controller's inputs (docs/interface.md), so that a reading reaches the law without a copy
 //! field by field.
 
+use super::{flatten, pairs};
+
 /// The measurements at one sample, in the controller FMU's input order.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Signals {
@@ -36,36 +38,42 @@ impl Default for Signals {
 }
 
 impl Signals {
-    /// The twelve signals in FMU order, with their docs/interface.md names.
+    /// The FMU names of [`Signals::to_array`]'s values (docs/interface.md).
+    pub const NAMES: [&'static str; 12] = [
+        "theta[1]",
+        "theta[2]",
+        "dtheta[1]",
+        "dtheta[2]",
+        "theta_m[1]",
+        "theta_m[2]",
+        "dtheta_m[1]",
+        "dtheta_m[2]",
+        "F[1]",
+        "F[2]",
+        "dF[1]",
+        "dF[2]",
+    ];
+
+    /// The twelve signals in FMU order, with their names.
     pub fn named(&self) -> [(&'static str, f64); 12] {
-        [
-            ("theta[1]", self.theta[0]),
-            ("theta[2]", self.theta[1]),
-            ("dtheta[1]", self.dtheta[0]),
-            ("dtheta[2]", self.dtheta[1]),
-            ("theta_m[1]", self.theta_m[0]),
-            ("theta_m[2]", self.theta_m[1]),
-            ("dtheta_m[1]", self.dtheta_m[0]),
-            ("dtheta_m[2]", self.dtheta_m[1]),
-            ("F[1]", self.f[0]),
-            ("F[2]", self.f[1]),
-            ("dF[1]", self.df[0]),
-            ("dF[2]", self.df[1]),
-        ]
+        let v = self.to_array();
+        std::array::from_fn(|i| (Self::NAMES[i], v[i]))
     }
 
     pub fn to_array(&self) -> [f64; 12] {
-        self.named().map(|(_, v)| v)
+        let s = self;
+        flatten([s.theta, s.dtheta, s.theta_m, s.dtheta_m, s.f, s.df])
     }
 
     pub fn from_array(a: [f64; 12]) -> Self {
+        let [theta, dtheta, theta_m, dtheta_m, f, df] = pairs(a);
         Signals {
-            theta: [a[0], a[1]],
-            dtheta: [a[2], a[3]],
-            theta_m: [a[4], a[5]],
-            dtheta_m: [a[6], a[7]],
-            f: [a[8], a[9]],
-            df: [a[10], a[11]],
+            theta,
+            dtheta,
+            theta_m,
+            dtheta_m,
+            f,
+            df,
         }
     }
 

@@ -216,25 +216,16 @@ impl ArmState {
     }
 
     pub fn to_array(&self) -> [f64; 8] {
-        let s = self;
-        [
-            s.q[0],
-            s.q[1],
-            s.qd[0],
-            s.qd[1],
-            s.theta_m[0],
-            s.theta_m[1],
-            s.dtheta_m[0],
-            s.dtheta_m[1],
-        ]
+        crate::model::flatten([self.q, self.qd, self.theta_m, self.dtheta_m])
     }
 
     pub fn from_array(a: [f64; 8]) -> Self {
+        let [q, qd, theta_m, dtheta_m] = crate::model::pairs(a);
         ArmState {
-            q: [a[0], a[1]],
-            qd: [a[2], a[3]],
-            theta_m: [a[4], a[5]],
-            dtheta_m: [a[6], a[7]],
+            q,
+            qd,
+            theta_m,
+            dtheta_m,
         }
     }
 }

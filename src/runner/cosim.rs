@@ -7,7 +7,7 @@ use super::scenario::RunSpec;
 use crate::closed_loop::gains_at;
 use crate::closed_loop::Coupling;
 use crate::control::{ControllerParams, EstimatorParams, Gains, Inputs, Path};
-use crate::model::ArmParams;
+use crate::model::{ArmParams, Signals};
 use crate::plant::{PlantParams, SensorParams};
 use fmi::fmi2::import::Fmi2Import;
 use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
@@ -300,23 +300,12 @@ impl Slave {
 
 /// The plant's outputs that feed the controller, in the controller's input order; the input of
 /// the same name takes each (docs/interface.md keeps the names equal on both sides).
-pub const PLANT_OUT_TO_CONTROLLER: [&str; 10] = [
-    "theta[1]",
-    "theta[2]",
-    "dtheta[1]",
-    "dtheta[2]",
-    "theta_m[1]",
-    "theta_m[2]",
-    "dtheta_m[1]",
-    "dtheta_m[2]",
-    "F[1]",
-    "F[2]",
-];
+pub const PLANT_OUT_TO_CONTROLLER: &[&str] = Signals::NAMES.split_at(10).0;
 /// The controller's measured inputs, named as the plant's outputs.
-pub const CONTROLLER_IN: [&str; 10] = PLANT_OUT_TO_CONTROLLER;
+pub const CONTROLLER_IN: &[&str] = PLANT_OUT_TO_CONTROLLER;
 /// The plant's measured force rate, which the runner also feeds to the controller's input of
 /// the same name (0 where the sensor gives none: unknown to the law).
-pub const FORCE_RATE: [&str; 2] = ["dF[1]", "dF[2]"];
+pub const FORCE_RATE: &[&str] = Signals::NAMES.split_at(10).1;
 const CONTROLLER_OUT: [&str; 11] = [
     "u[1]", "u[2]", "p_d[1]", "p_d[2]", "tau_d[1]", "tau_d[2]", "e_tau[1]", "e_tau[2]", "V",
     "p[1]", "p[2]",
@@ -350,12 +339,12 @@ fn run_into(
     plant.exit_init()?;
 
     let mut plant_out: Vec<&str> = PLANT_OUT_TO_CONTROLLER.to_vec();
-    plant_out.extend(FORCE_RATE);
+    plant_out.extend_from_slice(FORCE_RATE);
     plant_out.extend(["p[1]", "p[2]"]);
     let plant_out = plant.vrs(&plant_out)?;
     let plant_in = plant.vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])?;
     let mut ctl_in: Vec<&str> = CONTROLLER_IN.to_vec();
-    ctl_in.extend(FORCE_RATE);
+    ctl_in.extend_from_slice(FORCE_RATE);
     let ctl_in = ctl.vrs(&ctl_in)?;
     let ctl_out = ctl.vrs(&CONTROLLER_OUT)?;
     let saturated = ctl.vrs(&["saturated"])?[0];
