@@ -88,6 +88,70 @@ fn over_time(records: &[Record], name: &str, f: impl Fn(&Record) -> f64) -> Seri
     )
 }
 
+/// A curve over time: its name and what of a record it plots.
+type Curve = (&'static str, fn(&Record) -> f64);
+
+/// A figure over time: its file, caption and y label, and its curves.
+struct OverTime {
+    file: &'static str,
+    caption: &'static str,
+    y_label: &'static str,
+    curves: &'static [Curve],
+}
+
+/// Figures 3 to 7 and V, in the order they are written.
+const OVER_TIME: [OverTime; 6] = [
+    OverTime {
+        file: "fig3_force.png",
+        caption: "Fig. 3: force measured at the end effector",
+        y_label: "F (N)",
+        curves: &[("F x", |r| r.f[0]), ("F y", |r| r.f[1])],
+    },
+    OverTime {
+        file: "fig4_xy_time.png",
+        caption: "Fig. 4: planned and actual x and y",
+        y_label: "position (m)",
+        curves: &[
+            ("x_d", |r| r.p_d[0]),
+            ("x", |r| r.p[0]),
+            ("y_d", |r| r.p_d[1]),
+            ("y", |r| r.p[1]),
+        ],
+    },
+    OverTime {
+        file: "fig5_joint_angles.png",
+        caption: "Fig. 5: link and motor angles",
+        y_label: "angle (rad)",
+        curves: &[
+            ("theta 1", |r| r.theta[0]),
+            ("theta_m 1", |r| r.theta_m[0]),
+            ("theta 2", |r| r.theta[1]),
+            ("theta_m 2", |r| r.theta_m[1]),
+        ],
+    },
+    OverTime {
+        file: "fig6_spring_deflection.png",
+        caption: "Fig. 6: joint spring deflection theta_m - theta",
+        y_label: "deflection (mrad)",
+        curves: &[
+            ("spring 1", |r| 1e3 * r.deflection()[0]),
+            ("spring 2", |r| 1e3 * r.deflection()[1]),
+        ],
+    },
+    OverTime {
+        file: "fig7_control_inputs.png",
+        caption: "Fig. 7: motor torque commands",
+        y_label: "u (N.m)",
+        curves: &[("u 1", |r| r.u[0]), ("u 2", |r| r.u[1])],
+    },
+    OverTime {
+        file: "lyapunov_V.png",
+        caption: "Lyapunov function V (eq. 18)",
+        y_label: "V",
+        curves: &[("V", |r| r.v)],
+    },
+];
+
 /// Writes the figures into `dir`; returns their paths.
 pub fn write_all(
     dir: &Path,
@@ -117,72 +181,20 @@ pub fn write_all(
         ],
         true,
     )?;
-    chart(
-        &out("fig3_force.png"),
-        "Fig. 3: force measured at the end effector",
-        "t (s)",
-        "F (N)",
-        &[
-            over_time(r, "F x", |r| r.f[0]),
-            over_time(r, "F y", |r| r.f[1]),
-        ],
-        false,
-    )?;
-    chart(
-        &out("fig4_xy_time.png"),
-        "Fig. 4: planned and actual x and y",
-        "t (s)",
-        "position (m)",
-        &[
-            over_time(r, "x_d", |r| r.p_d[0]),
-            over_time(r, "x", |r| r.p[0]),
-            over_time(r, "y_d", |r| r.p_d[1]),
-            over_time(r, "y", |r| r.p[1]),
-        ],
-        false,
-    )?;
-    chart(
-        &out("fig5_joint_angles.png"),
-        "Fig. 5: link and motor angles",
-        "t (s)",
-        "angle (rad)",
-        &[
-            over_time(r, "theta 1", |r| r.theta[0]),
-            over_time(r, "theta_m 1", |r| r.theta_m[0]),
-            over_time(r, "theta 2", |r| r.theta[1]),
-            over_time(r, "theta_m 2", |r| r.theta_m[1]),
-        ],
-        false,
-    )?;
-    chart(
-        &out("fig6_spring_deflection.png"),
-        "Fig. 6: joint spring deflection theta_m - theta",
-        "t (s)",
-        "deflection (mrad)",
-        &[
-            over_time(r, "spring 1", |r| 1e3 * r.deflection()[0]),
-            over_time(r, "spring 2", |r| 1e3 * r.deflection()[1]),
-        ],
-        false,
-    )?;
-    chart(
-        &out("fig7_control_inputs.png"),
-        "Fig. 7: motor torque commands",
-        "t (s)",
-        "u (N.m)",
-        &[
-            over_time(r, "u 1", |r| r.u[0]),
-            over_time(r, "u 2", |r| r.u[1]),
-        ],
-        false,
-    )?;
-    chart(
-        &out("lyapunov_V.png"),
-        "Lyapunov function V (eq. 18)",
-        "t (s)",
-        "V",
-        &[over_time(r, "V", |r| r.v)],
-        false,
-    )?;
+    for fig in &OVER_TIME {
+        let series: Vec<Series> = fig
+            .curves
+            .iter()
+            .map(|&(name, value)| over_time(r, name, value))
+            .collect();
+        chart(
+            &out(fig.file),
+            fig.caption,
+            "t (s)",
+            fig.y_label,
+            &series,
+            false,
+        )?;
+    }
     Ok(written)
 }
