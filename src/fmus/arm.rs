@@ -5,10 +5,16 @@
 //! - the plant's inputs and outputs ([`io`]), which FlexibleJointArm and FlexibleJointArmHIL
 //!   declare at the same value references, so that one replaces the other without rewiring;
 //!   only the descriptions differ (a simulation, a robot);
-//! - the default experiment of all three ([`EXPERIMENT`]).
+//! - the default experiment of all three ([`EXPERIMENT`]), and the rest of what their
+//!   descriptions share ([`description`]);
+//! - the shorthands their tables declare parameters with ([`parameter`], [`parameter_pair`],
+//!   [`fixed_parameter`]): each checks the value reference its constant gives, as `fmi::table::pair` does.
 
-use crate::fmi::model::Values;
-use crate::fmi::table::{expect, pair, DefaultExperiment, TableBuilder, Variability, Vr};
+use crate::fmi::model::{self, Values};
+use crate::fmi::table::{
+    expect, pair, units, Capabilities, DefaultExperiment, ModelDescription, TableBuilder, Value,
+    Variability, Vr,
+};
 use crate::model::ArmParams;
 
 /// The default experiment of the controller and the plants: the paper's 5 s at its 1 ms period.
@@ -17,6 +23,35 @@ pub const EXPERIMENT: DefaultExperiment = DefaultExperiment {
     stop_time: 5.0,
     step_size: 0.001,
 };
+
+/// The description of one of the project's FMUs: its name (also its model identifier, the FMU's
+/// file stem), what it is, its units in `UnitDefinitions` order, its table and its equations.
+/// The rest is what all three share, for a model to add to: the layer's standard log
+/// categories, the default experiment [`EXPERIMENT`] and a variable communication step size.
+pub fn description(
+    name: &'static str,
+    description: &'static str,
+    unit_names: &[&'static str],
+    table: TableBuilder,
+    equations_html: &'static str,
+) -> ModelDescription {
+    ModelDescription {
+        model_name: name,
+        model_identifier: name,
+        description,
+        // `ModelDescription::finish` computes it from the rest.
+        guid: String::new(),
+        units: units(unit_names),
+        log_categories: model::standard_log_categories(),
+        default_experiment: EXPERIMENT,
+        capabilities: Capabilities {
+            can_handle_variable_communication_step_size: true,
+            ..Capabilities::default()
+        },
+        variables: table.into_variables(),
+        equations_html,
+    }
+}
 
 /// The joints and axes, as descriptions name them.
 pub const JOINT: [&str; 2] = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
@@ -110,23 +145,20 @@ crate::vr_layout! {
 /// `joint` names the joints in descriptions.
 pub fn declare(b: &mut TableBuilder, first: Vr, arm: &ArmParams, joint: &[&str; 2]) {
     let fixed = Variability::Fixed;
-    pair(b, first + L, "l", |b, n, i| {
-        let d = format!("length of link {}", i + 1);
-        b.real_parameter(n, "m", arm.l[i], fixed, &d)
+    parameter_pair(b, first + L, "l", "m", arm.l, fixed, |i| {
+        format!("length of link {}", i + 1)
     });
-    pair(b, first + M, "m", |b, n, i| {
-        b.real_parameter(n, "kg", arm.m[i], fixed, &format!("mass of link {}", i + 1))
+    parameter_pair(b, first + M, "m", "kg", arm.m, fixed, |i| {
+        format!("mass of link {}", i + 1)
     });
-    pair(b, first + LC, "lc", |b, n, i| {
-        let d = format!(
+    parameter_pair(b, first + LC, "lc", "m", arm.lc, fixed, |i| {
+        format!(
             "distance from joint {0} to the centre of mass of link {0}",
             i + 1
-        );
-        b.real_parameter(n, "m", arm.lc[i], fixed, &d)
+        )
     });
-    pair(b, first + I, "I", |b, n, i| {
-        let d = format!("inertia of link {} about its centre of mass", i + 1);
-        b.real_parameter(n, "kg.m2", arm.inertia[i], fixed, &d)
+    parameter_pair(b, first + I, "I", "kg.m2", arm.inertia, fixed, |i| {
+        format!("inertia of link {} about its centre of mass", i + 1)
     });
     let scalars: [(Vr, &str, &str, f64, &str); 3] = [
         (
@@ -152,19 +184,13 @@ pub fn declare(b: &mut TableBuilder, first: Vr, arm: &ArmParams, joint: &[&str; 
         ),
     ];
     for (offset, name, unit, start, desc) in scalars {
-        expect(
-            b.real_parameter(name, unit, start, fixed, desc),
-            first + offset,
-            name,
-        );
+        parameter(b, first + offset, name, unit, start, fixed, desc);
     }
-    pair(b, first + K, "K", |b, n, i| {
-        let d = format!("joint spring stiffness of {}", joint[i]);
-        b.real_parameter(n, "N.m/rad", arm.k[i], fixed, &d)
+    parameter_pair(b, first + K, "K", "N.m/rad", arm.k, fixed, |i| {
+        format!("joint spring stiffness of {}", joint[i])
     });
-    pair(b, first + I_M, "I_M", |b, n, i| {
-        let d = format!("motor inertia reflected through the gear, {}", joint[i]);
-        b.real_parameter(n, "kg.m2", arm.i_m[i], fixed, &d)
+    parameter_pair(b, first + I_M, "I_M", "kg.m2", arm.i_m, fixed, |i| {
+        format!("motor inertia reflected through the gear, {}", joint[i])
     });
 }
 
@@ -181,4 +207,52 @@ pub fn read(v: &Values, first: Vr) -> ArmParams {
         k: v.real2(first + K),
         i_m: v.real2(first + I_M),
     }
+}
+
+/// A Real parameter `name` at value reference `vr`: the one-variable counterpart of
+/// [`parameter_pair`].
+pub fn parameter(
+    b: &mut TableBuilder,
+    vr: Vr,
+    name: &str,
+    unit: &'static str,
+    start: f64,
+    variability: Variability,
+    desc: &str,
+) {
+    expect(
+        b.real_parameter(name, unit, start, variability, desc),
+        vr,
+        name,
+    );
+}
+
+/// The Real parameters `name[1]`, `name[2]` at value references `vr`, `vr + 1`, starting at
+/// `start`; `describe(i)` is the description of element `i`.
+pub fn parameter_pair(
+    b: &mut TableBuilder,
+    vr: Vr,
+    name: &str,
+    unit: &'static str,
+    start: [f64; 2],
+    variability: Variability,
+    describe: impl Fn(usize) -> String,
+) {
+    pair(b, vr, name, |b, n, i| {
+        b.real_parameter(n, unit, start[i], variability, &describe(i))
+    });
+}
+
+/// A fixed parameter `name` of the type of `start` at value reference `vr`; returns the builder,
+/// for the parameter's bounds.
+pub fn fixed_parameter<'b>(
+    b: &'b mut TableBuilder,
+    vr: Vr,
+    name: &str,
+    start: Value,
+    unit: Option<&'static str>,
+    desc: &str,
+) -> &'b mut TableBuilder {
+    expect(b.fixed_parameter(name, start, unit, desc), vr, name);
+    b
 }

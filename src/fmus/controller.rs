@@ -17,15 +17,14 @@
 //! `DefaultExperiment stepSize` exactly as with FMI 2.0. The law is evaluated at every
 //! communication point either way.
 
-use super::arm::{AXIS, JOINT};
+use super::arm::{fixed_parameter, parameter, parameter_pair, AXIS, JOINT};
 use crate::control::{
     Controller, ControllerParams, CosineLine, Estimator, EstimatorParams, GainFilter, Gains,
     Inputs, Path,
 };
 use crate::fmi::model::{self, Context, Model, ModelEntry, ModelError, Reader, StepOutcome};
 use crate::fmi::table::{
-    expect, pair, units, Capabilities, LogCategory, ModelDescription, TableBuilder, Value,
-    Variability, Vr,
+    expect, pair, LogCategory, ModelDescription, TableBuilder, Value, Variability, Vr,
 };
 use num_dual::Dual64;
 use std::sync::OnceLock;
@@ -205,38 +204,37 @@ fn build_description() -> ModelDescription {
     let fixed = Variability::Fixed;
     let tunable = Variability::Tunable;
     super::arm::declare(&mut b, L, &arm, &joint);
-    let one = |b: &mut TableBuilder, want: Vr, n: &str, unit, x: f64, var, d: &str| {
-        expect(b.real_parameter(n, unit, x, var, d), want, n);
-    };
-    pair(&mut b, D_D, "D_d", |b, n, i| {
-        let d = format!("desired workspace damping along {}", axis[i]);
-        b.real_parameter(n, "N.s/m", gains.d_d[i], tunable, &d)
+    parameter_pair(&mut b, D_D, "D_d", "N.s/m", gains.d_d, tunable, |i| {
+        format!("desired workspace damping along {}", axis[i])
     });
-    pair(&mut b, K_D, "K_d", |b, n, i| {
-        let d = format!("desired workspace stiffness along {}", axis[i]);
-        b.real_parameter(n, "N/m", gains.k_d[i], tunable, &d)
+    parameter_pair(&mut b, K_D, "K_d", "N/m", gains.k_d, tunable, |i| {
+        format!("desired workspace stiffness along {}", axis[i])
     });
-    pair(&mut b, K_TAU, "K_tau", |b, n, i| {
-        let d = format!("spring-torque error gain of {} (second law)", joint[i]);
-        b.real_parameter(n, "1/s", gains.k_tau[i], tunable, &d)
+    parameter_pair(&mut b, K_TAU, "K_tau", "1/s", gains.k_tau, tunable, |i| {
+        format!("spring-torque error gain of {} (second law)", joint[i])
     });
-    pair(&mut b, K_THETA, "K_theta", |b, n, i| {
-        let d = format!(
-            "motor-velocity error gain of {} (third law); keep K_theta*h/I_M below 1 \
-             (sampling_ratio); the paper's 4.5 for joint 2 needs direct feedthrough at 1 ms",
-            joint[i]
-        );
-        b.real_parameter(n, "N.m.s/rad", gains.k_theta[i], tunable, &d)
+    parameter_pair(
+        &mut b,
+        K_THETA,
+        "K_theta",
+        "N.m.s/rad",
+        gains.k_theta,
+        tunable,
+        |i| {
+            format!(
+                "motor-velocity error gain of {} (third law); keep K_theta*h/I_M below 1 \
+                 (sampling_ratio); the paper's 4.5 for joint 2 needs direct feedthrough at 1 ms",
+                joint[i]
+            )
+        },
+    );
+    parameter_pair(&mut b, P_O, "p_o", "m", line.p_o, fixed, |i| {
+        format!("start of the planned straight line, workspace {}", axis[i])
     });
-    pair(&mut b, P_O, "p_o", |b, n, i| {
-        let d = format!("start of the planned straight line, workspace {}", axis[i]);
-        b.real_parameter(n, "m", line.p_o[i], fixed, &d)
+    parameter_pair(&mut b, P_F, "p_f", "m", line.p_f, fixed, |i| {
+        format!("end of the planned straight line, workspace {}", axis[i])
     });
-    pair(&mut b, P_F, "p_f", |b, n, i| {
-        let d = format!("end of the planned straight line, workspace {}", axis[i]);
-        b.real_parameter(n, "m", line.p_f[i], fixed, &d)
-    });
-    one(
+    parameter(
         &mut b,
         T_F,
         "t_f",
@@ -245,9 +243,8 @@ fn build_description() -> ModelDescription {
         fixed,
         "duration of the cosine blend; the path holds p_f after t_f",
     );
-    pair(&mut b, U_MAX, "u_max", |b, n, i| {
-        let d = format!("torque limit of {}; u is clipped to +-u_max", joint[i]);
-        b.real_parameter(n, "N.m", ctl.u_max[i], tunable, &d)
+    parameter_pair(&mut b, U_MAX, "u_max", "N.m", ctl.u_max, tunable, |i| {
+        format!("torque limit of {}; u is clipped to +-u_max", joint[i])
     });
 
     pair(&mut b, SAMPLING_RATIO, "sampling_ratio", |b, n, i| {
@@ -262,85 +259,72 @@ fn build_description() -> ModelDescription {
 
     declare_online(&mut b);
 
-    let units = units(&[
-        "rad",
-        "rad/s",
-        "N",
-        "N/s",
-        "Hz",
-        "N.m",
-        "m",
-        "kg",
-        "kg.m2",
-        "m/s2",
-        "N.m/rad",
-        "N.s/m",
-        "N/m",
-        "1/s",
-        "N.m.s/rad",
-        "s",
-        "1",
-    ]);
-
-    let mut log_categories = model::standard_log_categories();
-    log_categories.push(LogCategory {
-        name: LOG_SAMPLING,
-        description: "sampled-data caution: K_theta*h/I_M of a joint crossed 1 or 2 at this step \
-                      size (logged once per change, at Warning level; the call stays OK)",
-    });
-    log_categories.push(LogCategory {
-        name: LOG_SATURATION,
-        description: "a torque limit u_max became active or was released",
-    });
-
-    ModelDescription {
-        model_name: "ImpedanceController",
-        model_identifier: "ImpedanceController",
-        description: "Backstepping impedance controller for a 2-link flexible-joint arm \
-                      (Jiang & Irie 2020, corrected)",
-        guid: String::new(),
-        units,
-        log_categories,
-        default_experiment: super::arm::EXPERIMENT,
-        capabilities: Capabilities {
-            can_handle_variable_communication_step_size: true,
-            can_interpolate_inputs: true,
-            can_get_and_set_fmu_state: true,
-            can_serialize_fmu_state: true,
-            provides_directional_derivative: true,
-            ..Capabilities::default()
+    let mut d = super::arm::description(
+        "ImpedanceController",
+        "Backstepping impedance controller for a 2-link flexible-joint arm \
+         (Jiang & Irie 2020, corrected)",
+        &[
+            "rad",
+            "rad/s",
+            "N",
+            "N/s",
+            "Hz",
+            "N.m",
+            "m",
+            "kg",
+            "kg.m2",
+            "m/s2",
+            "N.m/rad",
+            "N.s/m",
+            "N/m",
+            "1/s",
+            "N.m.s/rad",
+            "s",
+            "1",
+        ],
+        b,
+        EQUATIONS_HTML,
+    );
+    d.log_categories.extend([
+        LogCategory {
+            name: LOG_SAMPLING,
+            description: "sampled-data caution: K_theta*h/I_M of a joint crossed 1 or 2 at this \
+                          step size (logged once per change, at Warning level; the call stays OK)",
         },
-        variables: b.into_variables(),
-        equations_html: EQUATIONS_HTML,
-    }
+        LogCategory {
+            name: LOG_SATURATION,
+            description: "a torque limit u_max became active or was released",
+        },
+    ]);
+    d.capabilities.can_interpolate_inputs = true;
+    d.capabilities.can_get_and_set_fmu_state = true;
+    d.capabilities.can_serialize_fmu_state = true;
+    d.capabilities.provides_directional_derivative = true;
+    d
 }
 
 /// The estimator and the gain smoothing (docs/control-law.md (31)–(33)), at the end of the
 /// table; off and immediate by default, so the law is the pure function of its inputs it was.
 fn declare_online(b: &mut TableBuilder) {
     let est = EstimatorParams::default();
-    expect(
-        b.fixed_parameter(
-            "estimate_velocities",
-            Value::Boolean(est.velocities),
-            None,
-            "estimate the link and motor velocities from the sampled theta and theta_m (an \
-             alpha-beta observer, docs/control-law.md (31)) and ignore the dtheta and dtheta_m \
-             inputs: for robots that give only angles",
-        ),
+    fixed_parameter(
+        b,
         ESTIMATE_VELOCITIES,
         "estimate_velocities",
+        Value::Boolean(est.velocities),
+        None,
+        "estimate the link and motor velocities from the sampled theta and theta_m (an \
+         alpha-beta observer, docs/control-law.md (31)) and ignore the dtheta and dtheta_m \
+         inputs: for robots that give only angles",
     );
-    expect(
-        b.fixed_parameter(
-            "estimate_dF",
-            Value::Boolean(est.force_rate),
-            None,
-            "estimate the force rate from the sampled F (docs/control-law.md (31)) and ignore \
-             the dF input",
-        ),
+    fixed_parameter(
+        b,
         ESTIMATE_DF,
         "estimate_dF",
+        Value::Boolean(est.force_rate),
+        None,
+        "estimate the force rate from the sampled F (docs/control-law.md (31)) and ignore \
+         the dF input",
     );
     let h = STEP_SIZE;
     for (name, vr, value, what) in [
@@ -370,26 +354,19 @@ fn declare_online(b: &mut TableBuilder) {
             1e3 * crate::control::online::lag(value, h),
             1e3 * h
         );
-        expect(
-            b.fixed_parameter(name, Value::Real(value), Some("Hz"), &d),
-            vr,
-            name,
-        );
-        b.bounds(Some(1e-3), None);
+        fixed_parameter(b, vr, name, Value::Real(value), Some("Hz"), &d).bounds(Some(1e-3), None);
     }
-    expect(
-        b.fixed_parameter(
-            "gain_time_constant",
-            Value::Real(crate::control::DEFAULT_GAIN_TIME_CONSTANT),
-            Some("s"),
-            "time constant T_g of the first-order filter through which a change of the tunable \
-             gains D_d, K_d, K_tau, K_theta reaches the law (docs/control-law.md (33)): the \
-             first period after a step carries about h/T_g of it; 0: at once, a bump",
-        ),
+    fixed_parameter(
+        b,
         GAIN_TIME_CONSTANT,
         "gain_time_constant",
-    );
-    b.bounds(Some(0.0), None);
+        Value::Real(crate::control::DEFAULT_GAIN_TIME_CONSTANT),
+        Some("s"),
+        "time constant T_g of the first-order filter through which a change of the tunable \
+         gains D_d, K_d, K_tau, K_theta reaches the law (docs/control-law.md (33)): the \
+         first period after a step carries about h/T_g of it; 0: at once, a bump",
+    )
+    .bounds(Some(0.0), None);
 }
 
 /// The equations, for `documentation/index.html` (docs/control-law.md (11)–(14)).

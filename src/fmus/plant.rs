@@ -5,11 +5,9 @@
 //! F_ext applied at t (declared); u acts over the step that follows, never within the same
 //! communication point. The FMU state is the whole Rapier world plus the plant's own state.
 
-use super::arm::{AXIS, JOINT};
+use super::arm::{fixed_parameter, parameter, parameter_pair, AXIS, JOINT};
 use crate::fmi::model::{self, Context, Model, ModelEntry, ModelError, Reader, StepOutcome};
-use crate::fmi::table::{
-    expect, pair, units, Capabilities, ModelDescription, TableBuilder, Value, Variability, Vr,
-};
+use crate::fmi::table::{pair, ModelDescription, TableBuilder, Value, Variability};
 use crate::model::ArmParams;
 use crate::plant::{PlantParams, RapierPlant, Sensor, SensorParams, Wall};
 use std::sync::OnceLock;
@@ -84,212 +82,191 @@ fn build_description() -> ModelDescription {
 
     let fixed = Variability::Fixed;
     super::arm::declare(&mut b, L, &arm, &joint);
-    let one = |b: &mut TableBuilder, want: Vr, n: &str, unit, x: f64, d: &str| {
-        expect(b.real_parameter(n, unit, x, fixed, d), want, n);
-    };
-    pair(&mut b, THETA_0, "theta_0", |b, n, i| {
-        let d = format!(
-            "initial link angle of {}; the motor starts there at rest, spring relaxed",
-            joint[i]
-        );
-        b.real_parameter(n, "rad", plant.theta_0[i], fixed, &d)
-    });
-    pair(&mut b, B_M, "b_m", |b, n, i| {
-        let d = format!(
+    parameter_pair(
+        &mut b,
+        THETA_0,
+        "theta_0",
+        "rad",
+        plant.theta_0,
+        fixed,
+        |i| {
+            format!(
+                "initial link angle of {}; the motor starts there at rest, spring relaxed",
+                joint[i]
+            )
+        },
+    );
+    parameter_pair(&mut b, B_M, "b_m", "N.m.s/rad", plant.b_m, fixed, |i| {
+        format!(
             "motor viscous friction of {} (not modelled by the controller)",
             joint[i]
-        );
-        b.real_parameter(n, "N.m.s/rad", plant.b_m[i], fixed, &d)
+        )
     });
-    expect(
-        b.fixed_parameter(
-            "wall",
-            Value::Boolean(false),
-            None,
-            "a wall (a half-plane through wall_p with outward normal wall_n) the tip touches",
-        ),
+    fixed_parameter(
+        &mut b,
         WALL,
         "wall",
+        Value::Boolean(false),
+        None,
+        "a wall (a half-plane through wall_p with outward normal wall_n) the tip touches",
     );
-    pair(&mut b, WALL_P, "wall_p", |b, n, i| {
-        let d = format!("a point of the wall surface, workspace {}", axis[i]);
-        b.real_parameter(n, "m", wall.point[i], fixed, &d)
+    parameter_pair(&mut b, WALL_P, "wall_p", "m", wall.point, fixed, |i| {
+        format!("a point of the wall surface, workspace {}", axis[i])
     });
-    pair(&mut b, WALL_N, "wall_n", |b, n, i| {
-        let d = format!(
+    parameter_pair(&mut b, WALL_N, "wall_n", "1", wall.normal, fixed, |i| {
+        format!(
             "outward normal of the wall (toward free space), workspace {}; normalised",
             axis[i]
-        );
-        b.real_parameter(n, "1", wall.normal[i], fixed, &d)
+        )
     });
-    one(
+    parameter(
         &mut b,
         WALL_K,
         "wall_k",
         "N/m",
         wall.k,
+        fixed,
         "contact stiffness of the wall (penalty on the penetration depth)",
     );
-    one(
+    parameter(
         &mut b,
         WALL_C,
         "wall_c",
         "N.s/m",
         wall.c,
+        fixed,
         "contact damping of the wall; the contact never pulls",
     );
     // No min/max on this Integer: the layer's XML writes bounds as Reals ("1.0"), which the
     // schema refuses for an Integer; PlantParams::validate checks 1..=100000 instead.
-    expect(
-        b.fixed_parameter(
-            "substeps",
-            Value::Integer(plant.substeps as i32),
-            None,
-            "RK4 steps per millisecond (accuracy against cost), 1 to 100000: a step of length h \
-             takes ceil(h / (1 ms / substeps)) equal RK4 steps, each split where the wall's \
-             contact switches, so no internal step exceeds 1 ms / substeps",
-        ),
+    fixed_parameter(
+        &mut b,
         SUBSTEPS,
         "substeps",
+        Value::Integer(plant.substeps as i32),
+        None,
+        "RK4 steps per millisecond (accuracy against cost), 1 to 100000: a step of length h \
+         takes ceil(h / (1 ms / substeps)) equal RK4 steps, each split where the wall's \
+         contact switches, so no internal step exceeds 1 ms / substeps",
     );
-    expect(
-        b.fixed_parameter(
-            "rotor2_on_link1",
-            Value::Boolean(plant.rotor2_on_link1),
-            None,
-            "rotor 2 carried by link 1, as on the physical arm (the complete model, whose \
-             coupling the controller ignores); false: the reduced model of the controller",
-        ),
+    fixed_parameter(
+        &mut b,
         ROTOR2_ON_LINK1,
         "rotor2_on_link1",
+        Value::Boolean(plant.rotor2_on_link1),
+        None,
+        "rotor 2 carried by link 1, as on the physical arm (the complete model, whose \
+         coupling the controller ignores); false: the reduced model of the controller",
     );
 
     declare_sensor(&mut b, &SensorParams::default(), &axis, &joint);
 
-    let units = units(&[
-        "rad",
-        "rad/s",
-        "N",
-        "N/s",
-        "Hz",
-        "N.m",
-        "m",
-        "kg",
-        "kg.m2",
-        "m/s2",
-        "N.m/rad",
-        "N.m.s/rad",
-        "N/m",
-        "N.s/m",
-        "1",
-    ]);
-
-    ModelDescription {
-        model_name: "FlexibleJointArm",
-        model_identifier: "FlexibleJointArm",
-        description: "2-link flexible-joint arm in Rapier: link and rotor bodies, motor-link \
-                      torsional springs, an end-effector collider against an optional wall, \
-                      and a force sensor",
-        guid: String::new(),
-        units,
-        log_categories: model::standard_log_categories(),
-        default_experiment: super::arm::EXPERIMENT,
-        capabilities: Capabilities {
-            can_handle_variable_communication_step_size: true,
-            can_get_and_set_fmu_state: true,
-            can_serialize_fmu_state: true,
-            ..Capabilities::default()
-        },
-        variables: b.into_variables(),
-        equations_html: EQUATIONS_HTML,
-    }
+    let mut d = super::arm::description(
+        "FlexibleJointArm",
+        "2-link flexible-joint arm in Rapier: link and rotor bodies, motor-link torsional \
+         springs, an end-effector collider against an optional wall, and a force sensor",
+        &[
+            "rad",
+            "rad/s",
+            "N",
+            "N/s",
+            "Hz",
+            "N.m",
+            "m",
+            "kg",
+            "kg.m2",
+            "m/s2",
+            "N.m/rad",
+            "N.m.s/rad",
+            "N/m",
+            "N.s/m",
+            "1",
+        ],
+        b,
+        EQUATIONS_HTML,
+    );
+    d.capabilities.can_get_and_set_fmu_state = true;
+    d.capabilities.can_serialize_fmu_state = true;
+    d
 }
 
 /// The sensor model's parameters (src/plant/sensor.rs, docs/control-law.md (27)–(30)), at the
 /// end of the table; ideal by default.
 fn declare_sensor(b: &mut TableBuilder, s: &SensorParams, axis: &[&str; 2], joint: &[&str; 2]) {
     let fixed = Variability::Fixed;
-    pair(b, ENC_LINK, "enc_link", |b, n, i| {
-        let d = format!(
+    // Counts per revolution, 0 for an ideal encoder: never negative.
+    let encoder =
+        |b: &mut TableBuilder, vr, name, counts: [f64; 2], describe: &dyn Fn(usize) -> String| {
+            pair(b, vr, name, |b, n, i| {
+                let vr = b.real_parameter(n, "1", counts[i], fixed, &describe(i));
+                b.bounds(Some(0.0), None);
+                vr
+            })
+        };
+    encoder(b, ENC_LINK, "enc_link", s.link_counts, &|i| {
+        format!(
             "resolution of the link encoder of {}, counts per revolution, zeroed at theta_0 \
              (docs/control-law.md (27)); 0: ideal",
             joint[i]
-        );
-        let vr = b.real_parameter(n, "1", s.link_counts[i], fixed, &d);
-        b.bounds(Some(0.0), None);
-        vr
+        )
     });
-    pair(b, ENC_MOTOR, "enc_motor", |b, n, i| {
-        let d = format!(
+    encoder(b, ENC_MOTOR, "enc_motor", s.motor_counts, &|i| {
+        format!(
             "resolution of the motor encoder of {}, counts per revolution after the gear \
              (motor counts times gear ratio), zeroed at theta_0; 0: ideal",
             joint[i]
-        );
-        let vr = b.real_parameter(n, "1", s.motor_counts[i], fixed, &d);
-        b.bounds(Some(0.0), None);
-        vr
+        )
     });
-    expect(
-        b.fixed_parameter(
-            "velocity_from_counts",
-            Value::Boolean(s.velocity_from_counts),
-            None,
-            "dtheta and dtheta_m are backward differences of the quantized angles over the \
-             step (docs/control-law.md (28)), as a driver without tachometers gives them; \
-             false: the true velocities",
-        ),
+    fixed_parameter(
+        b,
         VELOCITY_FROM_COUNTS,
         "velocity_from_counts",
+        Value::Boolean(s.velocity_from_counts),
+        None,
+        "dtheta and dtheta_m are backward differences of the quantized angles over the \
+         step (docs/control-law.md (28)), as a driver without tachometers gives them; \
+         false: the true velocities",
     );
-    expect(
-        b.fixed_parameter(
-            "F_noise",
-            Value::Real(s.force_noise),
-            Some("N"),
-            "standard deviation of the force sensor's white noise on each axis, independent \
-             between steps (docs/control-law.md (29)); 0: none",
-        ),
+    fixed_parameter(
+        b,
         F_NOISE,
         "F_noise",
-    );
-    b.bounds(Some(0.0), None);
-    pair(b, F_BIAS, "F_bias", |b, n, i| {
-        let d = format!("constant offset of the force sensor, workspace {}", axis[i]);
-        b.real_parameter(n, "N", s.force_bias[i], fixed, &d)
+        Value::Real(s.force_noise),
+        Some("N"),
+        "standard deviation of the force sensor's white noise on each axis, independent \
+         between steps (docs/control-law.md (29)); 0: none",
+    )
+    .bounds(Some(0.0), None);
+    parameter_pair(b, F_BIAS, "F_bias", "N", s.force_bias, fixed, |i| {
+        format!("constant offset of the force sensor, workspace {}", axis[i])
     });
-    expect(
-        b.fixed_parameter(
-            "F_bandwidth",
-            Value::Real(s.force_bandwidth),
-            Some("Hz"),
-            "cutoff of the force sensor's first-order low-pass (docs/control-law.md (29)); \
-             0: unlimited",
-        ),
+    fixed_parameter(
+        b,
         F_BANDWIDTH,
         "F_bandwidth",
-    );
-    b.bounds(Some(0.0), None);
-    expect(
-        b.fixed_parameter(
-            "sensor_delay",
-            Value::Boolean(s.delay),
-            None,
-            "every reading one step late (a sensor bus delivering one period later)",
-        ),
+        Value::Real(s.force_bandwidth),
+        Some("Hz"),
+        "cutoff of the force sensor's first-order low-pass (docs/control-law.md (29)); \
+         0: unlimited",
+    )
+    .bounds(Some(0.0), None);
+    fixed_parameter(
+        b,
         SENSOR_DELAY,
         "sensor_delay",
+        Value::Boolean(s.delay),
+        None,
+        "every reading one step late (a sensor bus delivering one period later)",
     );
-    expect(
-        b.fixed_parameter(
-            "sensor_seed",
-            Value::Integer(s.seed as i32),
-            None,
-            "seed of the force noise: the same seed gives the same noise in every run",
-        ),
+    fixed_parameter(
+        b,
         SENSOR_SEED,
         "sensor_seed",
-    );
-    b.bounds(Some(0.0), Some(f64::from(i32::MAX)));
+        Value::Integer(s.seed as i32),
+        None,
+        "seed of the force noise: the same seed gives the same noise in every run",
+    )
+    .bounds(Some(0.0), Some(f64::from(i32::MAX)));
 }
 
 /// The model, for `documentation/index.html` (docs/control-law.md (1)–(7)).

@@ -11,9 +11,7 @@ use super::arm::{AXIS, JOINT};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
-use crate::fmi::table::{
-    expect, units, Capabilities, LogCategory, ModelDescription, TableBuilder, Value,
-};
+use crate::fmi::table::{expect, LogCategory, ModelDescription, TableBuilder, Value};
 use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
 use crate::hil::auth::{Auth, Psk};
 use std::sync::OnceLock;
@@ -212,33 +210,22 @@ fn build_description() -> ModelDescription {
         "link_rtt",
     );
 
-    let units = units(&["rad", "rad/s", "N", "N/s", "N.m", "m", "s"]);
-
-    let mut log_categories = model::standard_log_categories();
-    log_categories.push(LogCategory {
+    let mut d = super::arm::description(
+        "FlexibleJointArmHIL",
+        "Hardware-in-the-loop adapter: the FlexibleJointArm plant's inputs and outputs, served \
+         by the robot's driver over UDP (docs/hil-protocol.md)",
+        &["rad", "rad/s", "N", "N/s", "N.m", "m", "s"],
+        b,
+        EQUATIONS_HTML,
+    );
+    d.log_categories.push(LogCategory {
         name: LOG_HIL,
         description: "HIL link events that do not fail a step: a command the driver did not \
                       apply in time, the co-simulation falling behind the robot (at most one line \
                       a second; every one is counted in the link-diagnostic outputs)",
     });
-
-    ModelDescription {
-        model_name: "FlexibleJointArmHIL",
-        model_identifier: "FlexibleJointArmHIL",
-        description: "Hardware-in-the-loop adapter: the FlexibleJointArm plant's inputs and \
-                      outputs, served by the robot's driver over UDP (docs/hil-protocol.md)",
-        guid: String::new(),
-        units,
-        log_categories,
-        default_experiment: super::arm::EXPERIMENT,
-        capabilities: Capabilities {
-            can_handle_variable_communication_step_size: true,
-            can_be_instantiated_only_once_per_process: true,
-            ..Capabilities::default()
-        },
-        variables: b.into_variables(),
-        equations_html: EQUATIONS_HTML,
-    }
+    d.capabilities.can_be_instantiated_only_once_per_process = true;
+    d
 }
 
 const EQUATIONS_HTML: &str = r#"<h2>How it works</h2>
