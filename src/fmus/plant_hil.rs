@@ -7,7 +7,7 @@
 //! [`ProcessSlot`]), and
 //! it cannot roll back: the robot does not go back in time.
 
-use super::arm::{AXIS, JOINT};
+use super::arm::{fixed_parameter, AXIS, JOINT};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
@@ -90,72 +90,60 @@ fn build_description() -> ModelDescription {
             axis[i]
         ),
     });
-    expect(
-        b.fixed_parameter(
-            "driver_host",
-            Value::String("127.0.0.1".into()),
-            None,
-            "host name or address of the robot's driver (flexjoint driver)",
-        ),
+    fixed_parameter(
+        &mut b,
         DRIVER_HOST,
         "driver_host",
+        Value::String("127.0.0.1".into()),
+        None,
+        "host name or address of the robot's driver (flexjoint driver)",
     );
-    expect(
-        b.fixed_parameter(
-            "driver_port",
-            Value::Integer(47_000),
-            None,
-            "UDP port of the robot's driver",
-        ),
+    fixed_parameter(
+        &mut b,
         DRIVER_PORT,
         "driver_port",
-    );
-    b.bounds(Some(1.0), Some(65_535.0));
-    expect(
-        b.fixed_parameter(
-            "timeout",
-            Value::Real(0.1),
-            Some("s"),
-            "longest wait for the driver in any call, a whole doStep included; a step without \
-             its measurement by then returns fmi2Discard; must exceed the step size",
-        ),
+        Value::Integer(47_000),
+        None,
+        "UDP port of the robot's driver",
+    )
+    .bounds(Some(1.0), Some(65_535.0));
+    fixed_parameter(
+        &mut b,
         TIMEOUT,
         "timeout",
-    );
-    b.bounds(Some(1e-3), Some(60.0));
-    expect(
-        b.fixed_parameter(
-            "realtime",
-            Value::Boolean(true),
-            None,
-            "fmi2DoStep(t, h) returns no earlier than the wall-clock instant of t + h, counted \
-             from arming",
-        ),
+        Value::Real(0.1),
+        Some("s"),
+        "longest wait for the driver in any call, a whole doStep included; a step without \
+         its measurement by then returns fmi2Discard; must exceed the step size",
+    )
+    .bounds(Some(1e-3), Some(60.0));
+    fixed_parameter(
+        &mut b,
         REALTIME,
         "realtime",
+        Value::Boolean(true),
+        None,
+        "fmi2DoStep(t, h) returns no earlier than the wall-clock instant of t + h, counted \
+         from arming",
     );
-    expect(
-        b.fixed_parameter(
-            "key_file",
-            Value::String(String::new()),
-            None,
-            "path of the driver's pre-shared key (the file given to `flexjoint driver \
-             --key-file`, made by `flexjoint keygen`; mode 0600): every datagram is \
-             authenticated with it. Required unless insecure",
-        ),
+    fixed_parameter(
+        &mut b,
         KEY_FILE,
         "key_file",
+        Value::String(String::new()),
+        None,
+        "path of the driver's pre-shared key (the file given to `flexjoint driver \
+         --key-file`, made by `flexjoint keygen`; mode 0600): every datagram is \
+         authenticated with it. Required unless insecure",
     );
-    expect(
-        b.fixed_parameter(
-            "insecure",
-            Value::Boolean(false),
-            None,
-            "no key: only against a simulated robot whose driver runs with --insecure on a \
-             trusted host; refused with a physical robot",
-        ),
+    fixed_parameter(
+        &mut b,
         INSECURE,
         "insecure",
+        Value::Boolean(false),
+        None,
+        "no key: only against a simulated robot whose driver runs with --insecure on a \
+         trusted host; refused with a physical robot",
     );
     expect(
         b.integer_output(
