@@ -7,13 +7,11 @@
 //! [`ProcessSlot`]), and
 //! it cannot roll back: the robot does not go back in time.
 
-use super::arm::{AXIS, JOINT};
+use super::arm::{fixed_parameter, AXIS, JOINT};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
-use crate::fmi::table::{
-    expect, units, Capabilities, LogCategory, ModelDescription, TableBuilder, Value,
-};
+use crate::fmi::table::{expect, LogCategory, ModelDescription, TableBuilder, Value};
 use crate::hil::adapter::{AdapterConfig, HilAdapter, PlantOutputs, StepStatus};
 use crate::hil::auth::{Auth, Psk};
 use std::sync::OnceLock;
@@ -92,72 +90,60 @@ fn build_description() -> ModelDescription {
             axis[i]
         ),
     });
-    expect(
-        b.fixed_parameter(
-            "driver_host",
-            Value::String("127.0.0.1".into()),
-            None,
-            "host name or address of the robot's driver (flexjoint driver)",
-        ),
+    fixed_parameter(
+        &mut b,
         DRIVER_HOST,
         "driver_host",
+        Value::String("127.0.0.1".into()),
+        None,
+        "host name or address of the robot's driver (flexjoint driver)",
     );
-    expect(
-        b.fixed_parameter(
-            "driver_port",
-            Value::Integer(47_000),
-            None,
-            "UDP port of the robot's driver",
-        ),
+    fixed_parameter(
+        &mut b,
         DRIVER_PORT,
         "driver_port",
-    );
-    b.bounds(Some(1.0), Some(65_535.0));
-    expect(
-        b.fixed_parameter(
-            "timeout",
-            Value::Real(0.1),
-            Some("s"),
-            "longest wait for the driver in any call, a whole doStep included; a step without \
-             its measurement by then returns fmi2Discard; must exceed the step size",
-        ),
+        Value::Integer(47_000),
+        None,
+        "UDP port of the robot's driver",
+    )
+    .bounds(Some(1.0), Some(65_535.0));
+    fixed_parameter(
+        &mut b,
         TIMEOUT,
         "timeout",
-    );
-    b.bounds(Some(1e-3), Some(60.0));
-    expect(
-        b.fixed_parameter(
-            "realtime",
-            Value::Boolean(true),
-            None,
-            "fmi2DoStep(t, h) returns no earlier than the wall-clock instant of t + h, counted \
-             from arming",
-        ),
+        Value::Real(0.1),
+        Some("s"),
+        "longest wait for the driver in any call, a whole doStep included; a step without \
+         its measurement by then returns fmi2Discard; must exceed the step size",
+    )
+    .bounds(Some(1e-3), Some(60.0));
+    fixed_parameter(
+        &mut b,
         REALTIME,
         "realtime",
+        Value::Boolean(true),
+        None,
+        "fmi2DoStep(t, h) returns no earlier than the wall-clock instant of t + h, counted \
+         from arming",
     );
-    expect(
-        b.fixed_parameter(
-            "key_file",
-            Value::String(String::new()),
-            None,
-            "path of the driver's pre-shared key (the file given to `flexjoint driver \
-             --key-file`, made by `flexjoint keygen`; mode 0600): every datagram is \
-             authenticated with it. Required unless insecure",
-        ),
+    fixed_parameter(
+        &mut b,
         KEY_FILE,
         "key_file",
+        Value::String(String::new()),
+        None,
+        "path of the driver's pre-shared key (the file given to `flexjoint driver \
+         --key-file`, made by `flexjoint keygen`; mode 0600): every datagram is \
+         authenticated with it. Required unless insecure",
     );
-    expect(
-        b.fixed_parameter(
-            "insecure",
-            Value::Boolean(false),
-            None,
-            "no key: only against a simulated robot whose driver runs with --insecure on a \
-             trusted host; refused with a physical robot",
-        ),
+    fixed_parameter(
+        &mut b,
         INSECURE,
         "insecure",
+        Value::Boolean(false),
+        None,
+        "no key: only against a simulated robot whose driver runs with --insecure on a \
+         trusted host; refused with a physical robot",
     );
     expect(
         b.integer_output(
@@ -212,33 +198,22 @@ fn build_description() -> ModelDescription {
         "link_rtt",
     );
 
-    let units = units(&["rad", "rad/s", "N", "N/s", "N.m", "m", "s"]);
-
-    let mut log_categories = model::standard_log_categories();
-    log_categories.push(LogCategory {
+    let mut d = super::arm::description(
+        "FlexibleJointArmHIL",
+        "Hardware-in-the-loop adapter: the FlexibleJointArm plant's inputs and outputs, served \
+         by the robot's driver over UDP (docs/hil-protocol.md)",
+        &["rad", "rad/s", "N", "N/s", "N.m", "m", "s"],
+        b,
+        EQUATIONS_HTML,
+    );
+    d.log_categories.push(LogCategory {
         name: LOG_HIL,
         description: "HIL link events that do not fail a step: a command the driver did not \
                       apply in time, the co-simulation falling behind the robot (at most one line \
                       a second; every one is counted in the link-diagnostic outputs)",
     });
-
-    ModelDescription {
-        model_name: "FlexibleJointArmHIL",
-        model_identifier: "FlexibleJointArmHIL",
-        description: "Hardware-in-the-loop adapter: the FlexibleJointArm plant's inputs and \
-                      outputs, served by the robot's driver over UDP (docs/hil-protocol.md)",
-        guid: String::new(),
-        units,
-        log_categories,
-        default_experiment: super::arm::EXPERIMENT,
-        capabilities: Capabilities {
-            can_handle_variable_communication_step_size: true,
-            can_be_instantiated_only_once_per_process: true,
-            ..Capabilities::default()
-        },
-        variables: b.into_variables(),
-        equations_html: EQUATIONS_HTML,
-    }
+    d.capabilities.can_be_instantiated_only_once_per_process = true;
+    d
 }
 
 const EQUATIONS_HTML: &str = r#"<h2>How it works</h2>
