@@ -29,9 +29,36 @@ pub const MIN_DATAGRAM: usize = HEADER_LEN + TRAILER_LEN;
 /// No datagram is longer; receive buffers of this size never truncate a valid one.
 pub const MAX_DATAGRAM: usize = 256;
 
+/// Declares a `#[repr(u8)]` enum whose values are on the wire, and its `from_u8`, from one list,
+/// so that a variant added to the enum cannot be missing from the decoder.
+macro_rules! wire_enum {
+    (
+        $(#[$meta:meta])*
+        pub enum $name:ident {
+            $($(#[$vmeta:meta])* $variant:ident = $value:literal,)+
+        }
+    ) => {
+        $(#[$meta])*
+        #[repr(u8)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant = $value,)+
+        }
+
+        impl $name {
+            /// The variant whose wire value is `b`, if any.
+            pub fn from_u8(b: u8) -> Option<Self> {
+                match b {
+                    $($value => Some($name::$variant),)+
+                    _ => None,
+                }
+            }
+        }
+    };
+}
+
+wire_enum! {
 /// What a datagram carries. The numeric values are on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
 pub enum Kind {
     Hello = 1,
     Welcome = 2,
@@ -48,29 +75,9 @@ pub enum Kind {
     Refused = 13,
     Bye = 14,
 }
+}
 
 impl Kind {
-    pub fn from_u8(b: u8) -> Option<Kind> {
-        use Kind::*;
-        Some(match b {
-            1 => Hello,
-            2 => Welcome,
-            3 => Arm,
-            4 => Disarm,
-            5 => EStop,
-            6 => Release,
-            7 => Command,
-            8 => Measurement,
-            9 => StatusRequest,
-            10 => Status,
-            11 => Ping,
-            12 => Pong,
-            13 => Refused,
-            14 => Bye,
-            _ => return None,
-        })
-    }
-
     /// The payload length of this kind (bytes); a datagram of another length is corrupt.
     pub fn payload_len(self) -> usize {
         match self {
@@ -92,9 +99,9 @@ impl Kind {
     }
 }
 
+wire_enum! {
 /// The driver's state machine (docs/hil-protocol.md, "States").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u8)]
 pub enum DriverState {
     /// No session: torque zero.
     #[default]
@@ -107,22 +114,11 @@ pub enum DriverState {
     /// client or not: the latch outlives the session).
     Faulted = 3,
 }
-
-impl DriverState {
-    pub fn from_u8(b: u8) -> Option<Self> {
-        Some(match b {
-            0 => DriverState::Idle,
-            1 => DriverState::Ready,
-            2 => DriverState::Armed,
-            3 => DriverState::Faulted,
-            _ => return None,
-        })
-    }
 }
 
+wire_enum! {
 /// Why the driver zeroed the torque, or refused a request. On the wire as one byte.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u8)]
 pub enum Fault {
     #[default]
     None = 0,
@@ -143,22 +139,9 @@ pub enum Fault {
     /// new one.
     NoSession = 7,
 }
+}
 
 impl Fault {
-    pub fn from_u8(b: u8) -> Option<Self> {
-        Some(match b {
-            0 => Fault::None,
-            1 => Fault::Watchdog,
-            2 => Fault::Deflection,
-            3 => Fault::EStop,
-            4 => Fault::Sensor,
-            5 => Fault::Busy,
-            6 => Fault::BadState,
-            7 => Fault::NoSession,
-            _ => return None,
-        })
-    }
-
     pub fn describe(self) -> &'static str {
         match self {
             Fault::None => "no fault",
