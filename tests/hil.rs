@@ -671,14 +671,14 @@ fn driver_applies_only_fresh_finite_commands_of_the_session_within_its_limits() 
     wait_for(&d, Duration::from_secs(2), |s| {
         s.counters.late >= 1
             && s.counters.rejected >= 4
-            && s.counters.unauthenticated >= 1
-            && s.counters.duplicate >= 1
+            && s.counters.link.unauthenticated >= 1
+            && s.counters.link.duplicate >= 1
     });
     std::thread::sleep(Duration::from_millis(20));
     let s = d.snapshot();
     let cn = s.counters;
     assert_eq!(
-        (cn.rejected, cn.unauthenticated, cn.duplicate),
+        (cn.rejected, cn.link.unauthenticated, cn.link.duplicate),
         (4, 1, 1),
         "{cn:?}"
     );
@@ -1100,22 +1100,25 @@ fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, see
     // Every corrupted datagram was caught, on both sides (too short, or a tag that does not
     // verify), and nothing else was, but for handshake datagrams of a superseded attempt.
     // A flipped version byte is told apart as another version's datagram.
-    let caught = c.corrupt + c.unauthenticated + c.bad_version;
+    let caught = c.link.corrupt + c.link.unauthenticated + c.link.bad_version;
     assert!(
         (lg.to_driver.corrupted..=lg.to_driver.corrupted + lg.handshake).contains(&caught),
         "driver caught {caught} of {} corrupted ({} handshake datagrams)",
         lg.to_driver.corrupted,
         lg.handshake
     );
-    let caught = ac.corrupt + ac.unauthenticated + ac.bad_version;
+    let caught = ac.link.corrupt + ac.link.unauthenticated + ac.link.bad_version;
     assert!(
         (lg.to_client.corrupted..=lg.to_client.corrupted + lg.handshake).contains(&caught),
         "adapter caught {caught} of {} corrupted ({} handshake datagrams)",
         lg.to_client.corrupted,
         lg.handshake
     );
-    assert!(c.duplicate >= 1 && c.reordered >= 1 && c.late >= 1, "{c:?}");
-    assert!(ac.duplicate >= 1 && ac.reordered >= 1, "{ac:?}");
+    assert!(
+        c.link.duplicate >= 1 && c.link.reordered >= 1 && c.late >= 1,
+        "{c:?}"
+    );
+    assert!(ac.link.duplicate >= 1 && ac.link.reordered >= 1, "{ac:?}");
     // Every applied command is one the client sent, bit for bit, applied in the period of the
     // measurement it answered, in increasing sequence order.
     assert!(snap.applied.len() > 1000, "{} applied", snap.applied.len());
@@ -1422,7 +1425,9 @@ fn after_a_fuzz_storm_the_driver_still_serves_a_session() {
         }
         sock.send_to(&b, d.addr()).unwrap();
     }
-    let s = wait_for(&d, Duration::from_secs(3), |s| s.counters.received >= 4000);
+    let s = wait_for(&d, Duration::from_secs(3), |s| {
+        s.counters.link.received >= 4000
+    });
     assert!(d.is_running());
     assert_eq!(s.counters.applied, 0);
     assert_eq!(s.counters.sessions, 0);
@@ -1726,16 +1731,16 @@ fn guarded_driver_with(lease: Duration, watchdog: Duration) -> DriverHandle {
 fn nothing_moved(d: &DriverHandle, x: &Stranger, before: &Snapshot, what: &str) -> Snapshot {
     let c0 = before.counters;
     wait_for(d, Duration::from_secs(3), |s| {
-        s.counters.unauthenticated >= c0.unauthenticated + x.forged
-            && s.counters.foreign >= c0.foreign + x.replayed
+        s.counters.link.unauthenticated >= c0.link.unauthenticated + x.forged
+            && s.counters.link.foreign >= c0.link.foreign + x.replayed
     });
     std::thread::sleep(Duration::from_millis(5));
     let s = d.snapshot();
     let c = s.counters;
     assert_eq!(
         (
-            c.unauthenticated - c0.unauthenticated,
-            c.foreign - c0.foreign
+            c.link.unauthenticated - c0.link.unauthenticated,
+            c.link.foreign - c0.link.foreign
         ),
         (x.forged, x.replayed),
         "{what}: every forged datagram unauthenticated, every replay foreign: {c:?}"
@@ -1955,10 +1960,10 @@ fn forged_tags_and_datagrams_of_an_earlier_session_move_only_counters() {
         c.sock.send(b).unwrap();
     }
     let s2 = wait_for(&d, Duration::from_secs(2), |t| {
-        t.counters.duplicate >= s.counters.duplicate + second.len() as u64
+        t.counters.link.duplicate >= s.counters.link.duplicate + second.len() as u64
     });
     assert_eq!(
-        s2.counters.duplicate - s.counters.duplicate,
+        s2.counters.link.duplicate - s.counters.link.duplicate,
         second.len() as u64
     );
     assert_eq!(

@@ -9,8 +9,8 @@ use super::auth::{self, Auth, KeyPair, Nonce};
 use super::os;
 pub use super::protocol::DriverStatus;
 use super::protocol::{
-    self, capabilities, Body, DriverState, Fault, Header, HostInfo, Kind, Limits, Measurement,
-    SeqWindow, MAX_DATAGRAM,
+    self, capabilities, Body, DriverState, Fault, Header, HostInfo, Kind, Limits, LinkCounters,
+    Measurement, SeqWindow, MAX_DATAGRAM,
 };
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
@@ -89,18 +89,8 @@ pub enum StepStatus {
 /// The adapter's own counters of what it received and did not use.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct AdapterCounters {
-    pub received: u64,
-    /// Too short or too long, or authentic with a malformed body.
-    pub corrupt: u64,
-    /// Failed authentication, with another version's header.
-    pub bad_version: u64,
-    /// Failed authentication: a tag that does not verify with the session's key (damaged or
-    /// forged), or another session's (an earlier Hello's, a previous driver run).
-    pub unauthenticated: u64,
-    /// Authentic but not for this client (a refusal of another Hello).
-    pub foreign: u64,
-    pub duplicate: u64,
-    pub reordered: u64,
+    /// Counted as the driver counts them.
+    pub link: LinkCounters,
     /// Measurements of ticks before the one a step waited for (intermediate ticks of a long
     /// step, or ones that arrived after the step gave up on them).
     pub superseded: u64,

@@ -198,18 +198,14 @@ impl HilAdapter {
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
                 Err(e) => return Err(HilError::Io(e.to_string())),
             };
-            self.counters.received += 1;
+            self.counters.link.received += 1;
             let bytes = &buf[..n];
             if protocol::peek_session(bytes).is_none() {
-                self.counters.corrupt += 1;
+                self.counters.link.corrupt += 1;
                 continue;
             }
             let Some(d) = self.authenticate(bytes) else {
-                if protocol::looks_like_other_version(bytes) {
-                    self.counters.bad_version += 1;
-                } else {
-                    self.counters.unauthenticated += 1;
-                }
+                self.counters.link.count_unauthentic(bytes);
                 continue;
             };
             if d.header.session == 0 {
@@ -221,7 +217,7 @@ impl HilAdapter {
                         return Ok(Event::Datagram(d))
                     }
                     _ => {
-                        self.counters.foreign += 1;
+                        self.counters.link.foreign += 1;
                         continue;
                     }
                 }
@@ -231,12 +227,7 @@ impl HilAdapter {
                 return Ok(Event::Datagram(d));
             }
             let c = &mut self.counters;
-            if !self.rx.admit(
-                d.header.seq,
-                &mut c.duplicate,
-                &mut c.reordered,
-                &mut c.superseded,
-            ) {
+            if !self.rx.admit(d.header.seq, &mut c.link, &mut c.superseded) {
                 continue;
             }
             self.last_peer_ns = d.header.send_ns;

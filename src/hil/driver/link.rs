@@ -47,9 +47,9 @@ impl<R: RobotDriver> DriverLoop<R> {
     /// One datagram: authenticated first, with the key its session id selects; nothing else in
     /// it is read before its tag verifies.
     fn receive(&mut self, bytes: &[u8], from: SocketAddr) {
-        self.counters.received += 1;
+        self.counters.link.received += 1;
         let Some(id) = protocol::peek_session(bytes) else {
-            self.counters.corrupt += 1;
+            self.counters.link.corrupt += 1;
             return;
         };
         let slot = if id == 0 {
@@ -61,7 +61,7 @@ impl<R: RobotDriver> DriverLoop<R> {
         } else if self.closed.as_ref().is_some_and(|s| s.id == id) {
             Slot::Closed
         } else {
-            self.unauthenticated(bytes);
+            self.counters.link.count_unauthentic(bytes);
             return;
         };
         let key = match slot {
@@ -71,14 +71,14 @@ impl<R: RobotDriver> DriverLoop<R> {
             Slot::Closed => &self.closed.as_ref().expect("slot found").keys.c2d,
         };
         if !protocol::verify(bytes, key) {
-            self.unauthenticated(bytes);
+            self.counters.link.count_unauthentic(bytes);
             return;
         }
         let d = match protocol::decode(bytes) {
             Ok(d) => d,
             // Authentic yet malformed: the peer's bug, not the link's.
             Err(_) => {
-                self.counters.corrupt += 1;
+                self.counters.link.corrupt += 1;
                 return;
             }
         };
@@ -96,16 +96,11 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
         .expect("slot found");
         if from != s.peer {
-            self.counters.foreign += 1;
+            self.counters.link.foreign += 1;
             return;
         }
         let c = &mut self.counters;
-        if !s.rx.admit(
-            d.header.seq,
-            &mut c.duplicate,
-            &mut c.reordered,
-            &mut c.late,
-        ) {
+        if !s.rx.admit(d.header.seq, &mut c.link, &mut c.late) {
             return;
         }
         s.last_peer_ns = d.header.send_ns;
@@ -138,14 +133,6 @@ impl<R: RobotDriver> DriverLoop<R> {
                 self.send(slot, refused(request, Fault::NoSession));
             }
             Slot::Hello => {}
-        }
-    }
-
-    fn unauthenticated(&mut self, bytes: &[u8]) {
-        if protocol::looks_like_other_version(bytes) {
-            self.counters.bad_version += 1;
-        } else {
-            self.counters.unauthenticated += 1;
         }
     }
 

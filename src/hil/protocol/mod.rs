@@ -276,9 +276,10 @@ pub struct Measurement {
 
 const MEASUREMENT_LEN: usize = 8 + 8 + 4 + 1 + 1 + 2 + 4 + 4 + 14 * 8;
 
-/// The driver's counters (docs/hil-protocol.md, "Counters").
+/// What both ends of the link count of the datagrams they receive, in the order of the driver's
+/// Status. Each datagram is `received`, and dropped under at most one of the others.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct Counters {
+pub struct LinkCounters {
     /// Datagrams received, whatever their fate.
     pub received: u64,
     /// Too short or too long, or authentic with a malformed body (a peer's bug).
@@ -286,14 +287,34 @@ pub struct Counters {
     /// Failed authentication with the header of another protocol version (a mismatched peer).
     pub bad_version: u64,
     /// Failed authentication: a tag that does not verify (damaged or forged), or a session id
-    /// that names no live session. Dropped before anything in them was read.
+    /// that names no live session (at the adapter: another session's, an earlier Hello's or a
+    /// previous driver run's). Dropped before anything in them was read.
     pub unauthenticated: u64,
-    /// Authentic, but from another address than the session's.
+    /// Authentic, but from another address than the session's (at the driver), or not for this
+    /// client (at the adapter: the refusal of another Hello).
     pub foreign: u64,
     /// A sequence number already seen.
     pub duplicate: u64,
     /// Older than the newest sequence number seen, and not seen before.
     pub reordered: u64,
+}
+
+impl LinkCounters {
+    /// Counts a datagram that failed authentication under its cause.
+    pub fn count_unauthentic(&mut self, bytes: &[u8]) {
+        if looks_like_other_version(bytes) {
+            self.bad_version += 1;
+        } else {
+            self.unauthenticated += 1;
+        }
+    }
+}
+
+/// The driver's counters (docs/hil-protocol.md, "Counters").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// The first seven on the wire.
+    pub link: LinkCounters,
     /// A command answering an earlier tick than the current one, or any datagram 64 or more
     /// sequence numbers behind the newest.
     pub late: u64,
@@ -329,14 +350,15 @@ const COUNTERS_LEN: usize = N_COUNTERS * 8;
 
 impl Counters {
     fn to_array(self) -> [u64; N_COUNTERS] {
+        let l = self.link;
         [
-            self.received,
-            self.corrupt,
-            self.bad_version,
-            self.unauthenticated,
-            self.foreign,
-            self.duplicate,
-            self.reordered,
+            l.received,
+            l.corrupt,
+            l.bad_version,
+            l.unauthenticated,
+            l.foreign,
+            l.duplicate,
+            l.reordered,
             self.late,
             self.rejected,
             self.refused,
@@ -353,13 +375,15 @@ impl Counters {
     }
     fn from_array(a: [u64; N_COUNTERS]) -> Self {
         Counters {
-            received: a[0],
-            corrupt: a[1],
-            bad_version: a[2],
-            unauthenticated: a[3],
-            foreign: a[4],
-            duplicate: a[5],
-            reordered: a[6],
+            link: LinkCounters {
+                received: a[0],
+                corrupt: a[1],
+                bad_version: a[2],
+                unauthenticated: a[3],
+                foreign: a[4],
+                duplicate: a[5],
+                reordered: a[6],
+            },
             late: a[7],
             rejected: a[8],
             refused: a[9],
@@ -529,17 +553,11 @@ impl SeqWindow {
     /// Classifies `seq` and counts a datagram that is not new under its class: true when it is
     /// new. Both ends count duplicates and reordered datagrams alike; what a stale one is
     /// depends on the end (`late` at the driver, `superseded` at the adapter).
-    pub fn admit(
-        &mut self,
-        seq: u32,
-        duplicate: &mut u64,
-        reordered: &mut u64,
-        stale: &mut u64,
-    ) -> bool {
+    pub fn admit(&mut self, seq: u32, link: &mut LinkCounters, stale: &mut u64) -> bool {
         let counter = match self.classify(seq) {
             SeqClass::New => return true,
-            SeqClass::Duplicate => duplicate,
-            SeqClass::Reordered => reordered,
+            SeqClass::Duplicate => &mut link.duplicate,
+            SeqClass::Reordered => &mut link.reordered,
             SeqClass::Stale => stale,
         };
         *counter += 1;
