@@ -3,8 +3,9 @@
 
 use super::auth::{Auth, Psk};
 use super::driver::{self, DriverConfig, DriverHandle, Operator, Snapshot};
+use super::os;
+use super::protocol::Limits;
 use super::sim::SimRobot;
-use super::{os, protocol};
 use crate::plant::rapier::RapierPlant;
 use crate::plant::{PlantParams, ReferencePlant, Sensor, SensorParams, Wall};
 use std::path::{Path, PathBuf};
@@ -65,16 +66,16 @@ pub struct DriverArgs {
     #[arg(long)]
     pub no_mlock: bool,
     /// Torque limits (N·m), joint 1 and 2.
-    #[arg(long, num_args = 2, value_names = ["U1", "U2"], default_values_t = [8.4, 0.82])]
+    #[arg(long, num_args = 2, value_names = ["U1", "U2"], default_values_t = Limits::default().u_max)]
     pub u_max: Vec<f64>,
     /// Torque-rate limits (N·m/s).
-    #[arg(long, num_args = 2, value_names = ["R1", "R2"], default_values_t = [400.0, 400.0])]
+    #[arg(long, num_args = 2, value_names = ["R1", "R2"], default_values_t = Limits::default().du_max)]
     pub du_max: Vec<f64>,
     /// Spring-deflection limits |θ_M − q| (rad).
-    #[arg(long, num_args = 2, value_names = ["D1", "D2"], default_values_t = [0.6, 0.6])]
+    #[arg(long, num_args = 2, value_names = ["D1", "D2"], default_values_t = Limits::default().deflection_max)]
     pub deflection_max: Vec<f64>,
     /// Virtual-push limits per workspace axis (N): a command with a larger |f_ext| is rejected.
-    #[arg(long, num_args = 2, value_names = ["FX", "FY"], default_values_t = [20.0, 20.0])]
+    #[arg(long, num_args = 2, value_names = ["FX", "FY"], default_values_t = Limits::default().f_ext_max)]
     pub f_ext_max: Vec<f64>,
     /// Put the default wall (x = 0.25 m, facing +x) in the simulated robot's workspace.
     #[arg(long)]
@@ -125,12 +126,6 @@ pub struct SensorArgs {
 
 impl SensorArgs {
     pub fn params(&self) -> Result<SensorParams, String> {
-        let pair = |v: &[f64], name: &str| -> Result<[f64; 2], String> {
-            match v {
-                [a, b] => Ok([*a, *b]),
-                _ => Err(format!("--{name} takes two values")),
-            }
-        };
         let p = SensorParams {
             link_counts: pair(&self.enc_link, "enc-link")?,
             motor_counts: pair(&self.enc_motor, "enc-motor")?,
@@ -143,6 +138,14 @@ impl SensorArgs {
         };
         p.validate().map_err(|e| e.to_string())?;
         Ok(p)
+    }
+}
+
+/// The two values of an option that takes two (clap's `num_args = 2` gives a Vec).
+fn pair(v: &[f64], name: &str) -> Result<[f64; 2], String> {
+    match v {
+        [a, b] => Ok([*a, *b]),
+        _ => Err(format!("--{name} takes two values")),
     }
 }
 
@@ -244,13 +247,7 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         return Err("no hardware backend in this build: run the simulated robot with --sim".into());
     }
     let (auth, key_from) = driver_auth(&args)?;
-    let pair = |v: &[f64], name: &str| -> Result<[f64; 2], String> {
-        match v {
-            [a, b] => Ok([*a, *b]),
-            _ => Err(format!("--{name} takes two values")),
-        }
-    };
-    let limits = protocol::Limits {
+    let limits = Limits {
         u_max: pair(&args.u_max, "u-max")?,
         du_max: pair(&args.du_max, "du-max")?,
         deflection_max: pair(&args.deflection_max, "deflection-max")?,
