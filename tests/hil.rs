@@ -1448,7 +1448,7 @@ fn cosim_tips(
     let plant_in = plant
         .vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])
         .unwrap();
-    let ctl_in = ctl.vrs(&CONTROLLER_IN).unwrap();
+    let ctl_in = ctl.vrs(CONTROLLER_IN).unwrap();
     let ctl_u = ctl.vrs(&["u[1]", "u[2]"]).unwrap();
     let mut tips = Vec::with_capacity(n);
     let (mut y, mut u) = ([0.0; 12], [0.0; 2]);
