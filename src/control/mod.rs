@@ -15,7 +15,7 @@ pub use numerical::NumericalController;
 pub use online::{Estimator, EstimatorParams, GainFilter, DEFAULT_GAIN_TIME_CONSTANT};
 pub use path::{CosineLine, Path, PathFn};
 
-use crate::model::{c, positive, ArmParams, Mat2, ParamError, Scalar, Vec2};
+use crate::model::{c, pairwise, positive, ArmParams, Mat2, ParamError, Scalar, Vec2};
 use num_dual::{Dual, Dual2};
 
 /// Below this |det J| / (l1 l2) = |sin q2| the arm counts as singular: J⁻¹ is replaced by the
@@ -119,14 +119,14 @@ impl Default for ControllerParams {
 impl ControllerParams {
     pub fn validate(&self) -> Result<(), ParamError> {
         self.arm.validate()?;
-        for i in 0..2 {
-            let n = i + 1;
-            positive(&format!("D_d[{n}]"), self.gains.d_d[i])?;
-            positive(&format!("K_d[{n}]"), self.gains.k_d[i])?;
-            positive(&format!("K_tau[{n}]"), self.gains.k_tau[i])?;
-            positive(&format!("K_theta[{n}]"), self.gains.k_theta[i])?;
-            positive(&format!("u_max[{n}]"), self.u_max[i])?;
-        }
+        let g = &self.gains;
+        pairwise(&[
+            (positive, "D_d", g.d_d),
+            (positive, "K_d", g.k_d),
+            (positive, "K_tau", g.k_tau),
+            (positive, "K_theta", g.k_theta),
+            (positive, "u_max", self.u_max),
+        ])?;
         self.path.validate(&self.arm)
     }
 }

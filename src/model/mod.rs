@@ -66,6 +66,20 @@ pub fn non_negative(name: &str, value: f64) -> Result<(), ParamError> {
     }
 }
 
+/// A check of one value, naming it in its error.
+pub type Check = fn(&str, f64) -> Result<(), ParamError>;
+
+/// Checks each pair with its check, component by component (`name[1]` of every pair, then
+/// `name[2]`), so that the error names the first bad one in docs/interface.md's order.
+pub fn pairwise(pairs: &[(Check, &str, [f64; 2])]) -> Result<(), ParamError> {
+    for i in 0..2 {
+        for (check, name, v) in pairs {
+            check(&format!("{name}[{}]", i + 1), v[i])?;
+        }
+    }
+    Ok(())
+}
+
 /// Checks that `value` is finite.
 pub fn finite(name: &str, value: f64) -> Result<(), ParamError> {
     if value.is_finite() {
@@ -120,15 +134,14 @@ impl Default for ArmParams {
 impl ArmParams {
     /// Every parameter positive and finite where it must be; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ParamError> {
-        for i in 0..2 {
-            let n = i + 1;
-            positive(&format!("l[{n}]"), self.l[i])?;
-            positive(&format!("m[{n}]"), self.m[i])?;
-            positive(&format!("lc[{n}]"), self.lc[i])?;
-            positive(&format!("I[{n}]"), self.inertia[i])?;
-            positive(&format!("K[{n}]"), self.k[i])?;
-            positive(&format!("I_M[{n}]"), self.i_m[i])?;
-        }
+        pairwise(&[
+            (positive, "l", self.l),
+            (positive, "m", self.m),
+            (positive, "lc", self.lc),
+            (positive, "I", self.inertia),
+            (positive, "K", self.k),
+            (positive, "I_M", self.i_m),
+        ])?;
         non_negative("m_elbow", self.m_elbow)?;
         non_negative("m_tip", self.m_tip)?;
         finite("g", self.g)?;

@@ -40,7 +40,7 @@
 //! truth, bit for bit.
 
 use super::ArmState;
-use crate::model::{finite, non_negative, ParamError, Signals};
+use crate::model::{finite, non_negative, pairwise, ParamError, Signals};
 use rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -119,12 +119,11 @@ impl SensorParams {
     }
 
     pub fn validate(&self) -> Result<(), ParamError> {
-        for i in 0..2 {
-            let n = i + 1;
-            non_negative(&format!("enc_link[{n}]"), self.link_counts[i])?;
-            non_negative(&format!("enc_motor[{n}]"), self.motor_counts[i])?;
-            finite(&format!("F_bias[{n}]"), self.force_bias[i])?;
-        }
+        pairwise(&[
+            (non_negative, "enc_link", self.link_counts),
+            (non_negative, "enc_motor", self.motor_counts),
+            (finite, "F_bias", self.force_bias),
+        ])?;
         non_negative("F_noise", self.force_noise)?;
         non_negative("F_bandwidth", self.force_bandwidth)?;
         for (name, c) in [
