@@ -209,6 +209,8 @@ struct Part {
     /// How long each tick took (the driver's own work).
     tick: Vec<u64>,
     missed: u64,
+    /// Of those, the ones in the first [`EARLY_STEPS`] steps after the driver started.
+    missed_early: u64,
     applied: u64,
     late: u64,
     held: u64,
@@ -225,6 +227,7 @@ impl Part {
         self.lateness.extend(o.lateness);
         self.tick.extend(o.tick);
         self.missed += o.missed;
+        self.missed_early += o.missed_early;
         self.applied += o.applied;
         self.late += o.late;
         self.held += o.held;
@@ -320,6 +323,10 @@ fn alternating_pings(s: &Setup, key: &Auth) -> [Vec<u64>; 2] {
     out
 }
 
+/// The steps after a driver's start whose missed deadlines are also counted apart: a start-up
+/// that disturbed the loop would show there.
+const EARLY_STEPS: usize = 100;
+
 /// The paper's experiment through the link for `secs`, from its start, with the driver's
 /// lateness captured.
 fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
@@ -332,8 +339,12 @@ fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
     let steps = (secs / h).round() as usize;
     let mut t = 0.0;
     let (mut noted, mut failed) = (0usize, 0usize);
+    let mut missed_early = None;
     adapter.arm(0.0).expect("arm");
     for k in 0..steps {
+        if k == EARLY_STEPS {
+            missed_early = Some(drv.snapshot().counters.missed_deadlines - before.missed_deadlines);
+        }
         // The 5 s experiment repeats; re-arming restarts its time base.
         if k > 0 && k % 5000 == 0 {
             adapter.disarm();
@@ -363,6 +374,7 @@ fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
         lateness: snap.lateness_ns,
         tick: snap.tick_ns,
         missed: c.missed_deadlines - before.missed_deadlines,
+        missed_early: missed_early.unwrap_or(c.missed_deadlines - before.missed_deadlines),
         applied: c.applied - before.applied,
         late: c.late - before.late,
         held: c.held - before.held,
@@ -379,7 +391,8 @@ fn driver_row(load: &'static str, secure: bool, p: Part, rtt: Vec<u64>, pings: u
     let tick = pcts(p.tick);
     let closed_loop = format!(
         "{} steps: {} commands applied, {} late, {} periods held ({} of them overslept: \
-         the {} missed deadlines, each held and counted), {} watchdog trips; {} steps noted \
+         the {} missed deadlines, each held and counted; {} of them in the first {EARLY_STEPS} \
+         steps after a start), {} watchdog trips; {} steps noted \
          (fmi2OK with a logHil line), {} failed; a tick took p50 {:.1} µs, p99 {:.1} µs, \
          p99.9 {:.1} µs, max {:.0} µs (the simulated robot's physics included)",
         p.steps,
@@ -388,6 +401,7 @@ fn driver_row(load: &'static str, secure: bool, p: Part, rtt: Vec<u64>, pings: u
         p.held,
         p.missed,
         p.missed,
+        p.missed_early,
         p.faults,
         p.noted,
         p.failed,
@@ -506,12 +520,19 @@ fn main() {
         let (mut b, mut m, mut p) = (Part::default(), Part::default(), Part::default());
         let mut t = Part::default();
         let (mut before, mut after) = (0u64, 0u64);
-        for _ in 0..stretches {
+        for i in 0..stretches {
             let first = bare(&setup, stretch / 2.0, false);
             before += first.missed;
             b.add(first);
-            m.add(through_driver(&key, &setup, stretch));
-            p.add(through_driver(&Auth::Insecure, &setup, stretch));
+            // The two drivers swap places from one stretch to the next, so that neither is
+            // always the one that follows the bare loop.
+            if i % 2 == 0 {
+                m.add(through_driver(&key, &setup, stretch));
+                p.add(through_driver(&Auth::Insecure, &setup, stretch));
+            } else {
+                p.add(through_driver(&Auth::Insecure, &setup, stretch));
+                m.add(through_driver(&key, &setup, stretch));
+            }
             t.add(bare(&setup, stretch, true));
             let second = bare(&setup, stretch / 2.0, false);
             after += second.missed;
