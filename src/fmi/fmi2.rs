@@ -12,55 +12,44 @@
 //! - a model that asks to end the simulation completes its step, which returns `fmi2Discard`;
 //!   `fmi2GetBooleanStatus(fmi2Terminated)` then reports it (the standard's way).
 
-use super::instance::Version;
+use super::instance::{states, Version};
 use super::table::Type;
 
-/// The FMI 2.0 states a Co-Simulation slave can be in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum State {
-    Instantiated = 1 << 0,
-    InitializationMode = 1 << 1,
-    StepComplete = 1 << 2,
-    StepFailed = 1 << 3,
-    StepCanceled = 1 << 4,
-    Terminated = 1 << 5,
-    Error = 1 << 6,
-    Fatal = 1 << 7,
+states! {
+    /// The FMI 2.0 states a Co-Simulation slave can be in.
+    pub enum State {
+        Instantiated,
+        InitializationMode,
+        StepComplete,
+        StepFailed,
+        StepCanceled,
+        Terminated,
+        Error,
+        Fatal,
+    }
 }
-
-const STATES: [State; 8] = [
-    State::Instantiated,
-    State::InitializationMode,
-    State::StepComplete,
-    State::StepFailed,
-    State::StepCanceled,
-    State::Terminated,
-    State::Error,
-    State::Fatal,
-];
 
 /// Sets of states in which a function may be called.
 pub mod mask {
     use super::State as S;
     /// Every state but the fatal one.
-    const NOT_FATAL: u8 = !(S::Fatal as u8);
+    const NOT_FATAL: u8 = !S::Fatal.bit();
     pub const SET_DEBUG_LOGGING: u8 = NOT_FATAL;
-    pub const SETUP_EXPERIMENT: u8 = S::Instantiated as u8;
-    pub const ENTER_INITIALIZATION_MODE: u8 = S::Instantiated as u8;
-    pub const EXIT_INITIALIZATION_MODE: u8 = S::InitializationMode as u8;
-    pub const TERMINATE: u8 = S::StepComplete as u8 | S::StepFailed as u8;
+    pub const SETUP_EXPERIMENT: u8 = S::Instantiated.bit();
+    pub const ENTER_INITIALIZATION_MODE: u8 = S::Instantiated.bit();
+    pub const EXIT_INITIALIZATION_MODE: u8 = S::InitializationMode.bit();
+    pub const TERMINATE: u8 = S::StepComplete.bit() | S::StepFailed.bit();
     pub const RESET: u8 = NOT_FATAL;
-    pub const GET: u8 = NOT_FATAL & !(S::Instantiated as u8);
+    pub const GET: u8 = NOT_FATAL & !S::Instantiated.bit();
     /// fmi2SetReal, fmi2SetInteger, fmi2SetBoolean, fmi2SetString.
-    pub const SET: u8 = S::Instantiated as u8 | S::InitializationMode as u8 | S::StepComplete as u8;
+    pub const SET: u8 = S::Instantiated.bit() | S::InitializationMode.bit() | S::StepComplete.bit();
     pub const FMU_STATE: u8 = RESET;
     pub const DIRECTIONAL_DERIVATIVE: u8 = GET;
     pub const SET_REAL_INPUT_DERIVATIVES: u8 = SET;
-    pub const GET_REAL_OUTPUT_DERIVATIVES: u8 = GET & !(S::InitializationMode as u8);
-    pub const DO_STEP: u8 = S::StepComplete as u8;
+    pub const GET_REAL_OUTPUT_DERIVATIVES: u8 = GET & !S::InitializationMode.bit();
+    pub const DO_STEP: u8 = S::StepComplete.bit();
     pub const CANCEL_STEP: u8 = 0;
-    pub const GET_STATUS: u8 = S::StepComplete as u8 | S::StepFailed as u8 | S::Terminated as u8;
+    pub const GET_STATUS: u8 = S::StepComplete.bit() | S::StepFailed.bit() | S::Terminated.bit();
 }
 
 /// FMI 2.0 Co-Simulation.
@@ -90,11 +79,6 @@ impl Version for Fmi2 {
     const TERMINATE_NOTE: &'static str = "";
     const TERMINATE_STATUS: super::Status = super::Status::Discard;
 
-    const STATES: &'static [State] = &STATES;
-
-    fn bits(s: State) -> u8 {
-        s as u8
-    }
     fn type_name(t: Type) -> &'static str {
         t.fmi2_name()
     }

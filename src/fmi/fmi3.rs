@@ -37,48 +37,40 @@
 //! `providesPerElementDependencies`). Arrays would save a master a few value references per call,
 //! which at 12 inputs is not worth a second naming scheme.
 
-use super::instance::Version;
+use super::instance::{states, Version};
 use super::table::{Type, Vr};
 
 /// The value reference of the independent variable `time` (FMI 3.0 requires one).
 pub const VR_TIME: Vr = 0;
 
-/// The FMI 3.0 Co-Simulation states these FMUs can be in (module docs: why no others).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum State {
-    Instantiated = 1 << 0,
-    InitializationMode = 1 << 1,
-    StepMode = 1 << 2,
-    Terminated = 1 << 3,
-    Fatal = 1 << 4,
+states! {
+    /// The FMI 3.0 Co-Simulation states these FMUs can be in (module docs: why no others).
+    pub enum State {
+        Instantiated,
+        InitializationMode,
+        StepMode,
+        Terminated,
+        Fatal,
+    }
 }
-
-const STATES: [State; 5] = [
-    State::Instantiated,
-    State::InitializationMode,
-    State::StepMode,
-    State::Terminated,
-    State::Fatal,
-];
 
 /// Sets of states in which a function may be called (FMI 3.0, section 4.2.5 for Co-Simulation,
 /// restricted to the reachable states).
 pub mod mask {
     use super::State as S;
     /// Every state but the fatal one.
-    pub const ANY: u8 = !(S::Fatal as u8);
-    pub const ENTER_INITIALIZATION_MODE: u8 = S::Instantiated as u8;
-    pub const EXIT_INITIALIZATION_MODE: u8 = S::InitializationMode as u8;
-    pub const TERMINATE: u8 = S::StepMode as u8;
+    pub const ANY: u8 = !S::Fatal.bit();
+    pub const ENTER_INITIALIZATION_MODE: u8 = S::Instantiated.bit();
+    pub const EXIT_INITIALIZATION_MODE: u8 = S::InitializationMode.bit();
+    pub const TERMINATE: u8 = S::StepMode.bit();
     pub const RESET: u8 = ANY;
-    pub const GET: u8 = ANY & !(S::Instantiated as u8);
-    pub const SET: u8 = ANY & !(S::Terminated as u8);
+    pub const GET: u8 = ANY & !S::Instantiated.bit();
+    pub const SET: u8 = ANY & !S::Terminated.bit();
     pub const FMU_STATE: u8 = ANY;
-    pub const DIRECTIONAL_DERIVATIVE: u8 = S::InitializationMode as u8 | S::StepMode as u8;
+    pub const DIRECTIONAL_DERIVATIVE: u8 = S::InitializationMode.bit() | S::StepMode.bit();
     pub const DEPENDENCIES: u8 = ANY;
-    pub const DO_STEP: u8 = S::StepMode as u8;
-    pub const OUTPUT_DERIVATIVES: u8 = S::StepMode as u8 | S::Terminated as u8;
+    pub const DO_STEP: u8 = S::StepMode.bit();
+    pub const OUTPUT_DERIVATIVES: u8 = S::StepMode.bit() | S::Terminated.bit();
     /// Functions of states these FMUs never reach (Event, Configuration, Model Exchange,
     /// Scheduled Execution): callable anywhere but the fatal state, and always an error with a
     /// log line that says why.
@@ -112,11 +104,6 @@ impl Version for Fmi3 {
     const TERMINATE_NOTE: &'static str = " (terminateSimulation)";
     const TERMINATE_STATUS: super::Status = super::Status::Ok;
 
-    const STATES: &'static [State] = &STATES;
-
-    fn bits(s: State) -> u8 {
-        s as u8
-    }
     fn type_name(t: Type) -> &'static str {
         t.fmi3_name()
     }

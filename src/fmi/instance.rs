@@ -15,11 +15,49 @@ use super::table::{Causality, ModelDescription, Type, Variability, Variable, Vr,
 use std::ffi::{c_char, CString};
 use std::fmt;
 
+/// A version's Co-Simulation states, each a distinct bit, so that a function's allowed states
+/// are a mask (declared with [`states!`]).
+pub trait States: Copy + Eq + fmt::Debug + 'static {
+    /// Every state, in the order of their bits.
+    const ALL: &'static [Self];
+    fn bit(self) -> u8;
+    /// The state whose bit is `b` (a state image stores the bit).
+    fn from_bit(b: u8) -> Option<Self> {
+        Self::ALL.iter().copied().find(|&s| s.bit() == b)
+    }
+}
+
+/// Declares a version's states as an enum whose variants are the bits 1, 2, 4, … in the order
+/// given, with its [`States`] and a `const fn bit` for the masks.
+macro_rules! states {
+    ($(#[$doc:meta])* pub enum $name:ident { $($state:ident),+ $(,)? }) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[repr(u8)]
+        pub enum $name {
+            $($state),+
+        }
+
+        impl $name {
+            /// The state's bit in a mask of states.
+            pub const fn bit(self) -> u8 {
+                1 << self as u8
+            }
+        }
+
+        impl $crate::fmi::instance::States for $name {
+            const ALL: &'static [Self] = &[$($name::$state),+];
+            fn bit(self) -> u8 {
+                $name::bit(self)
+            }
+        }
+    };
+}
+pub(crate) use states;
+
 /// An FMI version, as data and small hooks for [`Instance`].
 pub trait Version: 'static {
-    /// The Co-Simulation states, each a distinct bit (so that a function's allowed states are a
-    /// mask).
-    type State: Copy + Eq + fmt::Debug;
+    type State: States;
     /// "FMI 2.0", for messages.
     const NAME: &'static str;
     /// The prefix of the standard's function names ("fmi2").
@@ -58,13 +96,6 @@ pub trait Version: 'static {
     const TERMINATE_STATUS: Status;
     const TERMINATE_NOTE: &'static str;
 
-    /// Every state, for reading a state image.
-    const STATES: &'static [Self::State];
-
-    fn bits(s: Self::State) -> u8;
-    fn from_bits(b: u8) -> Option<Self::State> {
-        Self::STATES.iter().copied().find(|&s| Self::bits(s) == b)
-    }
     /// The version's name of a table type (`Real` / `Float64`), for messages.
     fn type_name(t: Type) -> &'static str;
 }
@@ -143,7 +174,7 @@ impl<V: Version> Instance<V> {
 
     /// Refuses a call outside its allowed states.
     pub fn check_state(&self, function: &str, allowed: u8) -> Result<(), ModelError> {
-        if V::bits(self.state) & allowed != 0 {
+        if self.state.bit() & allowed != 0 {
             return Ok(());
         }
         Err(err(format!(
@@ -658,7 +689,7 @@ impl<V: Version> Instance<V> {
         let guid = self.desc.guid.as_bytes();
         out.extend_from_slice(&(guid.len() as u32).to_le_bytes());
         out.extend_from_slice(guid);
-        out.push(V::bits(self.state));
+        out.push(self.state.bit());
         out.extend_from_slice(&self.time.to_bits().to_le_bytes());
         if V::IMAGE_HAS_LAST_SUCCESSFUL_TIME {
             out.extend_from_slice(&self.last_successful_time.to_bits().to_le_bytes());
@@ -699,8 +730,8 @@ impl<V: Version> Instance<V> {
                 self.desc.guid
             )));
         }
-        let state =
-            V::from_bits(r.bytes(1).map_err(bad)?[0]).ok_or_else(|| bad("unknown state".into()))?;
+        let state = V::State::from_bit(r.bytes(1).map_err(bad)?[0])
+            .ok_or_else(|| bad("unknown state".into()))?;
         let time = r.f64().map_err(bad)?;
         let last_successful_time = if V::IMAGE_HAS_LAST_SUCCESSFUL_TIME {
             r.f64().map_err(bad)?
