@@ -9,8 +9,8 @@
 use super::log::Fmi2Sink;
 use super::{guard, put, string, Request};
 use crate::fmi::fmi2::{mask, Fmi2};
-use crate::fmi::model::{err, ModelError, Status, Values};
-use crate::fmi::table::Type;
+use crate::fmi::instance::Instance;
+use crate::fmi::model::{err, ModelError, Status};
 use fmi_sys::fmi2::*;
 use std::ffi::c_char;
 
@@ -167,12 +167,13 @@ pub extern "C" fn fmi2GetReal(
     nvr: usize,
     value: *mut fmi2Real,
 ) -> fmi2Status {
-    status(super::get_reals::<Fmi2>(
+    status(super::get::<Fmi2, _>(
         c,
         "fmi2GetReal",
         mask::GET,
         (vr, nvr),
         (value, nvr),
+        Instance::get_reals,
     ))
 }
 
@@ -189,8 +190,7 @@ pub extern "C" fn fmi2GetInteger(
         mask::GET,
         (vr, nvr),
         (value, nvr),
-        Type::Integer,
-        Values::integer,
+        Instance::get_integers,
     ))
 }
 
@@ -207,8 +207,7 @@ pub extern "C" fn fmi2GetBoolean(
         mask::GET,
         (vr, nvr),
         (value, nvr),
-        Type::Boolean,
-        |v, vr| v.boolean(vr) as fmi2Boolean,
+        Instance::get_booleans,
     ))
 }
 
@@ -219,12 +218,13 @@ pub extern "C" fn fmi2GetString(
     nvr: usize,
     value: *mut fmi2String,
 ) -> fmi2Status {
-    status(super::get_strings::<Fmi2>(
+    status(super::get::<Fmi2, _>(
         c,
         "fmi2GetString",
         mask::GET,
         (vr, nvr),
         (value, nvr),
+        Instance::get_strings,
     ))
 }
 
@@ -235,12 +235,13 @@ pub extern "C" fn fmi2SetReal(
     nvr: usize,
     value: *const fmi2Real,
 ) -> fmi2Status {
-    status(super::set_reals::<Fmi2>(
+    status(super::set::<Fmi2, _>(
         c,
         "fmi2SetReal",
         mask::SET,
         (vr, nvr),
         (value, nvr),
+        Instance::set_reals,
     ))
 }
 
@@ -257,8 +258,7 @@ pub extern "C" fn fmi2SetInteger(
         mask::SET,
         (vr, nvr),
         (value, nvr),
-        Type::Integer,
-        Values::set_integer,
+        Instance::set_integers,
     ))
 }
 
@@ -275,8 +275,7 @@ pub extern "C" fn fmi2SetBoolean(
         mask::SET,
         (vr, nvr),
         (value, nvr),
-        Type::Boolean,
-        |v, vr, b| v.set_boolean(vr, b != 0),
+        Instance::set_booleans,
     ))
 }
 
@@ -287,12 +286,13 @@ pub extern "C" fn fmi2SetString(
     nvr: usize,
     value: *const fmi2String,
 ) -> fmi2Status {
-    status(super::set_strings::<Fmi2>(
+    status(super::set::<Fmi2, _>(
         c,
         "fmi2SetString",
         mask::SET,
         (vr, nvr),
         (value, nvr),
+        super::set_c_strings,
     ))
 }
 

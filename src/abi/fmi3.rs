@@ -13,9 +13,8 @@
 use super::log::Fmi3Sink;
 use super::{guard, put, slice, slice_mut, string, Request};
 use crate::fmi::fmi3::{mask, Fmi3};
-use crate::fmi::instance::check_count;
-use crate::fmi::model::{err, Status, Values};
-use crate::fmi::table::Type;
+use crate::fmi::instance::{check_count, Instance};
+use crate::fmi::model::{err, Status};
 use fmi_sys::fmi3::*;
 use std::ffi::c_char;
 
@@ -179,12 +178,13 @@ pub extern "C" fn fmi3GetFloat64(
     values: *mut fmi3Float64,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get_reals::<Fmi3>(
+    status(super::get::<Fmi3, _>(
         instance,
         "fmi3GetFloat64",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Instance::get_reals,
     ))
 }
 
@@ -202,8 +202,7 @@ pub extern "C" fn fmi3GetInt32(
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
-        Type::Integer,
-        Values::integer,
+        Instance::get_integers,
     ))
 }
 
@@ -221,8 +220,7 @@ pub extern "C" fn fmi3GetBoolean(
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
-        Type::Boolean,
-        Values::boolean,
+        Instance::get_booleans,
     ))
 }
 
@@ -234,12 +232,13 @@ pub extern "C" fn fmi3GetString(
     values: *mut fmi3String,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get_strings::<Fmi3>(
+    status(super::get::<Fmi3, _>(
         instance,
         "fmi3GetString",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Instance::get_strings,
     ))
 }
 
@@ -251,12 +250,13 @@ pub extern "C" fn fmi3SetFloat64(
     values: *const fmi3Float64,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set_reals::<Fmi3>(
+    status(super::set::<Fmi3, _>(
         instance,
         "fmi3SetFloat64",
         mask::SET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Instance::set_reals,
     ))
 }
 
@@ -274,8 +274,7 @@ pub extern "C" fn fmi3SetInt32(
         mask::SET,
         (valueReferences, nValueReferences),
         (values, nValues),
-        Type::Integer,
-        Values::set_integer,
+        Instance::set_integers,
     ))
 }
 
@@ -295,8 +294,7 @@ pub extern "C" fn fmi3SetBoolean(
         mask::SET,
         (valueReferences, nValueReferences),
         (values.cast(), nValues),
-        Type::Boolean,
-        |v, vr, b| v.set_boolean(vr, b != 0),
+        Instance::set_booleans,
     ))
 }
 
@@ -308,12 +306,13 @@ pub extern "C" fn fmi3SetString(
     values: *const fmi3String,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set_strings::<Fmi3>(
+    status(super::set::<Fmi3, _>(
         instance,
         "fmi3SetString",
         mask::SET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        super::set_c_strings,
     ))
 }
 

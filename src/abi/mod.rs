@@ -35,10 +35,8 @@ pub mod log;
 
 use crate::fmi::instance::{check_count, CallResult, Instance, SavedState, Version};
 use crate::fmi::log::{Log, Sink};
-use crate::fmi::model::{
-    self, category, err, InstanceArgs, Logger as _, ModelError, Status, Values,
-};
-use crate::fmi::table::{ModelDescription, Type, Vr};
+use crate::fmi::model::{self, category, err, InstanceArgs, Logger as _, ModelError, Status};
+use crate::fmi::table::{ModelDescription, Vr};
 use crate::fmus;
 use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -279,146 +277,65 @@ pub(crate) fn set_debug_logging<V: Version>(
 // equal for scalar variables (`n_values`; FMI 2.0 passes `nvr` again).
 // ---------------------------------------------------------------------------------------------
 
-/// The value references and the values of a get or set, checked.
-///
-/// # Safety
-/// The arrays hold `nvr` and `n_values` elements (FMI contract).
-unsafe fn arrays<'a, V: Version, T>(
-    vr: *const Vr,
-    nvr: usize,
-    values: *const T,
-    n_values: usize,
-) -> Result<(&'a [Vr], &'a [T]), ModelError> {
-    check_count(nvr, n_values)?;
-    // SAFETY: the caller's guarantee.
-    unsafe {
-        Ok((
-            slice(vr, nvr, V::VR_ARRAY)?,
-            slice(values, n_values, V::VALUE_ARRAY)?,
-        ))
-    }
-}
-
-/// As [`arrays`], with the values written by the call.
-///
-/// # Safety
-/// As [`arrays`], and `values` is the master's output.
-unsafe fn arrays_mut<'a, V: Version, T>(
-    vr: *const Vr,
-    nvr: usize,
-    values: *mut T,
-    n_values: usize,
-) -> Result<(&'a [Vr], &'a mut [T]), ModelError> {
-    check_count(nvr, n_values)?;
-    // SAFETY: the caller's guarantee.
-    unsafe {
-        Ok((
-            slice(vr, nvr, V::VR_ARRAY)?,
-            slice_mut(values, n_values, V::VALUE_ARRAY)?,
-        ))
-    }
-}
-
-/// Reads Reals (FMI 3.0: Float64s, with `time`).
-pub(crate) fn get_reals<V: Version>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut f64, usize),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        inst.get_reals(vrs, out)
-    })
-}
-
-/// Reads variables of type `ty` (Integer, Boolean) through `read`, which also converts to the C
-/// type (Booleans are `int` in FMI 2.0 and `bool` in FMI 3.0).
+/// A get: `read` fills the master's `values` for the checked value references (one of
+/// [`Instance`]'s typed getters).
 pub(crate) fn get<V: Version, T>(
     c: *mut c_void,
     function: &str,
     allowed: u8,
     (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut T, usize),
-    ty: Type,
-    read: fn(&Values, Vr) -> T,
+    (values, n_values): (*mut T, usize),
+    read: impl FnOnce(&mut Instance<V>, &[Vr], &mut [T]) -> CallResult,
 ) -> Status {
     guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        inst.get(vrs, ty, out, read)
+        check_count(nvr, n_values)?;
+        // SAFETY: FMI contract (module docs): the arrays hold `nvr` and `n_values` elements, and
+        // `values` is the master's output.
+        let (vrs, out) = unsafe {
+            (
+                slice(vr, nvr, V::VR_ARRAY)?,
+                slice_mut(values, n_values, V::VALUE_ARRAY)?,
+            )
+        };
+        read(inst, vrs, out)
     })
 }
 
-pub(crate) fn get_strings<V: Version>(
+/// A set: `write` stores the master's `values` at the checked value references (one of
+/// [`Instance`]'s typed setters, or [`set_c_strings`]).
+pub(crate) fn set<V: Version, T>(
     c: *mut c_void,
     function: &str,
     allowed: u8,
     (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut *const c_char, usize),
+    (values, n_values): (*const T, usize),
+    write: impl FnOnce(&mut Instance<V>, &[Vr], &[T]) -> CallResult,
 ) -> Status {
     guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs). The strings stay valid until the next call on this
-        // instance (they live in its string buffer), as the standard requires.
-        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        let ptrs = inst.get_strings(vrs)?;
-        out.copy_from_slice(&ptrs);
-        Ok(Status::Ok)
+        check_count(nvr, n_values)?;
+        // SAFETY: FMI contract (module docs): the arrays hold `nvr` and `n_values` elements.
+        let (vrs, vals) = unsafe {
+            (
+                slice(vr, nvr, V::VR_ARRAY)?,
+                slice(values, n_values, V::VALUE_ARRAY)?,
+            )
+        };
+        write(inst, vrs, vals)
     })
 }
 
-/// Writes Reals, refusing non-finite values.
-pub(crate) fn set_reals<V: Version>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const f64, usize),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        inst.set_reals(vrs, vals)
-    })
-}
-
-/// Writes variables of type `ty` (Integer, Boolean) through `write`, which converts from the C
-/// type.
-pub(crate) fn set<V: Version, T: Copy>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const T, usize),
-    ty: Type,
-    write: fn(&mut Values, Vr, T),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        inst.set(vrs, ty, &|v, i, vr| write(v, vr, vals[i]))
-    })
-}
-
-pub(crate) fn set_strings<V: Version>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const *const c_char, usize),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, ptrs) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        let mut strings = Vec::with_capacity(ptrs.len());
-        for &p in ptrs {
-            // SAFETY: each element is NUL-terminated (FMI contract).
-            strings.push(unsafe { string(p, &format!("a {} string", V::VALUE_ARRAY)) }?);
-        }
-        inst.set(vrs, Type::String, &|v, i, vr| v.set_string(vr, strings[i]))
-    })
+/// Writes Strings given as C strings.
+pub(crate) fn set_c_strings<V: Version>(
+    inst: &mut Instance<V>,
+    vrs: &[Vr],
+    ptrs: &[*const c_char],
+) -> CallResult {
+    let mut strings = Vec::with_capacity(ptrs.len());
+    for &p in ptrs {
+        // SAFETY: each element is NUL-terminated (FMI contract).
+        strings.push(unsafe { string(p, &format!("a {} string", V::VALUE_ARRAY)) }?);
+    }
+    inst.set_strings(vrs, &strings)
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -295,7 +295,7 @@ impl<V: Version> Instance<V> {
     }
 
     /// Reads `vrs` of type `ty` (not Real) through `read`.
-    pub fn get<T>(
+    fn get<T>(
         &mut self,
         vrs: &[Vr],
         ty: Type,
@@ -309,24 +309,32 @@ impl<V: Version> Instance<V> {
         Ok(Status::Ok)
     }
 
-    /// Reads Strings; the pointers stay valid until the next call on this instance.
-    pub fn get_strings(&mut self, vrs: &[Vr]) -> Result<Vec<*const c_char>, ModelError> {
+    pub fn get_integers(&mut self, vrs: &[Vr], out: &mut [i32]) -> CallResult {
+        self.get(vrs, Type::Integer, out, Values::integer)
+    }
+
+    /// Reads Booleans as the C type of the version (`int` in FMI 2.0, `bool` in FMI 3.0).
+    pub fn get_booleans<T: From<bool>>(&mut self, vrs: &[Vr], out: &mut [T]) -> CallResult {
+        self.get(vrs, Type::Boolean, out, |v, vr| T::from(v.boolean(vr)))
+    }
+
+    /// Reads Strings; the pointers stay valid until the next call on this instance (they point
+    /// into its string buffer), as the standard requires.
+    pub fn get_strings(&mut self, vrs: &[Vr], out: &mut [*const c_char]) -> CallResult {
         self.prepare_read(vrs, Type::String)?;
         self.string_buffer = vrs
             .iter()
             .map(|&vr| c_string(self.values.string(vr)))
             .collect();
-        Ok(self.string_buffer.iter().map(|s| s.as_ptr()).collect())
+        for (o, s) in out.iter_mut().zip(&self.string_buffer) {
+            *o = s.as_ptr();
+        }
+        Ok(Status::Ok)
     }
 
     /// Checks that every `vr` may be written now with the given values, then writes them all
     /// (nothing is written when one is refused).
-    pub fn set(
-        &mut self,
-        vrs: &[Vr],
-        ty: Type,
-        write: &dyn Fn(&mut Values, usize, Vr),
-    ) -> CallResult {
+    fn set(&mut self, vrs: &[Vr], ty: Type, write: &dyn Fn(&mut Values, usize, Vr)) -> CallResult {
         let initialized = self.state != V::INSTANTIATED && self.state != V::INITIALIZATION_MODE;
         let mut params = false;
         let mut inputs = false;
@@ -403,6 +411,21 @@ impl<V: Version> Instance<V> {
             }
         }
         self.set(vrs, Type::Real, &|v, i, vr| v.set_real(vr, values[i]))
+    }
+
+    pub fn set_integers(&mut self, vrs: &[Vr], values: &[i32]) -> CallResult {
+        self.set(vrs, Type::Integer, &|v, i, vr| v.set_integer(vr, values[i]))
+    }
+
+    /// Writes Booleans from a C integer type: any nonzero value is true.
+    pub fn set_booleans<T: Copy + Into<i32>>(&mut self, vrs: &[Vr], values: &[T]) -> CallResult {
+        self.set(vrs, Type::Boolean, &|v, i, vr| {
+            v.set_boolean(vr, values[i].into() != 0)
+        })
+    }
+
+    pub fn set_strings(&mut self, vrs: &[Vr], values: &[&str]) -> CallResult {
+        self.set(vrs, Type::String, &|v, i, vr| v.set_string(vr, values[i]))
     }
 
     /// The experiment's start and optional stop time (FMI 2.0's fmi2SetupExperiment; FMI 3.0
