@@ -167,7 +167,7 @@ pub extern "C" fn fmi2GetReal(
     nvr: usize,
     value: *mut fmi2Real,
 ) -> fmi2Status {
-    status(super::get::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetReal",
         mask::GET,
@@ -184,7 +184,7 @@ pub extern "C" fn fmi2GetInteger(
     nvr: usize,
     value: *mut fmi2Integer,
 ) -> fmi2Status {
-    status(super::get::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetInteger",
         mask::GET,
@@ -201,7 +201,7 @@ pub extern "C" fn fmi2GetBoolean(
     nvr: usize,
     value: *mut fmi2Boolean,
 ) -> fmi2Status {
-    status(super::get::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetBoolean",
         mask::GET,
@@ -218,7 +218,7 @@ pub extern "C" fn fmi2GetString(
     nvr: usize,
     value: *mut fmi2String,
 ) -> fmi2Status {
-    status(super::get::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetString",
         mask::GET,
@@ -235,7 +235,7 @@ pub extern "C" fn fmi2SetReal(
     nvr: usize,
     value: *const fmi2Real,
 ) -> fmi2Status {
-    status(super::set::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetReal",
         mask::SET,
@@ -252,7 +252,7 @@ pub extern "C" fn fmi2SetInteger(
     nvr: usize,
     value: *const fmi2Integer,
 ) -> fmi2Status {
-    status(super::set::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetInteger",
         mask::SET,
@@ -269,7 +269,7 @@ pub extern "C" fn fmi2SetBoolean(
     nvr: usize,
     value: *const fmi2Boolean,
 ) -> fmi2Status {
-    status(super::set::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetBoolean",
         mask::SET,
@@ -286,7 +286,7 @@ pub extern "C" fn fmi2SetString(
     nvr: usize,
     value: *const fmi2String,
 ) -> fmi2Status {
-    status(super::set::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetString",
         mask::SET,
@@ -394,7 +394,7 @@ pub extern "C" fn fmi2GetDirectionalDerivative(
                     super::slice(vUnknown_ref, nUnknown, "vUnknown_ref[]")?,
                     super::slice(vKnown_ref, nKnown, "vKnown_ref[]")?,
                     super::slice(dvKnown, nKnown, "dvKnown[]")?,
-                    super::slice_mut(dvUnknown, nUnknown, "dvUnknown[]")?,
+                    super::slice(dvUnknown, nUnknown, "dvUnknown[]")?,
                 )
             };
             inst.directional_derivative(unknowns, knowns, seed, out)
@@ -446,7 +446,7 @@ pub extern "C" fn fmi2GetRealOutputDerivatives(
                 (
                     super::slice(vr, nvr, "vr[]")?,
                     super::slice(order, nvr, "order[]")?,
-                    super::slice_mut(value, nvr, "value[]")?,
+                    super::slice(value, nvr, "value[]")?,
                 )
             };
             inst.get_output_derivatives(vrs, orders)

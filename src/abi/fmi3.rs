@@ -11,7 +11,7 @@
 #![allow(clippy::too_many_arguments)] // the signatures are the standard's
 
 use super::log::Fmi3Sink;
-use super::{guard, put, slice, slice_mut, string, Request};
+use super::{guard, put, slice, string, Request};
 use crate::fmi::fmi3::{mask, Fmi3};
 use crate::fmi::instance::{check_count, Instance};
 use crate::fmi::model::{err, Status};
@@ -178,7 +178,7 @@ pub extern "C" fn fmi3GetFloat64(
     values: *mut fmi3Float64,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetFloat64",
         mask::GET,
@@ -196,7 +196,7 @@ pub extern "C" fn fmi3GetInt32(
     values: *mut fmi3Int32,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetInt32",
         mask::GET,
@@ -214,7 +214,7 @@ pub extern "C" fn fmi3GetBoolean(
     values: *mut fmi3Boolean,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetBoolean",
         mask::GET,
@@ -232,7 +232,7 @@ pub extern "C" fn fmi3GetString(
     values: *mut fmi3String,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetString",
         mask::GET,
@@ -250,7 +250,7 @@ pub extern "C" fn fmi3SetFloat64(
     values: *const fmi3Float64,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3SetFloat64",
         mask::SET,
@@ -268,7 +268,7 @@ pub extern "C" fn fmi3SetInt32(
     values: *const fmi3Int32,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3SetInt32",
         mask::SET,
@@ -288,7 +288,7 @@ pub extern "C" fn fmi3SetBoolean(
 ) -> fmi3Status {
     // Read as bytes: a C `bool` that is neither 0 nor 1 would be undefined behaviour as a Rust
     // `bool`, so any nonzero byte is true.
-    status(super::set::<Fmi3, u8>(
+    status(super::access::<Fmi3, *const u8>(
         instance,
         "fmi3SetBoolean",
         mask::SET,
@@ -306,7 +306,7 @@ pub extern "C" fn fmi3SetString(
     values: *const fmi3String,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3SetString",
         mask::SET,
@@ -365,14 +365,14 @@ pub extern "C" fn fmi3GetVariableDependencies(
             // SAFETY: FMI contract: the four arrays hold nDependencies elements.
             let (ed, ind, ei, kinds) = unsafe {
                 (
-                    slice_mut(elementIndicesOfDependent, n, "elementIndicesOfDependent[]")?,
-                    slice_mut(independents, n, "independents[]")?,
-                    slice_mut(
+                    slice(elementIndicesOfDependent, n, "elementIndicesOfDependent[]")?,
+                    slice(independents, n, "independents[]")?,
+                    slice(
                         elementIndicesOfIndependents,
                         n,
                         "elementIndicesOfIndependents[]",
                     )?,
-                    slice_mut(dependencyKinds, n, "dependencyKinds[]")?,
+                    slice(dependencyKinds, n, "dependencyKinds[]")?,
                 )
             };
             for (i, &vr) in deps.iter().enumerate() {
@@ -502,7 +502,7 @@ pub extern "C" fn fmi3GetDirectionalDerivative(
                     slice(unknowns, nUnknowns, "unknowns[]")?,
                     slice(knowns, nKnowns, "knowns[]")?,
                     slice(seed, nSeed, "seed[]")?,
-                    slice_mut(sensitivity, nSensitivity, "sensitivity[]")?,
+                    slice(sensitivity, nSensitivity, "sensitivity[]")?,
                 )
             };
             inst.directional_derivative(u, k, s, out)
@@ -530,7 +530,7 @@ pub extern "C" fn fmi3GetOutputDerivatives(
                 (
                     slice(valueReferences, nValueReferences, "valueReferences[]")?,
                     slice(orders, nValueReferences, "orders[]")?,
-                    slice_mut(values, nValues, "values[]")?,
+                    slice(values, nValues, "values[]")?,
                 )
             };
             inst.get_output_derivatives(vrs, ord)

@@ -9,7 +9,7 @@
 //! - [`guard`] checks the instance pointer and the function's allowed states, runs the call under
 //!   `catch_unwind`, logs a failure with what to do, and moves the instance to the fatal state on
 //!   a model's `Fatal` or a caught panic (the status is what the call did: docs/status-policy.md);
-//! - [`slice`], [`slice_mut`], [`string`], [`put`] turn C arguments into Rust values, refusing a
+//! - [`slice`], [`string`], [`put`] turn C arguments into Rust values, refusing a
 //!   NULL where data is required with a log line;
 //! - the shells shared by both versions (values, FMU states, debug logging, instantiation) are
 //!   written once below.
@@ -103,43 +103,63 @@ pub(crate) fn guard<V: Version>(
     }
 }
 
-/// A C array as a slice; an error for a null pointer with `n > 0`.
+/// A master's array: `*const T` for what it passes in, `*mut T` for what the call writes.
+pub(crate) trait CArray<'a>: Copy {
+    /// `&'a [T]` or `&'a mut [T]`.
+    type Slice;
+    fn is_null(self) -> bool;
+    fn empty() -> Self::Slice;
+    /// # Safety
+    /// As [`slice`], with `self` non-null.
+    unsafe fn to_slice(self, n: usize) -> Self::Slice;
+}
+
+impl<'a, T: 'a> CArray<'a> for *const T {
+    type Slice = &'a [T];
+    fn is_null(self) -> bool {
+        <*const T>::is_null(self)
+    }
+    fn empty() -> &'a [T] {
+        &[]
+    }
+    unsafe fn to_slice(self, n: usize) -> &'a [T] {
+        // SAFETY: the caller's guarantee.
+        unsafe { std::slice::from_raw_parts(self, n) }
+    }
+}
+
+impl<'a, T: 'a> CArray<'a> for *mut T {
+    type Slice = &'a mut [T];
+    fn is_null(self) -> bool {
+        <*mut T>::is_null(self)
+    }
+    fn empty() -> &'a mut [T] {
+        &mut []
+    }
+    unsafe fn to_slice(self, n: usize) -> &'a mut [T] {
+        // SAFETY: the caller's guarantee, with exclusive elements.
+        unsafe { std::slice::from_raw_parts_mut(self, n) }
+    }
+}
+
+/// A C array as a slice (mutable for a `*mut` one); an error for a null pointer with `n > 0`.
 ///
 /// # Safety
 /// A non-null `p` points to at least `n` initialized elements, valid and not written through
-/// another pointer for `'a`.
-pub(crate) unsafe fn slice<'a, T>(
-    p: *const T,
+/// another pointer for `'a`; for a `*mut` one, no other reference to them exists for `'a`.
+pub(crate) unsafe fn slice<'a, P: CArray<'a>>(
+    p: P,
     n: usize,
     what: &str,
-) -> Result<&'a [T], ModelError> {
+) -> Result<P::Slice, ModelError> {
     if n == 0 {
-        return Ok(&[]);
+        return Ok(P::empty());
     }
     if p.is_null() {
         return Err(err(format!("{what} is NULL but its length is {n}")));
     }
     // SAFETY: non-null, and the caller guarantees n elements.
-    Ok(unsafe { std::slice::from_raw_parts(p, n) })
-}
-
-/// Like [`slice`], mutable.
-///
-/// # Safety
-/// As [`slice`], and no other reference to the elements exists for `'a`.
-pub(crate) unsafe fn slice_mut<'a, T>(
-    p: *mut T,
-    n: usize,
-    what: &str,
-) -> Result<&'a mut [T], ModelError> {
-    if n == 0 {
-        return Ok(&mut []);
-    }
-    if p.is_null() {
-        return Err(err(format!("{what} is NULL but its length is {n}")));
-    }
-    // SAFETY: non-null, and the caller guarantees n exclusive elements.
-    Ok(unsafe { std::slice::from_raw_parts_mut(p, n) })
+    Ok(unsafe { p.to_slice(n) })
 }
 
 /// A C string as `&str`.
@@ -277,39 +297,16 @@ pub(crate) fn set_debug_logging<V: Version>(
 // equal for scalar variables (`n_values`; FMI 2.0 passes `nvr` again).
 // ---------------------------------------------------------------------------------------------
 
-/// A get: `read` fills the master's `values` for the checked value references (one of
-/// [`Instance`]'s typed getters).
-pub(crate) fn get<V: Version, T>(
+/// A get or a set: `access` reads into the master's `values` (a `*mut` array) or writes from
+/// them (a `*const` one) at the checked value references; it is one of [`Instance`]'s typed
+/// getters and setters, or [`set_c_strings`].
+pub(crate) fn access<'a, V: Version, P: CArray<'a>>(
     c: *mut c_void,
     function: &str,
     allowed: u8,
     (vr, nvr): (*const Vr, usize),
-    (values, n_values): (*mut T, usize),
-    read: impl FnOnce(&mut Instance<V>, &[Vr], &mut [T]) -> CallResult,
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        check_count(nvr, n_values)?;
-        // SAFETY: FMI contract (module docs): the arrays hold `nvr` and `n_values` elements, and
-        // `values` is the master's output.
-        let (vrs, out) = unsafe {
-            (
-                slice(vr, nvr, V::VR_ARRAY)?,
-                slice_mut(values, n_values, V::VALUE_ARRAY)?,
-            )
-        };
-        read(inst, vrs, out)
-    })
-}
-
-/// A set: `write` stores the master's `values` at the checked value references (one of
-/// [`Instance`]'s typed setters, or [`set_c_strings`]).
-pub(crate) fn set<V: Version, T>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (values, n_values): (*const T, usize),
-    write: impl FnOnce(&mut Instance<V>, &[Vr], &[T]) -> CallResult,
+    (values, n_values): (P, usize),
+    access: impl FnOnce(&mut Instance<V>, &[Vr], P::Slice) -> CallResult,
 ) -> Status {
     guard::<V>(c, function, allowed, |inst| {
         check_count(nvr, n_values)?;
@@ -320,7 +317,7 @@ pub(crate) fn set<V: Version, T>(
                 slice(values, n_values, V::VALUE_ARRAY)?,
             )
         };
-        write(inst, vrs, vals)
+        access(inst, vrs, vals)
     })
 }
 
@@ -478,7 +475,7 @@ pub(crate) fn serialize_fmu_state<V: Version>(
             )));
         }
         // SAFETY: the master's buffer of `size` bytes (FMI contract).
-        let out = unsafe { slice_mut(out, size, "serializedState") }?;
+        let out = unsafe { slice(out, size, "serializedState") }?;
         out[..bytes.len()].copy_from_slice(bytes);
         Ok(Status::Ok)
     })
