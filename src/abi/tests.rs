@@ -76,6 +76,73 @@ fn u3(inst: *mut c_void) -> (u32, [f64; 2]) {
     (s, u)
 }
 
+fn step3(inst: *mut c_void) -> u32 {
+    let (mut eh, mut term, mut early, mut last) = (false, false, false, 0.0);
+    f3::fmi3DoStep(
+        inst, 0.0, 0.001, false, &mut eh, &mut term, &mut early, &mut last,
+    )
+}
+
+fn instance2(name: &str) -> *mut c_void {
+    let functions = fmi2CallbackFunctions {
+        logger: Some(fmi_sys::fmi2::logger::callback_logger_handler),
+        allocateMemory: None,
+        freeMemory: None,
+        stepFinished: None,
+        componentEnvironment: std::ptr::null_mut(),
+    };
+    let name = CString::new(name).unwrap();
+    let inst = f2::fmi2Instantiate(
+        name.as_ptr(),
+        fmi2Type_fmi2CoSimulation,
+        token().as_ptr(),
+        std::ptr::null(),
+        &functions,
+        0,
+        0,
+    );
+    assert!(!inst.is_null());
+    assert_eq!(f2::fmi2SetupExperiment(inst, 0, 0.0, 0.0, 0, 0.0), 0);
+    assert_eq!(f2::fmi2EnterInitializationMode(inst), 0);
+    assert_eq!(f2::fmi2ExitInitializationMode(inst), 0);
+    inst
+}
+
+fn u2(inst: *mut c_void) -> (u32, [f64; 2]) {
+    let vrs = [controller::U, controller::U + 1];
+    let mut u = [f64::NAN; 2];
+    let s = f2::fmi2GetReal(inst, vrs.as_ptr(), 2, u.as_mut_ptr());
+    (s, u)
+}
+
+/// One version's exports, as the panic tests call them.
+struct Exports {
+    make: fn(&str) -> *mut c_void,
+    /// Reads the two torques.
+    u: fn(*mut c_void) -> (u32, [f64; 2]),
+    step: fn(*mut c_void) -> u32,
+    reset: extern "C" fn(*mut c_void) -> u32,
+    free: extern "C" fn(*mut c_void),
+    status: fn(Status) -> u32,
+}
+
+impl Exports {
+    /// After a panic in `inst`: every call but freeing it is refused, and the process goes on
+    /// (a new instance named `again` works).
+    fn assert_contained(&self, inst: *mut c_void, again: &str) {
+        let error = (self.status)(Status::Error);
+        assert_eq!((self.step)(inst), error);
+        assert_eq!((self.u)(inst).0, error);
+        assert_eq!((self.reset)(inst), error);
+        (self.free)(inst);
+        let again = (self.make)(again);
+        let (s, u) = (self.u)(again);
+        assert_eq!(s, (self.status)(Status::Ok));
+        assert!(u.iter().all(|x| x.is_finite()));
+        (self.free)(again);
+    }
+}
+
 #[test]
 fn a_panic_in_an_fmi3_call_is_fatal_logged_and_contained() {
     let inst = instance3("panics3");
@@ -88,21 +155,15 @@ fn a_panic_in_an_fmi3_call_is_fatal_logged_and_contained() {
             && m.contains("free it")),
         "{lines:?}"
     );
-    // Fatal: every call but fmi3FreeInstance is refused.
-    let (mut eh, mut term, mut early, mut last) = (false, false, false, 0.0);
-    let step = f3::fmi3DoStep(
-        inst, 0.0, 0.001, false, &mut eh, &mut term, &mut early, &mut last,
-    );
-    assert_eq!(step, f3::status(Status::Error));
-    assert_eq!(u3(inst).0, f3::status(Status::Error));
-    assert_eq!(f3::fmi3Reset(inst), f3::status(Status::Error));
-    f3::fmi3FreeInstance(inst);
-    // The process goes on: a new instance works.
-    let again = instance3("after-panic3");
-    let (s, u) = u3(again);
-    assert_eq!(s, f3::status(Status::Ok));
-    assert!(u.iter().all(|x| x.is_finite()));
-    f3::fmi3FreeInstance(again);
+    let fmi3 = Exports {
+        make: instance3,
+        u: u3,
+        step: step3,
+        reset: f3::fmi3Reset,
+        free: f3::fmi3FreeInstance,
+        status: f3::status,
+    };
+    fmi3.assert_contained(inst, "after-panic3");
 }
 
 #[test]
@@ -110,37 +171,7 @@ fn a_panic_in_an_fmi2_call_is_fatal_logged_and_contained() {
     static CAPTURE: Capture = Capture;
     let _ = log::set_logger(&CAPTURE);
     log::set_max_level(log::LevelFilter::Trace);
-    let functions = fmi2CallbackFunctions {
-        logger: Some(fmi_sys::fmi2::logger::callback_logger_handler),
-        allocateMemory: None,
-        freeMemory: None,
-        stepFinished: None,
-        componentEnvironment: std::ptr::null_mut(),
-    };
-    let make = |name: &str| {
-        let name = CString::new(name).unwrap();
-        let inst = f2::fmi2Instantiate(
-            name.as_ptr(),
-            fmi2Type_fmi2CoSimulation,
-            token().as_ptr(),
-            std::ptr::null(),
-            &functions,
-            0,
-            0,
-        );
-        assert!(!inst.is_null());
-        assert_eq!(f2::fmi2SetupExperiment(inst, 0, 0.0, 0.0, 0, 0.0), 0);
-        assert_eq!(f2::fmi2EnterInitializationMode(inst), 0);
-        assert_eq!(f2::fmi2ExitInitializationMode(inst), 0);
-        inst
-    };
-    let u = |inst| {
-        let vrs = [controller::U, controller::U + 1];
-        let mut u = [f64::NAN; 2];
-        let s = f2::fmi2GetReal(inst, vrs.as_ptr(), 2, u.as_mut_ptr());
-        (s, u)
-    };
-    let inst = make("panics2");
+    let inst = instance2("panics2");
     let s = guard::<Fmi2>(inst, "fmi2Test", !0, |_| panic!("deliberate"));
     assert_eq!(s, Status::Fatal);
     let lines = LINES2.lock().unwrap().clone();
@@ -149,16 +180,13 @@ fn a_panic_in_an_fmi2_call_is_fatal_logged_and_contained() {
             && m.contains("fmi2Test: internal error (caught panic: deliberate)")),
         "{lines:?}"
     );
-    assert_eq!(
-        f2::fmi2DoStep(inst, 0.0, 0.001, 1),
-        f2::status(Status::Error)
-    );
-    assert_eq!(u(inst).0, f2::status(Status::Error));
-    assert_eq!(f2::fmi2Reset(inst), f2::status(Status::Error));
-    f2::fmi2FreeInstance(inst);
-    let again = make("after-panic2");
-    let (s, u) = u(again);
-    assert_eq!(s, f2::status(Status::Ok));
-    assert!(u.iter().all(|x| x.is_finite()));
-    f2::fmi2FreeInstance(again);
+    let fmi2 = Exports {
+        make: instance2,
+        u: u2,
+        step: |inst| f2::fmi2DoStep(inst, 0.0, 0.001, 1),
+        reset: f2::fmi2Reset,
+        free: f2::fmi2FreeInstance,
+        status: f2::status,
+    };
+    fmi2.assert_contained(inst, "after-panic2");
 }
