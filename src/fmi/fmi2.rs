@@ -12,7 +12,8 @@
 //! - a model that asks to end the simulation completes its step, which returns `fmi2Discard`;
 //!   `fmi2GetBooleanStatus(fmi2Terminated)` then reports it (the standard's way).
 
-use super::instance::{states, Version};
+use super::instance::Version;
+use super::states::states;
 use super::table::Type;
 
 states! {

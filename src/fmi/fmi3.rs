@@ -37,7 +37,8 @@
 //! `providesPerElementDependencies`). Arrays would save a master a few value references per call,
 //! which at 12 inputs is not worth a second naming scheme.
 
-use super::instance::{states, Version};
+use super::instance::Version;
+use super::states::states;
 use super::table::{Type, Vr};
 
 /// The value reference of the independent variable `time` (FMI 3.0 requires one).

@@ -1,7 +1,8 @@
 //! The FMI layer shared by every FMU of the project: safe Rust that knows no model. It holds the
 //! variable table and what is generated from it ([`table`], [`xml`]), the contract a model
 //! implements ([`model`]), one Co-Simulation instance for both versions ([`instance`], with the
-//! version data in [`fmi2`] and [`fmi3`]), the log filter ([`log`]) and packaging ([`package`]).
+//! version data in [`fmi2`] and [`fmi3`], their states declared with [`states`]), the log filter
+//! ([`log`]) and packaging ([`package`]).
 //! The project's FMUs are in `crate::fmus`; the exported C functions, which bind the two, in
 //! `crate::abi`.
 //!
@@ -94,6 +95,7 @@ pub mod instance;
 pub mod log;
 pub mod model;
 pub mod package;
+pub mod states;
 pub mod table;
 pub mod xml;
 
