@@ -9,8 +9,8 @@
 use super::log::Fmi2Sink;
 use super::{guard, put, string, Request};
 use crate::fmi::fmi2::{mask, Fmi2};
-use crate::fmi::model::{err, ModelError, Status, Values};
-use crate::fmi::table::Type;
+use crate::fmi::instance::Instance;
+use crate::fmi::model::{err, ModelError, Status};
 use fmi_sys::fmi2::*;
 use std::ffi::c_char;
 
@@ -167,12 +167,13 @@ pub extern "C" fn fmi2GetReal(
     nvr: usize,
     value: *mut fmi2Real,
 ) -> fmi2Status {
-    status(super::get_reals::<Fmi2>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetReal",
         mask::GET,
         (vr, nvr),
         (value, nvr),
+        Instance::get_reals,
     ))
 }
 
@@ -183,14 +184,13 @@ pub extern "C" fn fmi2GetInteger(
     nvr: usize,
     value: *mut fmi2Integer,
 ) -> fmi2Status {
-    status(super::get::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetInteger",
         mask::GET,
         (vr, nvr),
         (value, nvr),
-        Type::Integer,
-        Values::integer,
+        Instance::get_integers,
     ))
 }
 
@@ -201,14 +201,13 @@ pub extern "C" fn fmi2GetBoolean(
     nvr: usize,
     value: *mut fmi2Boolean,
 ) -> fmi2Status {
-    status(super::get::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetBoolean",
         mask::GET,
         (vr, nvr),
         (value, nvr),
-        Type::Boolean,
-        |v, vr| v.boolean(vr) as fmi2Boolean,
+        Instance::get_booleans,
     ))
 }
 
@@ -219,12 +218,13 @@ pub extern "C" fn fmi2GetString(
     nvr: usize,
     value: *mut fmi2String,
 ) -> fmi2Status {
-    status(super::get_strings::<Fmi2>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2GetString",
         mask::GET,
         (vr, nvr),
         (value, nvr),
+        Instance::get_strings,
     ))
 }
 
@@ -235,12 +235,13 @@ pub extern "C" fn fmi2SetReal(
     nvr: usize,
     value: *const fmi2Real,
 ) -> fmi2Status {
-    status(super::set_reals::<Fmi2>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetReal",
         mask::SET,
         (vr, nvr),
         (value, nvr),
+        Instance::set_reals,
     ))
 }
 
@@ -251,14 +252,13 @@ pub extern "C" fn fmi2SetInteger(
     nvr: usize,
     value: *const fmi2Integer,
 ) -> fmi2Status {
-    status(super::set::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetInteger",
         mask::SET,
         (vr, nvr),
         (value, nvr),
-        Type::Integer,
-        Values::set_integer,
+        Instance::set_integers,
     ))
 }
 
@@ -269,14 +269,13 @@ pub extern "C" fn fmi2SetBoolean(
     nvr: usize,
     value: *const fmi2Boolean,
 ) -> fmi2Status {
-    status(super::set::<Fmi2, _>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetBoolean",
         mask::SET,
         (vr, nvr),
         (value, nvr),
-        Type::Boolean,
-        |v, vr, b| v.set_boolean(vr, b != 0),
+        Instance::set_booleans,
     ))
 }
 
@@ -287,12 +286,13 @@ pub extern "C" fn fmi2SetString(
     nvr: usize,
     value: *const fmi2String,
 ) -> fmi2Status {
-    status(super::set_strings::<Fmi2>(
+    status(super::access::<Fmi2, _>(
         c,
         "fmi2SetString",
         mask::SET,
         (vr, nvr),
         (value, nvr),
+        super::set_c_strings,
     ))
 }
 
@@ -394,7 +394,7 @@ pub extern "C" fn fmi2GetDirectionalDerivative(
                     super::slice(vUnknown_ref, nUnknown, "vUnknown_ref[]")?,
                     super::slice(vKnown_ref, nKnown, "vKnown_ref[]")?,
                     super::slice(dvKnown, nKnown, "dvKnown[]")?,
-                    super::slice_mut(dvUnknown, nUnknown, "dvUnknown[]")?,
+                    super::slice(dvUnknown, nUnknown, "dvUnknown[]")?,
                 )
             };
             inst.directional_derivative(unknowns, knowns, seed, out)
@@ -446,7 +446,7 @@ pub extern "C" fn fmi2GetRealOutputDerivatives(
                 (
                     super::slice(vr, nvr, "vr[]")?,
                     super::slice(order, nvr, "order[]")?,
-                    super::slice_mut(value, nvr, "value[]")?,
+                    super::slice(value, nvr, "value[]")?,
                 )
             };
             inst.get_output_derivatives(vrs, orders)

@@ -11,11 +11,10 @@
 #![allow(clippy::too_many_arguments)] // the signatures are the standard's
 
 use super::log::Fmi3Sink;
-use super::{guard, put, slice, slice_mut, string, Request};
+use super::{guard, put, slice, string, Request};
 use crate::fmi::fmi3::{mask, Fmi3};
-use crate::fmi::instance::check_count;
-use crate::fmi::model::{err, Status, Values};
-use crate::fmi::table::Type;
+use crate::fmi::instance::{check_count, Instance};
+use crate::fmi::model::{err, Status};
 use fmi_sys::fmi3::*;
 use std::ffi::c_char;
 
@@ -179,12 +178,13 @@ pub extern "C" fn fmi3GetFloat64(
     values: *mut fmi3Float64,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get_reals::<Fmi3>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetFloat64",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Instance::get_reals,
     ))
 }
 
@@ -196,14 +196,13 @@ pub extern "C" fn fmi3GetInt32(
     values: *mut fmi3Int32,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetInt32",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
-        Type::Integer,
-        Values::integer,
+        Instance::get_integers,
     ))
 }
 
@@ -215,14 +214,13 @@ pub extern "C" fn fmi3GetBoolean(
     values: *mut fmi3Boolean,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetBoolean",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
-        Type::Boolean,
-        Values::boolean,
+        Instance::get_booleans,
     ))
 }
 
@@ -234,12 +232,13 @@ pub extern "C" fn fmi3GetString(
     values: *mut fmi3String,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::get_strings::<Fmi3>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3GetString",
         mask::GET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Instance::get_strings,
     ))
 }
 
@@ -251,12 +250,13 @@ pub extern "C" fn fmi3SetFloat64(
     values: *const fmi3Float64,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set_reals::<Fmi3>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3SetFloat64",
         mask::SET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        Instance::set_reals,
     ))
 }
 
@@ -268,14 +268,13 @@ pub extern "C" fn fmi3SetInt32(
     values: *const fmi3Int32,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set::<Fmi3, _>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3SetInt32",
         mask::SET,
         (valueReferences, nValueReferences),
         (values, nValues),
-        Type::Integer,
-        Values::set_integer,
+        Instance::set_integers,
     ))
 }
 
@@ -289,14 +288,13 @@ pub extern "C" fn fmi3SetBoolean(
 ) -> fmi3Status {
     // Read as bytes: a C `bool` that is neither 0 nor 1 would be undefined behaviour as a Rust
     // `bool`, so any nonzero byte is true.
-    status(super::set::<Fmi3, u8>(
+    status(super::access::<Fmi3, *const u8>(
         instance,
         "fmi3SetBoolean",
         mask::SET,
         (valueReferences, nValueReferences),
         (values.cast(), nValues),
-        Type::Boolean,
-        |v, vr, b| v.set_boolean(vr, b != 0),
+        Instance::set_booleans,
     ))
 }
 
@@ -308,12 +306,13 @@ pub extern "C" fn fmi3SetString(
     values: *const fmi3String,
     nValues: usize,
 ) -> fmi3Status {
-    status(super::set_strings::<Fmi3>(
+    status(super::access::<Fmi3, _>(
         instance,
         "fmi3SetString",
         mask::SET,
         (valueReferences, nValueReferences),
         (values, nValues),
+        super::set_c_strings,
     ))
 }
 
@@ -366,14 +365,14 @@ pub extern "C" fn fmi3GetVariableDependencies(
             // SAFETY: FMI contract: the four arrays hold nDependencies elements.
             let (ed, ind, ei, kinds) = unsafe {
                 (
-                    slice_mut(elementIndicesOfDependent, n, "elementIndicesOfDependent[]")?,
-                    slice_mut(independents, n, "independents[]")?,
-                    slice_mut(
+                    slice(elementIndicesOfDependent, n, "elementIndicesOfDependent[]")?,
+                    slice(independents, n, "independents[]")?,
+                    slice(
                         elementIndicesOfIndependents,
                         n,
                         "elementIndicesOfIndependents[]",
                     )?,
-                    slice_mut(dependencyKinds, n, "dependencyKinds[]")?,
+                    slice(dependencyKinds, n, "dependencyKinds[]")?,
                 )
             };
             for (i, &vr) in deps.iter().enumerate() {
@@ -503,7 +502,7 @@ pub extern "C" fn fmi3GetDirectionalDerivative(
                     slice(unknowns, nUnknowns, "unknowns[]")?,
                     slice(knowns, nKnowns, "knowns[]")?,
                     slice(seed, nSeed, "seed[]")?,
-                    slice_mut(sensitivity, nSensitivity, "sensitivity[]")?,
+                    slice(sensitivity, nSensitivity, "sensitivity[]")?,
                 )
             };
             inst.directional_derivative(u, k, s, out)
@@ -531,7 +530,7 @@ pub extern "C" fn fmi3GetOutputDerivatives(
                 (
                     slice(valueReferences, nValueReferences, "valueReferences[]")?,
                     slice(orders, nValueReferences, "orders[]")?,
-                    slice_mut(values, nValues, "values[]")?,
+                    slice(values, nValues, "values[]")?,
                 )
             };
             inst.get_output_derivatives(vrs, ord)

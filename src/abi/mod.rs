@@ -9,7 +9,7 @@
 //! - [`guard`] checks the instance pointer and the function's allowed states, runs the call under
 //!   `catch_unwind`, logs a failure with what to do, and moves the instance to the fatal state on
 //!   a model's `Fatal` or a caught panic (the status is what the call did: docs/status-policy.md);
-//! - [`slice`], [`slice_mut`], [`string`], [`put`] turn C arguments into Rust values, refusing a
+//! - [`slice`], [`string`], [`put`] turn C arguments into Rust values, refusing a
 //!   NULL where data is required with a log line;
 //! - the shells shared by both versions (values, FMU states, debug logging, instantiation) are
 //!   written once below.
@@ -35,10 +35,8 @@ pub mod log;
 
 use crate::fmi::instance::{check_count, CallResult, Instance, SavedState, Version};
 use crate::fmi::log::{Log, Sink};
-use crate::fmi::model::{
-    self, category, err, InstanceArgs, Logger as _, ModelError, Status, Values,
-};
-use crate::fmi::table::{ModelDescription, Type, Vr};
+use crate::fmi::model::{self, category, err, InstanceArgs, Logger as _, ModelError, Status};
+use crate::fmi::table::{ModelDescription, Vr};
 use crate::fmus;
 use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -105,43 +103,63 @@ pub(crate) fn guard<V: Version>(
     }
 }
 
-/// A C array as a slice; an error for a null pointer with `n > 0`.
+/// A master's array: `*const T` for what it passes in, `*mut T` for what the call writes.
+pub(crate) trait CArray<'a>: Copy {
+    /// `&'a [T]` or `&'a mut [T]`.
+    type Slice;
+    fn is_null(self) -> bool;
+    fn empty() -> Self::Slice;
+    /// # Safety
+    /// As [`slice`], with `self` non-null.
+    unsafe fn to_slice(self, n: usize) -> Self::Slice;
+}
+
+impl<'a, T: 'a> CArray<'a> for *const T {
+    type Slice = &'a [T];
+    fn is_null(self) -> bool {
+        <*const T>::is_null(self)
+    }
+    fn empty() -> &'a [T] {
+        &[]
+    }
+    unsafe fn to_slice(self, n: usize) -> &'a [T] {
+        // SAFETY: the caller's guarantee.
+        unsafe { std::slice::from_raw_parts(self, n) }
+    }
+}
+
+impl<'a, T: 'a> CArray<'a> for *mut T {
+    type Slice = &'a mut [T];
+    fn is_null(self) -> bool {
+        <*mut T>::is_null(self)
+    }
+    fn empty() -> &'a mut [T] {
+        &mut []
+    }
+    unsafe fn to_slice(self, n: usize) -> &'a mut [T] {
+        // SAFETY: the caller's guarantee, with exclusive elements.
+        unsafe { std::slice::from_raw_parts_mut(self, n) }
+    }
+}
+
+/// A C array as a slice (mutable for a `*mut` one); an error for a null pointer with `n > 0`.
 ///
 /// # Safety
 /// A non-null `p` points to at least `n` initialized elements, valid and not written through
-/// another pointer for `'a`.
-pub(crate) unsafe fn slice<'a, T>(
-    p: *const T,
+/// another pointer for `'a`; for a `*mut` one, no other reference to them exists for `'a`.
+pub(crate) unsafe fn slice<'a, P: CArray<'a>>(
+    p: P,
     n: usize,
     what: &str,
-) -> Result<&'a [T], ModelError> {
+) -> Result<P::Slice, ModelError> {
     if n == 0 {
-        return Ok(&[]);
+        return Ok(P::empty());
     }
     if p.is_null() {
         return Err(err(format!("{what} is NULL but its length is {n}")));
     }
     // SAFETY: non-null, and the caller guarantees n elements.
-    Ok(unsafe { std::slice::from_raw_parts(p, n) })
-}
-
-/// Like [`slice`], mutable.
-///
-/// # Safety
-/// As [`slice`], and no other reference to the elements exists for `'a`.
-pub(crate) unsafe fn slice_mut<'a, T>(
-    p: *mut T,
-    n: usize,
-    what: &str,
-) -> Result<&'a mut [T], ModelError> {
-    if n == 0 {
-        return Ok(&mut []);
-    }
-    if p.is_null() {
-        return Err(err(format!("{what} is NULL but its length is {n}")));
-    }
-    // SAFETY: non-null, and the caller guarantees n exclusive elements.
-    Ok(unsafe { std::slice::from_raw_parts_mut(p, n) })
+    Ok(unsafe { p.to_slice(n) })
 }
 
 /// A C string as `&str`.
@@ -279,146 +297,42 @@ pub(crate) fn set_debug_logging<V: Version>(
 // equal for scalar variables (`n_values`; FMI 2.0 passes `nvr` again).
 // ---------------------------------------------------------------------------------------------
 
-/// The value references and the values of a get or set, checked.
-///
-/// # Safety
-/// The arrays hold `nvr` and `n_values` elements (FMI contract).
-unsafe fn arrays<'a, V: Version, T>(
-    vr: *const Vr,
-    nvr: usize,
-    values: *const T,
-    n_values: usize,
-) -> Result<(&'a [Vr], &'a [T]), ModelError> {
-    check_count(nvr, n_values)?;
-    // SAFETY: the caller's guarantee.
-    unsafe {
-        Ok((
-            slice(vr, nvr, V::VR_ARRAY)?,
-            slice(values, n_values, V::VALUE_ARRAY)?,
-        ))
+/// A get or a set: `access` reads into the master's `values` (a `*mut` array) or writes from
+/// them (a `*const` one) at the checked value references; it is one of [`Instance`]'s typed
+/// getters and setters, or [`set_c_strings`].
+pub(crate) fn access<'a, V: Version, P: CArray<'a>>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    (vr, nvr): (*const Vr, usize),
+    (values, n_values): (P, usize),
+    access: impl FnOnce(&mut Instance<V>, &[Vr], P::Slice) -> CallResult,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        check_count(nvr, n_values)?;
+        // SAFETY: FMI contract (module docs): the arrays hold `nvr` and `n_values` elements.
+        let (vrs, vals) = unsafe {
+            (
+                slice(vr, nvr, V::VR_ARRAY)?,
+                slice(values, n_values, V::VALUE_ARRAY)?,
+            )
+        };
+        access(inst, vrs, vals)
+    })
+}
+
+/// Writes Strings given as C strings.
+pub(crate) fn set_c_strings<V: Version>(
+    inst: &mut Instance<V>,
+    vrs: &[Vr],
+    ptrs: &[*const c_char],
+) -> CallResult {
+    let mut strings = Vec::with_capacity(ptrs.len());
+    for &p in ptrs {
+        // SAFETY: each element is NUL-terminated (FMI contract).
+        strings.push(unsafe { string(p, &format!("a {} string", V::VALUE_ARRAY)) }?);
     }
-}
-
-/// As [`arrays`], with the values written by the call.
-///
-/// # Safety
-/// As [`arrays`], and `values` is the master's output.
-unsafe fn arrays_mut<'a, V: Version, T>(
-    vr: *const Vr,
-    nvr: usize,
-    values: *mut T,
-    n_values: usize,
-) -> Result<(&'a [Vr], &'a mut [T]), ModelError> {
-    check_count(nvr, n_values)?;
-    // SAFETY: the caller's guarantee.
-    unsafe {
-        Ok((
-            slice(vr, nvr, V::VR_ARRAY)?,
-            slice_mut(values, n_values, V::VALUE_ARRAY)?,
-        ))
-    }
-}
-
-/// Reads Reals (FMI 3.0: Float64s, with `time`).
-pub(crate) fn get_reals<V: Version>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut f64, usize),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        inst.get_reals(vrs, out)
-    })
-}
-
-/// Reads variables of type `ty` (Integer, Boolean) through `read`, which also converts to the C
-/// type (Booleans are `int` in FMI 2.0 and `bool` in FMI 3.0).
-pub(crate) fn get<V: Version, T>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut T, usize),
-    ty: Type,
-    read: fn(&Values, Vr) -> T,
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        inst.get(vrs, ty, out, read)
-    })
-}
-
-pub(crate) fn get_strings<V: Version>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*mut *const c_char, usize),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs). The strings stay valid until the next call on this
-        // instance (they live in its string buffer), as the standard requires.
-        let (vrs, out) = unsafe { arrays_mut::<V, _>(vr, nvr, value, n_values) }?;
-        let ptrs = inst.get_strings(vrs)?;
-        out.copy_from_slice(&ptrs);
-        Ok(Status::Ok)
-    })
-}
-
-/// Writes Reals, refusing non-finite values.
-pub(crate) fn set_reals<V: Version>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const f64, usize),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        inst.set_reals(vrs, vals)
-    })
-}
-
-/// Writes variables of type `ty` (Integer, Boolean) through `write`, which converts from the C
-/// type.
-pub(crate) fn set<V: Version, T: Copy>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const T, usize),
-    ty: Type,
-    write: fn(&mut Values, Vr, T),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, vals) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        inst.set(vrs, ty, &|v, i, vr| write(v, vr, vals[i]))
-    })
-}
-
-pub(crate) fn set_strings<V: Version>(
-    c: *mut c_void,
-    function: &str,
-    allowed: u8,
-    (vr, nvr): (*const Vr, usize),
-    (value, n_values): (*const *const c_char, usize),
-) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        // SAFETY: FMI contract (module docs).
-        let (vrs, ptrs) = unsafe { arrays::<V, _>(vr, nvr, value, n_values) }?;
-        let mut strings = Vec::with_capacity(ptrs.len());
-        for &p in ptrs {
-            // SAFETY: each element is NUL-terminated (FMI contract).
-            strings.push(unsafe { string(p, &format!("a {} string", V::VALUE_ARRAY)) }?);
-        }
-        inst.set(vrs, Type::String, &|v, i, vr| v.set_string(vr, strings[i]))
-    })
+    inst.set_strings(vrs, &strings)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -561,7 +475,7 @@ pub(crate) fn serialize_fmu_state<V: Version>(
             )));
         }
         // SAFETY: the master's buffer of `size` bytes (FMI contract).
-        let out = unsafe { slice_mut(out, size, "serializedState") }?;
+        let out = unsafe { slice(out, size, "serializedState") }?;
         out[..bytes.len()].copy_from_slice(bytes);
         Ok(Status::Ok)
     })

@@ -11,15 +11,13 @@
 
 use super::log::Log;
 use super::model::{err, Context, Model, ModelError, Reader, Status, StepOutcome, Values};
+use super::states::States;
 use super::table::{Causality, ModelDescription, Type, Variability, Variable, Vr, FIRST_VR};
 use std::ffi::{c_char, CString};
-use std::fmt;
 
 /// An FMI version, as data and small hooks for [`Instance`].
 pub trait Version: 'static {
-    /// The Co-Simulation states, each a distinct bit (so that a function's allowed states are a
-    /// mask).
-    type State: Copy + Eq + fmt::Debug;
+    type State: States;
     /// "FMI 2.0", for messages.
     const NAME: &'static str;
     /// The prefix of the standard's function names ("fmi2").
@@ -58,13 +56,6 @@ pub trait Version: 'static {
     const TERMINATE_STATUS: Status;
     const TERMINATE_NOTE: &'static str;
 
-    /// Every state, for reading a state image.
-    const STATES: &'static [Self::State];
-
-    fn bits(s: Self::State) -> u8;
-    fn from_bits(b: u8) -> Option<Self::State> {
-        Self::STATES.iter().copied().find(|&s| Self::bits(s) == b)
-    }
     /// The version's name of a table type (`Real` / `Float64`), for messages.
     fn type_name(t: Type) -> &'static str;
 }
@@ -143,7 +134,7 @@ impl<V: Version> Instance<V> {
 
     /// Refuses a call outside its allowed states.
     pub fn check_state(&self, function: &str, allowed: u8) -> Result<(), ModelError> {
-        if V::bits(self.state) & allowed != 0 {
+        if self.state.bit() & allowed != 0 {
             return Ok(());
         }
         Err(err(format!(
@@ -264,7 +255,7 @@ impl<V: Version> Instance<V> {
     }
 
     /// Reads `vrs` of type `ty` (not Real) through `read`.
-    pub fn get<T>(
+    fn get<T>(
         &mut self,
         vrs: &[Vr],
         ty: Type,
@@ -278,24 +269,32 @@ impl<V: Version> Instance<V> {
         Ok(Status::Ok)
     }
 
-    /// Reads Strings; the pointers stay valid until the next call on this instance.
-    pub fn get_strings(&mut self, vrs: &[Vr]) -> Result<Vec<*const c_char>, ModelError> {
+    pub fn get_integers(&mut self, vrs: &[Vr], out: &mut [i32]) -> CallResult {
+        self.get(vrs, Type::Integer, out, Values::integer)
+    }
+
+    /// Reads Booleans as the C type of the version (`int` in FMI 2.0, `bool` in FMI 3.0).
+    pub fn get_booleans<T: From<bool>>(&mut self, vrs: &[Vr], out: &mut [T]) -> CallResult {
+        self.get(vrs, Type::Boolean, out, |v, vr| T::from(v.boolean(vr)))
+    }
+
+    /// Reads Strings; the pointers stay valid until the next call on this instance (they point
+    /// into its string buffer), as the standard requires.
+    pub fn get_strings(&mut self, vrs: &[Vr], out: &mut [*const c_char]) -> CallResult {
         self.prepare_read(vrs, Type::String)?;
         self.string_buffer = vrs
             .iter()
             .map(|&vr| c_string(self.values.string(vr)))
             .collect();
-        Ok(self.string_buffer.iter().map(|s| s.as_ptr()).collect())
+        for (o, s) in out.iter_mut().zip(&self.string_buffer) {
+            *o = s.as_ptr();
+        }
+        Ok(Status::Ok)
     }
 
     /// Checks that every `vr` may be written now with the given values, then writes them all
     /// (nothing is written when one is refused).
-    pub fn set(
-        &mut self,
-        vrs: &[Vr],
-        ty: Type,
-        write: &dyn Fn(&mut Values, usize, Vr),
-    ) -> CallResult {
+    fn set(&mut self, vrs: &[Vr], ty: Type, write: &dyn Fn(&mut Values, usize, Vr)) -> CallResult {
         let initialized = self.state != V::INSTANTIATED && self.state != V::INITIALIZATION_MODE;
         let mut params = false;
         let mut inputs = false;
@@ -372,6 +371,21 @@ impl<V: Version> Instance<V> {
             }
         }
         self.set(vrs, Type::Real, &|v, i, vr| v.set_real(vr, values[i]))
+    }
+
+    pub fn set_integers(&mut self, vrs: &[Vr], values: &[i32]) -> CallResult {
+        self.set(vrs, Type::Integer, &|v, i, vr| v.set_integer(vr, values[i]))
+    }
+
+    /// Writes Booleans from a C integer type: any nonzero value is true.
+    pub fn set_booleans<T: Copy + Into<i32>>(&mut self, vrs: &[Vr], values: &[T]) -> CallResult {
+        self.set(vrs, Type::Boolean, &|v, i, vr| {
+            v.set_boolean(vr, values[i].into() != 0)
+        })
+    }
+
+    pub fn set_strings(&mut self, vrs: &[Vr], values: &[&str]) -> CallResult {
+        self.set(vrs, Type::String, &|v, i, vr| v.set_string(vr, values[i]))
     }
 
     /// The experiment's start and optional stop time (FMI 2.0's fmi2SetupExperiment; FMI 3.0
@@ -658,7 +672,7 @@ impl<V: Version> Instance<V> {
         let guid = self.desc.guid.as_bytes();
         out.extend_from_slice(&(guid.len() as u32).to_le_bytes());
         out.extend_from_slice(guid);
-        out.push(V::bits(self.state));
+        out.push(self.state.bit());
         out.extend_from_slice(&self.time.to_bits().to_le_bytes());
         if V::IMAGE_HAS_LAST_SUCCESSFUL_TIME {
             out.extend_from_slice(&self.last_successful_time.to_bits().to_le_bytes());
@@ -699,8 +713,8 @@ impl<V: Version> Instance<V> {
                 self.desc.guid
             )));
         }
-        let state =
-            V::from_bits(r.bytes(1).map_err(bad)?[0]).ok_or_else(|| bad("unknown state".into()))?;
+        let state = V::State::from_bit(r.bytes(1).map_err(bad)?[0])
+            .ok_or_else(|| bad("unknown state".into()))?;
         let time = r.f64().map_err(bad)?;
         let last_successful_time = if V::IMAGE_HAS_LAST_SUCCESSFUL_TIME {
             r.f64().map_err(bad)?
