@@ -21,8 +21,9 @@
 //!
 //! Short by default so that CI stays cheap: `HIL_BENCH_SECS=10 cargo bench --bench hil_latency`
 //! runs 10 s per measurement (about 85 s in all). `HIL_BENCH_SPIN_US` sets the spin margin
-//! (default the driver's), `HIL_BENCH_CPU` pins the driver and the bare loop to a CPU, and
-//! `HIL_BENCH_SWEEP=1` first runs the bare loop at several margins (how the default was chosen).
+//! (default the driver's), `HIL_BENCH_CPU` pins the driver and the bare loop to a CPU,
+//! `HIL_BENCH_CLIENT_CPU` the client (and the bare loop's peer), and `HIL_BENCH_SWEEP=1` first
+//! runs the bare loop at several margins (how the default was chosen).
 
 use flexjoint::control::{Controller, ControllerParams};
 use flexjoint::hil::auth::Auth;
@@ -443,7 +444,7 @@ fn machine() -> String {
         .unwrap_or("no preemption flag");
     format!(
         "{model}, {} CPUs, {}Linux {release} {preempt}",
-        flexjoint::hil::os::available_cpus(),
+        flexjoint::hil::os::online_cpus(),
         if vm { "virtual machine, " } else { "" }
     )
 }
@@ -460,6 +461,11 @@ fn main() {
     let cpu: Option<usize> = std::env::var("HIL_BENCH_CPU")
         .ok()
         .and_then(|s| s.parse().ok());
+    // The client (this thread, and the bare loop's peer, which it spawns) on a CPU of its own
+    // choosing: beside the driver, or away from it.
+    let client_cpu: Option<usize> = std::env::var("HIL_BENCH_CLIENT_CPU")
+        .ok()
+        .and_then(|s| s.parse().ok());
     let setup = Setup {
         secs,
         pings: if secs >= 10.0 { 10_000 } else { 3_000 },
@@ -470,10 +476,12 @@ fn main() {
     let busy = BusyLoops::new(2);
     // The client thread asks for SCHED_FIFO too, as an HIL master on a real-time host would.
     let client_rt = try_realtime(40);
+    let client_pinned = client_cpu.filter(|&c| flexjoint::hil::os::pin_to_cpu(c).is_ok());
     println!(
-        "hil_latency: {}; spin margin {spin_us} µs, CPU {}, client SCHED_FIFO {}, {secs} s per measurement",
+        "hil_latency: {}; spin margin {spin_us} µs, CPU {}, client CPU {}, client SCHED_FIFO {}, {secs} s per measurement",
         machine(),
         cpu.map_or("not pinned".into(), |c| c.to_string()),
+        client_pinned.map_or("not pinned".into(), |c| c.to_string()),
         if client_rt { "granted" } else { "refused" },
     );
     mac_cost(100_000);

@@ -429,10 +429,10 @@ impl<R: RobotDriver> DriverLoop<R> {
             return Err(invalid("the spin margin must be shorter than the period"));
         }
         if let Some(cpu) = cfg.cpu {
-            if cpu >= os::available_cpus() {
+            if cpu >= os::online_cpus() {
                 return Err(invalid(&format!(
                     "--cpu {cpu}: this machine has CPUs 0 to {}",
-                    os::available_cpus() - 1
+                    os::online_cpus() - 1
                 )));
             }
         }

@@ -91,9 +91,17 @@ pub fn pin_to_cpu(cpu: usize) -> io::Result<()> {
     Ok(())
 }
 
-/// The number of CPUs this process may run on.
-pub fn available_cpus() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+/// The number of CPUs online, numbered from 0: the CPUs a thread can be pinned to (where the
+/// process's cpuset allows), whatever the calling thread's own affinity. The calling thread's
+/// CPU count (`available_parallelism`) would refuse another CPU to a client that pinned itself.
+pub fn online_cpus() -> usize {
+    // SAFETY: sysconf takes a plain integer name and reads no memory of ours.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n > 0 {
+        n as usize
+    } else {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
 }
 
 /// A CLOCK_MONOTONIC timerfd with absolute expirations: periodic at `first + k·period`
