@@ -2340,3 +2340,41 @@ fn capture_records_each_ticks_lateness_and_duration_and_stops_when_off() {
     let cleared = d.snapshot();
     assert!(cleared.tick_ns.is_empty() && cleared.lateness_ns.is_empty());
 }
+
+/// `--cpu` names a CPU of the machine, whatever CPU the caller itself is pinned to: a client
+/// that pinned its own thread may still put the driver on another CPU; a CPU the machine does
+/// not have is refused at start, naming the ones it has.
+#[test]
+fn the_driver_cpu_is_any_cpu_online_whatever_the_callers_affinity() {
+    let n = flexjoint::hil::os::online_cpus();
+    let last = n - 1;
+    let snapshot = std::thread::spawn(move || {
+        flexjoint::hil::os::pin_to_cpu(0).expect("CPU 0 is online");
+        let d = sim_driver(DriverConfig {
+            cpu: Some(last),
+            ..quiet()
+        });
+        let s = wait_for(&d, Duration::from_secs(2), |s| s.tick > 0);
+        (s.host.cpu, s.tick)
+    })
+    .join()
+    .unwrap();
+    assert_eq!(snapshot.0, Some(last as u16), "{snapshot:?}");
+    assert!(snapshot.1 > 0);
+    let robot = SimRobot::new(RapierPlant::new(PlantParams::default()).unwrap());
+    let err = driver::spawn(
+        DriverConfig {
+            cpu: Some(n),
+            ..quiet()
+        },
+        robot,
+    )
+    .err()
+    .expect("a CPU beyond the machine is refused");
+    assert_eq!(err.kind(), std::io::ErrorKind::InvalidInput);
+    assert!(
+        err.to_string()
+            .contains(&format!("--cpu {n}: this machine has CPUs 0 to {last}")),
+        "{err}"
+    );
+}
