@@ -603,3 +603,51 @@ pub fn pair(
         expect(vr, want + i as Vr, &n);
     }
 }
+
+/// A Real parameter `name` at value reference `vr`: the one-variable counterpart of
+/// [`parameter_pair`].
+pub fn parameter(
+    b: &mut TableBuilder,
+    vr: Vr,
+    name: &str,
+    unit: &'static str,
+    start: f64,
+    variability: Variability,
+    desc: &str,
+) {
+    expect(
+        b.real_parameter(name, unit, start, variability, desc),
+        vr,
+        name,
+    );
+}
+
+/// The Real parameters `name[1]`, `name[2]` at value references `vr`, `vr + 1`, starting at
+/// `start`; `describe(i)` is the description of element `i`.
+pub fn parameter_pair(
+    b: &mut TableBuilder,
+    vr: Vr,
+    name: &str,
+    unit: &'static str,
+    start: [f64; 2],
+    variability: Variability,
+    describe: impl Fn(usize) -> String,
+) {
+    pair(b, vr, name, |b, n, i| {
+        b.real_parameter(n, unit, start[i], variability, &describe(i))
+    });
+}
+
+/// A fixed parameter `name` of the type of `start` at value reference `vr`; returns the builder,
+/// for the parameter's bounds.
+pub fn fixed_parameter<'b>(
+    b: &'b mut TableBuilder,
+    vr: Vr,
+    name: &str,
+    start: Value,
+    unit: Option<&'static str>,
+    desc: &str,
+) -> &'b mut TableBuilder {
+    expect(b.fixed_parameter(name, start, unit, desc), vr, name);
+    b
+}

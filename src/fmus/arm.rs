@@ -6,14 +6,12 @@
 //!   declare at the same value references, so that one replaces the other without rewiring;
 //!   only the descriptions differ (a simulation, a robot);
 //! - the default experiment of all three ([`EXPERIMENT`]), and the rest of what their
-//!   descriptions share ([`description`]);
-//! - the shorthands their tables declare parameters with ([`parameter`], [`parameter_pair`],
-//!   [`fixed_parameter`]): each checks the value reference its constant gives, as `fmi::table::pair` does.
+//!   descriptions share ([`description`]).
 
 use crate::fmi::model::{self, Values};
 use crate::fmi::table::{
-    expect, pair, units, Capabilities, DefaultExperiment, ModelDescription, TableBuilder, Value,
-    Variability, Vr,
+    parameter, parameter_pair, units, Capabilities, DefaultExperiment, ModelDescription,
+    TableBuilder, Variability, Vr,
 };
 use crate::model::ArmParams;
 
@@ -78,6 +76,7 @@ pub mod io {
 
     use crate::fmi::model::Values;
     use crate::fmi::table::{pair, TableBuilder, Vr};
+    use crate::model::Signals;
 
     /// The variables of the plant interface: (first value reference, name, unit, input).
     const VARIABLES: [(Vr, &str, &str, bool); 9] = [
@@ -113,8 +112,10 @@ pub mod io {
         }
     }
 
-    /// Writes the outputs, given in table order: `[theta, dtheta, theta_m, dtheta_m, F, p, dF]`.
-    pub fn set_outputs(v: &mut Values, outputs: [[f64; 2]; 7]) {
+    /// Writes the outputs: the measured signals and the tip position `p`, in table order
+    /// (`theta, dtheta, theta_m, dtheta_m, F, p, dF`).
+    pub fn set_outputs(v: &mut Values, y: &Signals, p: [f64; 2]) {
+        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, p, y.df];
         let vrs = VARIABLES
             .iter()
             .filter(|&&(_, _, _, input)| !input)
@@ -207,52 +208,4 @@ pub fn read(v: &Values, first: Vr) -> ArmParams {
         k: v.real2(first + K),
         i_m: v.real2(first + I_M),
     }
-}
-
-/// A Real parameter `name` at value reference `vr`: the one-variable counterpart of
-/// [`parameter_pair`].
-pub fn parameter(
-    b: &mut TableBuilder,
-    vr: Vr,
-    name: &str,
-    unit: &'static str,
-    start: f64,
-    variability: Variability,
-    desc: &str,
-) {
-    expect(
-        b.real_parameter(name, unit, start, variability, desc),
-        vr,
-        name,
-    );
-}
-
-/// The Real parameters `name[1]`, `name[2]` at value references `vr`, `vr + 1`, starting at
-/// `start`; `describe(i)` is the description of element `i`.
-pub fn parameter_pair(
-    b: &mut TableBuilder,
-    vr: Vr,
-    name: &str,
-    unit: &'static str,
-    start: [f64; 2],
-    variability: Variability,
-    describe: impl Fn(usize) -> String,
-) {
-    pair(b, vr, name, |b, n, i| {
-        b.real_parameter(n, unit, start[i], variability, &describe(i))
-    });
-}
-
-/// A fixed parameter `name` of the type of `start` at value reference `vr`; returns the builder,
-/// for the parameter's bounds.
-pub fn fixed_parameter<'b>(
-    b: &'b mut TableBuilder,
-    vr: Vr,
-    name: &str,
-    start: Value,
-    unit: Option<&'static str>,
-    desc: &str,
-) -> &'b mut TableBuilder {
-    expect(b.fixed_parameter(name, start, unit, desc), vr, name);
-    b
 }

@@ -17,14 +17,15 @@
 //! `DefaultExperiment stepSize` exactly as with FMI 2.0. The law is evaluated at every
 //! communication point either way.
 
-use super::arm::{fixed_parameter, parameter, parameter_pair, AXIS, JOINT};
+use super::arm::{AXIS, JOINT};
 use crate::control::{
     Controller, ControllerParams, CosineLine, Estimator, EstimatorParams, GainFilter, Gains,
     Inputs, Path,
 };
 use crate::fmi::model::{self, Context, Model, ModelEntry, ModelError, Reader, StepOutcome};
 use crate::fmi::table::{
-    expect, pair, LogCategory, ModelDescription, TableBuilder, Value, Variability, Vr,
+    expect, fixed_parameter, pair, parameter, parameter_pair, LogCategory, ModelDescription,
+    TableBuilder, Value, Variability, Vr,
 };
 use num_dual::Dual64;
 use std::sync::OnceLock;

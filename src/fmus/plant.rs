@@ -5,9 +5,12 @@
 //! F_ext applied at t (declared); u acts over the step that follows, never within the same
 //! communication point. The FMU state is the whole Rapier world plus the plant's own state.
 
-use super::arm::{fixed_parameter, parameter, parameter_pair, AXIS, JOINT};
+use super::arm::{AXIS, JOINT};
 use crate::fmi::model::{self, Context, Model, ModelEntry, ModelError, Reader, StepOutcome};
-use crate::fmi::table::{pair, ModelDescription, TableBuilder, Value, Variability};
+use crate::fmi::table::{
+    fixed_parameter, pair, parameter, parameter_pair, ModelDescription, TableBuilder, Value,
+    Variability,
+};
 use crate::model::ArmParams;
 use crate::plant::{PlantParams, RapierPlant, Sensor, SensorParams, Wall};
 use std::sync::OnceLock;
@@ -384,9 +387,7 @@ impl Model for PlantFmu {
         // What the sensors read of the state at t and of the force with the push at t; a pure
         // function of the samples committed so far, so it can be asked again at the same t.
         let y = sensor.measure(time, &plant.truth(f_ext));
-        let p = plant.tip();
-        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, p, y.df];
-        super::arm::io::set_outputs(ctx.values, outputs);
+        super::arm::io::set_outputs(ctx.values, &y, plant.tip());
         Ok(())
     }
 

@@ -7,12 +7,14 @@
 //! [`ProcessSlot`]), and
 //! it cannot roll back: the robot does not go back in time.
 
-use super::arm::{fixed_parameter, AXIS, JOINT};
+use super::arm::{AXIS, JOINT};
 use crate::fmi::model::{
     self, Context, InstanceArgs, Logger, Model, ModelEntry, ModelError, Reader, Status, StepOutcome,
 };
-use crate::fmi::table::{expect, LogCategory, ModelDescription, TableBuilder, Value};
-use crate::hil::adapter::{AdapterConfig, HilAdapter, PlantOutputs, StepStatus};
+use crate::fmi::table::{
+    expect, fixed_parameter, LogCategory, ModelDescription, TableBuilder, Value,
+};
+use crate::hil::adapter::{AdapterConfig, HilAdapter, StepStatus};
 use crate::hil::auth::{Auth, Psk};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -458,9 +460,8 @@ impl Model for HilFmu {
             a.refresh()
                 .map_err(|e| error(format!("no measurement from the driver: {e}")))?;
         }
-        let PlantOutputs { signals: y, p } = a.outputs();
-        let outputs = [y.theta, y.dtheta, y.theta_m, y.dtheta_m, y.f, p, y.df];
-        super::arm::io::set_outputs(ctx.values, outputs);
+        let y = a.outputs();
+        super::arm::io::set_outputs(ctx.values, &y.signals, y.p);
         let v = &mut *ctx.values;
         let l = a.link_stats();
         let int = |x: u64| i32::try_from(x).unwrap_or(i32::MAX);

@@ -86,13 +86,14 @@ impl Record {
         let measured = &self.signals.to_array()[..10];
         let pairs = [self.p, self.f_ext, self.u, self.p_d, self.tau_d, self.e_tau];
         let tail = [self.v, f64::from(u8::from(self.saturated))];
-        let values: Vec<f64> = std::iter::once(self.t)
+        let mut values = std::iter::once(self.t)
             .chain(measured.iter().copied())
             .chain(pairs.into_iter().flatten())
             .chain(tail)
-            .chain(self.dp())
-            .collect();
-        values.try_into().expect("27 columns")
+            .chain(self.dp());
+        let row = std::array::from_fn(|_| values.next().expect("27 values"));
+        debug_assert!(values.next().is_none(), "27 columns");
+        row
     }
 
     /// The inverse of [`Record::row`] (`dP` is derived from `p` and `p_d`, not read).
