@@ -340,6 +340,21 @@ pub(crate) fn set_c_strings<V: Version>(
 // one is reused by later gets (FMI 2.0 and 3.0 alike).
 // ---------------------------------------------------------------------------------------------
 
+/// [`guard`] for the FMU-state calls, which first need the capability they use: `serialize`
+/// for canSerializeFMUstate, otherwise canGetAndSetFMUstate.
+fn state_guard<V: Version>(
+    c: *mut c_void,
+    function: &str,
+    allowed: u8,
+    serialize: bool,
+    f: impl FnOnce(&mut Instance<V>) -> CallResult,
+) -> Status {
+    guard::<V>(c, function, allowed, |inst| {
+        inst.check_state_capability(function, serialize)?;
+        f(inst)
+    })
+}
+
 fn null_slot<V: Version>() -> ModelError {
     err(format!(
         "{0} is NULL; pass the address of an {1}{0}",
@@ -386,8 +401,7 @@ pub(crate) fn get_fmu_state<V: Version>(
     allowed: u8,
     slot: *mut *mut c_void,
 ) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        inst.check_state_capability(function, false)?;
+    state_guard::<V>(c, function, allowed, false, |inst| {
         // SAFETY: FMI contract: the master's variable, NULL or a state of this library.
         unsafe { store::<V>(slot, inst.serialize()) }?;
         Ok(Status::Ok)
@@ -400,8 +414,7 @@ pub(crate) fn set_fmu_state<V: Version>(
     allowed: u8,
     state: *mut c_void,
 ) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        inst.check_state_capability(function, false)?;
+    state_guard::<V>(c, function, allowed, false, |inst| {
         let what = format!(
             "{0} is NULL; pass one from {1}Get{0}",
             V::FMU_STATE_WORD,
@@ -419,8 +432,7 @@ pub(crate) fn free_fmu_state<V: Version>(
     allowed: u8,
     slot: *mut *mut c_void,
 ) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        inst.check_state_capability(function, false)?;
+    state_guard::<V>(c, function, allowed, false, |_| {
         if slot.is_null() {
             return Err(null_slot::<V>());
         }
@@ -443,8 +455,7 @@ pub(crate) fn serialized_fmu_state_size<V: Version>(
     state: *mut c_void,
     size: *mut usize,
 ) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        inst.check_state_capability(function, true)?;
+    state_guard::<V>(c, function, allowed, true, |_| {
         if size.is_null() {
             return Err(err(format!("{} or size is NULL", V::FMU_STATE_WORD)));
         }
@@ -462,8 +473,7 @@ pub(crate) fn serialize_fmu_state<V: Version>(
     state: *mut c_void,
     (out, size): (*mut u8, usize),
 ) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        inst.check_state_capability(function, true)?;
+    state_guard::<V>(c, function, allowed, true, |_| {
         // SAFETY: FMI contract: a state made by this library.
         let bytes = &unsafe { saved(state, &format!("{} is NULL", V::FMU_STATE_WORD)) }?.bytes;
         if size < bytes.len() {
@@ -488,8 +498,7 @@ pub(crate) fn deserialize_fmu_state<V: Version>(
     (data, size): (*const u8, usize),
     slot: *mut *mut c_void,
 ) -> Status {
-    guard::<V>(c, function, allowed, |inst| {
-        inst.check_state_capability(function, true)?;
+    state_guard::<V>(c, function, allowed, true, |inst| {
         if slot.is_null() {
             return Err(null_slot::<V>());
         }

@@ -51,6 +51,13 @@ pub fn description(
     }
 }
 
+/// The units of the arm's signals and physical parameters, first in the `UnitDefinitions` of
+/// the controller and the plant (their order is part of each model description, and so of its
+/// GUID).
+pub const UNITS: [&str; 11] = [
+    "rad", "rad/s", "N", "N/s", "Hz", "N.m", "m", "kg", "kg.m2", "m/s2", "N.m/rad",
+];
+
 /// The joints and axes, as descriptions name them.
 pub const JOINT: [&str; 2] = ["joint 1 (shoulder)", "joint 2 (elbow, relative to link 1)"];
 pub const AXIS: [&str; 2] = ["x", "y"];

@@ -265,24 +265,10 @@ fn build_description() -> ModelDescription {
         "Backstepping impedance controller for a 2-link flexible-joint arm \
          (Jiang & Irie 2020, corrected)",
         &[
-            "rad",
-            "rad/s",
-            "N",
-            "N/s",
-            "Hz",
-            "N.m",
-            "m",
-            "kg",
-            "kg.m2",
-            "m/s2",
-            "N.m/rad",
-            "N.s/m",
-            "N/m",
-            "1/s",
-            "N.m.s/rad",
-            "s",
-            "1",
-        ],
+            &super::arm::UNITS[..],
+            &["N.s/m", "N/m", "1/s", "N.m.s/rad", "s", "1"],
+        ]
+        .concat(),
         b,
         EQUATIONS_HTML,
     );
