@@ -12,6 +12,9 @@
 //!   the paper's experiment through the link in a closed loop (the simulated Rapier robot at
 //!   1 kHz), with the driver's lateness, missed deadlines, what it did about them (held periods,
 //!   late commands, watchdog trips) and how long its ticks took;
+//! - for every loop, where its missed deadlines fell, from its own clock readings
+//!   ([`MissTrace`]): after a tick that ran past the deadline, asleep past it (after a datagram
+//!   had woken it earlier in the wait, or not), or awake and spinning;
 //! - the loops take turns in stretches of about a second, the bare loop for half a stretch
 //!   before and half after the two drivers in each, so that all see the same machine (its stalls
 //!   come and go over a run) and the floor brackets the drivers; the missed deadlines are
@@ -27,7 +30,7 @@
 
 use flexjoint::control::{Controller, ControllerParams};
 use flexjoint::hil::auth::Auth;
-use flexjoint::hil::driver::{self, BareLoop, DriverConfig, DEFAULT_SPIN_US};
+use flexjoint::hil::driver::{self, BareLoop, DriverConfig, MissPhase, MissTrace, DEFAULT_SPIN_US};
 use flexjoint::hil::os::try_realtime;
 use flexjoint::hil::protocol::{self, Body, Header, Measurement, MAX_DATAGRAM};
 use flexjoint::hil::sim::SimRobot;
@@ -105,8 +108,44 @@ struct Row {
     lateness: Pcts,
     periods: usize,
     missed: u64,
+    /// Where the missed deadlines fell ([`account`]).
+    account: String,
     rtt: Option<Pcts>,
     closed_loop: String,
+}
+
+/// Where a loop's missed deadlines fell in their periods, from its own clock readings: the
+/// tick before ran past the deadline; the loop slept past it (its timer's wake-up, due the spin
+/// margin before the deadline, came a period late, or the woken thread was not run), after a
+/// datagram had or had not woken it earlier in the same wait; or it was awake and spinning
+/// before the deadline and then not run for a period.
+fn account(misses: &[MissTrace]) -> String {
+    let (mut tick, mut asleep, mut woken, mut spinning) = (0, 0, 0, 0);
+    for m in misses {
+        match m.phase() {
+            MissPhase::Tick => tick += 1,
+            MissPhase::Asleep { woken_before } => {
+                asleep += 1;
+                woken += usize::from(woken_before);
+            }
+            MissPhase::Spinning => spinning += 1,
+        }
+    }
+    let late = |f: fn(&MissTrace) -> i64| {
+        let mut v: Vec<i64> = misses.iter().map(f).collect();
+        v.sort_unstable();
+        v.get(v.len() / 2)
+            .map_or("–".into(), |x| format!("{:.0}", *x as f64 / 1e3))
+    };
+    format!(
+        "{} traced: {tick} after a tick that ran past the deadline, {asleep} asleep past it \
+         ({woken} of them after a datagram had woken the loop before it), {spinning} while \
+         spinning; median µs from the deadline: wait began {}, sleep last ended {}, woke {}",
+        misses.len(),
+        late(|m| m.wait_from),
+        late(|m| m.last_sleep_end),
+        late(|m| m.woke),
+    )
 }
 
 /// Two threads that spin while switched on, at normal priority: made before the bench asks
@@ -210,6 +249,8 @@ struct Part {
     /// How long each tick took (the driver's own work).
     tick: Vec<u64>,
     missed: u64,
+    /// Where each missed deadline's time went.
+    misses: Vec<MissTrace>,
     /// Of those, the ones in the first [`EARLY_STEPS`] steps after the driver started.
     missed_early: u64,
     applied: u64,
@@ -228,6 +269,7 @@ impl Part {
         self.lateness.extend(o.lateness);
         self.tick.extend(o.tick);
         self.missed += o.missed;
+        self.misses.extend(o.misses);
         self.missed_early += o.missed_early;
         self.applied += o.applied;
         self.late += o.late;
@@ -259,6 +301,7 @@ fn bare(s: &Setup, secs: f64, traffic: bool) -> Part {
     Part {
         lateness: r.lateness_ns,
         missed: r.missed,
+        misses: r.misses,
         realtime: r.host.realtime,
         locked: r.host.memory_locked,
         ..Part::default()
@@ -277,6 +320,7 @@ fn bare_row(load: &'static str, p: Part, traffic: bool) -> Row {
         periods: p.lateness.len(),
         lateness: pcts(p.lateness),
         missed: p.missed,
+        account: account(&p.misses),
         rtt: None,
         closed_loop: String::new(),
     }
@@ -375,6 +419,7 @@ fn through_driver(auth: &Auth, s: &Setup, secs: f64) -> Part {
         lateness: snap.lateness_ns,
         tick: snap.tick_ns,
         missed: c.missed_deadlines - before.missed_deadlines,
+        misses: snap.misses,
         missed_early: missed_early.unwrap_or(c.missed_deadlines - before.missed_deadlines),
         applied: c.applied - before.applied,
         late: c.late - before.late,
@@ -421,6 +466,7 @@ fn driver_row(load: &'static str, secure: bool, p: Part, rtt: Vec<u64>, pings: u
         periods: p.lateness.len(),
         lateness: pcts(p.lateness),
         missed: p.missed,
+        account: account(&p.misses),
         rtt: Some(pcts(rtt)),
         closed_loop,
     }
@@ -578,6 +624,12 @@ fn main() {
     for (load, stretches, before, after) in &halves {
         println!(
             "hil_latency: {load}, the bare loop alone, before and after the drivers in each of the {stretches} stretches: {before} and {after} missed deadlines (the machine's own spread)"
+        );
+    }
+    for r in &rows {
+        println!(
+            "hil_latency: missed deadlines, {}, {}: {}",
+            r.load, r.what, r.account
         );
     }
     for r in &rows {

@@ -33,6 +33,7 @@ mod bare;
 mod link;
 
 pub use bare::{bare_loop, BareLoop, BareLoopResult};
+pub use os::{MissPhase, MissTrace};
 
 /// One reading of the robot's sensors, in the conventions that [`RobotDriver::read`] states.
 pub type Sensors = crate::model::Signals;
@@ -215,6 +216,8 @@ pub struct Snapshot {
     /// How long each of those ticks took, from the wake-up to the measurement sent and the
     /// snapshot about to be published (ns): the loop's own work, a simulated robot's included.
     pub tick_ns: Vec<u64>,
+    /// Each missed deadline's [`MissTrace`], while capture is on.
+    pub misses: Vec<MissTrace>,
     pub applied: Vec<Applied>,
     /// The loop ended with this error.
     pub error: Option<String>,
@@ -225,6 +228,7 @@ pub struct Snapshot {
 struct Captured {
     lateness: Vec<u64>,
     tick: Vec<u64>,
+    misses: Vec<MissTrace>,
 }
 
 /// A running driver (its own thread); dropping it stops the loop and zeroes the torque.
@@ -261,6 +265,7 @@ impl DriverHandle {
         let mut s = self.shared.lock().unwrap_or_else(|e| e.into_inner());
         s.lateness_ns.clear();
         s.tick_ns.clear();
+        s.misses.clear();
         s.applied.clear();
     }
     /// A command of the operator at the driver, carried out before the next tick.
@@ -529,6 +534,7 @@ impl<R: RobotDriver> DriverLoop<R> {
                 break Ok(());
             }
             let deadline = start + (self.tick + 1) * self.period_ns;
+            let wait_from = protocol::monotonic_ns();
             let woke = match pacer.wait_until(
                 deadline,
                 fd,
@@ -561,6 +567,11 @@ impl<R: RobotDriver> DriverLoop<R> {
                     .lateness
                     .push(now - (start + passed * self.period_ns));
                 captured.tick.push(protocol::monotonic_ns() - now);
+                if n > 1 {
+                    captured
+                        .misses
+                        .push(MissTrace::of(deadline, wait_from, &woke));
+                }
             }
             self.publish(shared, &mut captured);
         };
@@ -590,6 +601,7 @@ impl<R: RobotDriver> DriverLoop<R> {
         s.realtime = self.host.realtime;
         s.lateness_ns.append(&mut captured.lateness);
         s.tick_ns.append(&mut captured.tick);
+        s.misses.append(&mut captured.misses);
         let room = self.cfg.record_applied.saturating_sub(s.applied.len());
         let n = self.pending_applied.len().min(room);
         s.applied.extend(self.pending_applied.drain(..n));

@@ -221,12 +221,72 @@ pub struct Pacer {
 }
 
 /// What a [`Pacer::wait_until`] saw.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Woke {
     /// The clock when the wait ended (≥ the deadline, unless stopped).
     pub now_ns: u64,
     /// The wait was cut short by `stop`.
     pub stopped: bool,
+    /// How often the sleep ended (a datagram, the timer), and the clock when it first and last
+    /// did (0 when it never slept): where a stall fell, for the bench's account of missed
+    /// deadlines.
+    pub sleep_ends: u32,
+    pub first_sleep_end_ns: u64,
+    pub last_sleep_end_ns: u64,
+}
+
+/// Where the time went when a loop missed a deadline, from the loop's own clock readings: each
+/// instant relative to the deadline it was waiting for (ns, negative before it), which it
+/// reached a period or more late. The bench's account of missed deadlines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MissTrace {
+    /// When the wait began: the end of the tick before.
+    pub wait_from: i64,
+    /// How often the wait's sleep ended (datagrams, the timer), and when it first and last did.
+    pub sleep_ends: u32,
+    pub first_sleep_end: i64,
+    pub last_sleep_end: i64,
+    /// When the loop ran again.
+    pub woke: i64,
+}
+
+/// The part of a period in which a missed deadline's stall fell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MissPhase {
+    /// The tick before ran past the deadline.
+    Tick,
+    /// Asleep: the sleep ended only after the deadline (the timer's wake-up, due a margin
+    /// before it, came that late, or the thread was not run once woken). `woken_before` when a
+    /// datagram had ended an earlier sleep of the same wait before the deadline.
+    Asleep { woken_before: bool },
+    /// Awake before the deadline and spinning, yet not run again until a period after it.
+    Spinning,
+}
+
+impl MissTrace {
+    pub fn of(deadline_ns: u64, wait_from_ns: u64, woke: &Woke) -> MissTrace {
+        let rel = |t: u64| t as i64 - deadline_ns as i64;
+        let ended = |t: u64| if woke.sleep_ends > 0 { rel(t) } else { 0 };
+        MissTrace {
+            wait_from: rel(wait_from_ns),
+            sleep_ends: woke.sleep_ends,
+            first_sleep_end: ended(woke.first_sleep_end_ns),
+            last_sleep_end: ended(woke.last_sleep_end_ns),
+            woke: rel(woke.now_ns),
+        }
+    }
+
+    pub fn phase(&self) -> MissPhase {
+        if self.wait_from >= 0 {
+            MissPhase::Tick
+        } else if self.sleep_ends > 0 && self.last_sleep_end >= 0 {
+            MissPhase::Asleep {
+                woken_before: self.sleep_ends > 1 && self.first_sleep_end < 0,
+            }
+        } else {
+            MissPhase::Spinning
+        }
+    }
 }
 
 impl Pacer {
@@ -253,17 +313,23 @@ impl Pacer {
         stop: impl Fn() -> bool,
     ) -> io::Result<Woke> {
         let wake = deadline_ns.saturating_sub(self.spin_ns);
+        let mut woke = Woke::default();
         if monotonic_ns() < wake {
             self.timer.arm_at(wake)?;
             loop {
                 if stop() {
-                    return Ok(Woke {
-                        now_ns: monotonic_ns(),
-                        stopped: true,
-                    });
+                    woke.now_ns = monotonic_ns();
+                    woke.stopped = true;
+                    return Ok(woke);
                 }
                 // The 100 ms bound only matters if the timer broke, and for `stop`.
                 let [readable, expired] = poll_two(fd, self.timer.as_raw_fd(), 100)?;
+                let now = monotonic_ns();
+                if woke.sleep_ends == 0 {
+                    woke.first_sleep_end_ns = now;
+                }
+                woke.sleep_ends += 1;
+                woke.last_sleep_end_ns = now;
                 if readable {
                     serve();
                 }
@@ -279,10 +345,8 @@ impl Pacer {
         loop {
             let now = monotonic_ns();
             if now >= deadline_ns {
-                return Ok(Woke {
-                    now_ns: now,
-                    stopped: false,
-                });
+                woke.now_ns = now;
+                return Ok(woke);
             }
             serve();
             std::hint::spin_loop();
@@ -364,5 +428,71 @@ pub fn stop_on_signals() -> &'static AtomicBool {
 impl AsRawFd for Timer {
     fn as_raw_fd(&self) -> RawFd {
         self.fd.as_raw_fd()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const D: u64 = 10_000_000;
+
+    fn woke(ends: &[u64], now_ns: u64) -> Woke {
+        Woke {
+            now_ns,
+            stopped: false,
+            sleep_ends: ends.len() as u32,
+            first_sleep_end_ns: ends.first().copied().unwrap_or(0),
+            last_sleep_end_ns: ends.last().copied().unwrap_or(0),
+        }
+    }
+
+    #[test]
+    fn a_missed_deadline_is_put_where_its_stall_fell() {
+        let phase = |from: u64, ends: &[u64], now: u64| MissTrace::of(D, from, &woke(ends, now));
+        let late = D + 1_200_000;
+        assert_eq!(phase(D + 5_000, &[], late).phase(), MissPhase::Tick);
+        let slept = phase(D - 900_000, &[late - 100], late);
+        assert_eq!(
+            slept.phase(),
+            MissPhase::Asleep {
+                woken_before: false
+            }
+        );
+        assert_eq!(
+            (slept.wait_from, slept.last_sleep_end),
+            (-900_000, 1_199_900)
+        );
+        assert_eq!(
+            phase(D - 900_000, &[D - 850_000, late - 100], late).phase(),
+            MissPhase::Asleep { woken_before: true }
+        );
+        // Awake before the deadline (the timer's wake-up in time, or no sleep at all because
+        // the wait began inside the margin), then not run.
+        assert_eq!(
+            phase(D - 900_000, &[D - 850_000, D - 250_000], late).phase(),
+            MissPhase::Spinning
+        );
+        assert_eq!(phase(D - 100_000, &[], late).phase(), MissPhase::Spinning);
+    }
+
+    #[test]
+    fn a_wait_says_when_its_sleep_ended() {
+        let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut pacer = Pacer::new(200_000).unwrap();
+        let start = monotonic_ns();
+        let deadline = start + 2_000_000;
+        let w = pacer
+            .wait_until(deadline, sock.as_raw_fd(), || {}, || false)
+            .unwrap();
+        assert!(w.now_ns >= deadline && !w.stopped);
+        assert!(w.sleep_ends >= 1, "{w:?}");
+        assert!(start < w.first_sleep_end_ns && w.first_sleep_end_ns <= w.last_sleep_end_ns);
+        assert!(w.last_sleep_end_ns >= deadline - 200_000 && w.last_sleep_end_ns <= w.now_ns);
+        // Inside the margin already: no sleep, only the spin.
+        let w = pacer
+            .wait_until(monotonic_ns() + 50_000, sock.as_raw_fd(), || {}, || false)
+            .unwrap();
+        assert_eq!(w.sleep_ends, 0);
     }
 }

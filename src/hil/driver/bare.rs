@@ -26,6 +26,8 @@ pub struct BareLoopResult {
     pub lateness_ns: Vec<u64>,
     /// Deadlines passed without a wake-up of their own.
     pub missed: u64,
+    /// Each missed deadline's [`MissTrace`].
+    pub misses: Vec<MissTrace>,
     /// Datagrams the loop read (its peer's, with traffic).
     pub received: u64,
     pub host: HostInfo,
@@ -77,6 +79,7 @@ pub fn bare_loop(cfg: &BareLoop) -> io::Result<BareLoopResult> {
             let mut received = 0u64;
             while out.lateness_ns.len() < cfg.periods {
                 let deadline = start + (k + 1) * period;
+                let wait_from = protocol::monotonic_ns();
                 let woke = pacer.wait_until(
                     deadline,
                     sock.as_raw_fd(),
@@ -88,7 +91,10 @@ pub fn bare_loop(cfg: &BareLoop) -> io::Result<BareLoopResult> {
                     || false,
                 )?;
                 let passed = (woke.now_ns - start) / period;
-                out.missed += passed - k - 1;
+                if passed > k + 1 {
+                    out.missed += passed - k - 1;
+                    out.misses.push(MissTrace::of(deadline, wait_from, &woke));
+                }
                 k = passed;
                 out.lateness_ns
                     .push(woke.now_ns - (start + passed * period));
@@ -165,6 +171,7 @@ mod tests {
         let alone = run(None);
         assert_eq!(alone.lateness_ns.len(), 200);
         assert_eq!(alone.received, 0);
+        assert_eq!(alone.misses.is_empty(), alone.missed == 0);
         let t0 = protocol::monotonic_ns();
         let with = run(Some(Duration::from_micros(50)));
         let elapsed_ms = (protocol::monotonic_ns() - t0) / 1_000_000;
