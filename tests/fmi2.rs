@@ -1435,6 +1435,46 @@ fn fmu_state_serialization_round_trips_into_another_instance() {
     assert_eq!(b.free_state(&mut sb), OK);
 }
 
+/// A master's mistakes with FMU states get an error and a log line, and nothing is dereferenced
+/// that is not a live state: the state itself where the address of its variable belongs, a
+/// pointer that is no state, and a state already freed.
+#[test]
+fn misused_fmu_states_get_an_error_and_never_a_crash() {
+    let f = Fmu::ready("misused-states", 0.0);
+    let mut s: fmi2FMUstate = std::ptr::null_mut();
+    assert_eq!(f.get_state(&mut s), OK);
+    let as_slot = s.cast::<fmi2FMUstate>();
+    // SAFETY: the library checks these pointers before it uses them: that is what is tested.
+    assert_eq!(unsafe { (api().get_state)(f.c, as_slot) }, ERROR);
+    assert!(
+        f.last_log().contains("not to the variable holding one"),
+        "{}",
+        f.last_log()
+    );
+    assert_eq!(f.set_state(s), OK, "the state is still alive and whole");
+
+    let mut local = [0u64; 8];
+    let foreign: fmi2FMUstate = local.as_mut_ptr().cast::<c_void>();
+    assert_eq!(f.set_state(foreign), ERROR);
+    assert!(f.last_log().contains("still alive"), "{}", f.last_log());
+    // SAFETY: as above.
+    assert_eq!(unsafe { (api().state_size)(f.c, foreign, &mut 0) }, ERROR);
+    let mut slot = foreign;
+    assert_eq!(f.get_state(&mut slot), ERROR, "a variable holding no state");
+    assert_eq!(f.free_state(&mut slot), ERROR);
+    assert_eq!(slot, foreign, "the master's variable is left as it was");
+    assert_eq!(local, [0; 8], "and nothing was written through it");
+
+    // Freeing the state itself in place of its variable's address (fmusim's FMU-state files):
+    // what to free is not in doubt, so it is freed, with a warning.
+    // SAFETY: as above.
+    assert_eq!(unsafe { (api().free_state)(f.c, as_slot) }, OK);
+    assert!(f.last_log().contains("freed it"), "{}", f.last_log());
+    assert_eq!(f.set_state(s), ERROR, "a freed state is refused");
+    assert_eq!(f.free_state(&mut s), ERROR, "and so is a second free");
+    assert_eq!(f.step(0.0, 0.001), OK, "and the instance goes on");
+}
+
 // ---------------------------------------------------------------------------------------------
 // Directional derivatives
 // ---------------------------------------------------------------------------------------------

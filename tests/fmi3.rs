@@ -1360,6 +1360,43 @@ fn fmu_state_get_set_and_serialization_restore_exactly() {
     assert_eq!(a.free_state(&mut null), OK, "freeing NULL is a no-op");
 }
 
+/// As in FMI 2.0: the state where the address of its variable belongs, a pointer that is no
+/// state, and a freed state get an error and a log line, and are never dereferenced.
+#[test]
+fn misused_fmu_states_get_an_error_and_never_a_crash() {
+    let f = Fmu::ready(0.0);
+    let mut s: fmi3FMUState = std::ptr::null_mut();
+    assert_eq!(f.get_state(&mut s), OK);
+    let as_slot = s.cast::<fmi3FMUState>();
+    // SAFETY: the library checks these pointers before it uses them: that is what is tested.
+    assert_eq!(unsafe { (api().get_state)(f.c, as_slot) }, ERROR);
+    assert!(
+        f.last_log().contains("not to the variable holding one"),
+        "{}",
+        f.last_log()
+    );
+    assert_eq!(f.set_state(s), OK, "the state is still alive and whole");
+
+    let mut local = [0u64; 8];
+    let foreign: fmi3FMUState = local.as_mut_ptr().cast::<c_void>();
+    assert_eq!(f.set_state(foreign), ERROR);
+    assert!(f.last_log().contains("still alive"), "{}", f.last_log());
+    let mut slot = foreign;
+    assert_eq!(f.get_state(&mut slot), ERROR, "a variable holding no state");
+    assert_eq!(f.free_state(&mut slot), ERROR);
+    assert_eq!(slot, foreign, "the master's variable is left as it was");
+    assert_eq!(local, [0; 8], "and nothing was written through it");
+
+    // Freeing the state itself in place of its variable's address (fmusim's FMU-state files):
+    // what to free is not in doubt, so it is freed, with a warning.
+    // SAFETY: as above.
+    assert_eq!(unsafe { (api().free_state)(f.c, as_slot) }, OK);
+    assert!(f.last_log().contains("freed it"), "{}", f.last_log());
+    assert_eq!(f.set_state(s), ERROR, "a freed state is refused");
+    assert_eq!(f.free_state(&mut s), ERROR, "and so is a second free");
+    assert_eq!(f.step(0.0, 0.001).status, OK, "and the instance goes on");
+}
+
 #[test]
 fn fmu_state_is_refused_where_the_capability_is_not_declared() {
     let hil = fmus::by_identifier("FlexibleJointArmHIL").unwrap();

@@ -38,8 +38,10 @@ use crate::fmi::log::{Log, Sink};
 use crate::fmi::model::{self, category, err, InstanceArgs, Logger as _, ModelError, Status};
 use crate::fmi::table::{ModelDescription, Vr};
 use crate::fmus;
+use std::collections::BTreeSet;
 use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::{Mutex, MutexGuard};
 
 fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
     p.downcast_ref::<&str>()
@@ -337,8 +339,43 @@ pub(crate) fn set_c_strings<V: Version>(
 
 // ---------------------------------------------------------------------------------------------
 // FMU states: an `fmiXFMUstate` is a `Box<SavedState>` made here; the master's variable holding
-// one is reused by later gets (FMI 2.0 and 3.0 alike).
+// one is reused by later gets (FMI 2.0 and 3.0 alike). Every state made and not yet freed is in
+// `LIVE_STATES`, and a pointer the master passes as a state is dereferenced only if it is there:
+// a freed state or a foreign pointer gets an error, not a crash. A state passed to
+// fmiXFreeFMUstate where the address of its variable belongs (as fmusim's FMU-state files do) is
+// freed, with a warning in the log.
 // ---------------------------------------------------------------------------------------------
+
+static LIVE_STATES: Mutex<BTreeSet<usize>> = Mutex::new(BTreeSet::new());
+
+fn live_states() -> MutexGuard<'static, BTreeSet<usize>> {
+    // A panic elsewhere cannot leave the set half-changed: each use is one insert, remove or
+    // lookup.
+    LIVE_STATES.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn is_live(p: *const c_void) -> bool {
+    live_states().contains(&(p as usize))
+}
+
+fn not_live<V: Version>(what: &str) -> ModelError {
+    err(format!(
+        "{what} is not an {1}{0} of this FMU that is still alive (it was freed, or never came \
+         from {1}Get{0} or a deserialization); pass one that is",
+        V::FMU_STATE_WORD,
+        V::PREFIX
+    ))
+}
+
+/// The refusal of a state passed where the address of the variable holding it belongs.
+fn state_for_slot<V: Version>() -> ModelError {
+    err(format!(
+        "{0} points to an {1}{0} itself, not to the variable holding one; pass the variable's \
+         address (&{0})",
+        V::FMU_STATE_WORD,
+        V::PREFIX
+    ))
+}
 
 /// [`guard`] for the FMU-state calls, which first need the capability they use: `serialize`
 /// for canSerializeFMUstate, otherwise canGetAndSetFMUstate.
@@ -363,35 +400,44 @@ fn null_slot<V: Version>() -> ModelError {
     ))
 }
 
-/// Stores `bytes` in the master's FMU-state variable `slot`.
+/// Stores `bytes` in the master's FMU-state variable `slot`: a new state when it holds NULL, the
+/// state it holds overwritten otherwise.
 ///
 /// # Safety
-/// A non-null `slot` points to the master's variable, which holds NULL or a state of this library.
+/// A non-null `slot` that is not itself a live state points to the master's variable.
 unsafe fn store<V: Version>(slot: *mut *mut c_void, bytes: Vec<u8>) -> Result<(), ModelError> {
     if slot.is_null() {
         return Err(null_slot::<V>());
     }
+    if is_live(slot.cast()) {
+        return Err(state_for_slot::<V>());
+    }
     // SAFETY: non-null pointer to the master's variable (the caller's guarantee).
     let slot = unsafe { &mut *slot };
     if slot.is_null() {
-        *slot = Box::into_raw(Box::new(SavedState { bytes })).cast();
-    } else {
-        // SAFETY: a non-null state is one this library made (the caller's guarantee); the
+        let state = Box::into_raw(Box::new(SavedState { bytes }));
+        live_states().insert(state as usize);
+        *slot = state.cast();
+    } else if is_live(*slot) {
+        // SAFETY: a live state: made by this library with Box::into_raw and not freed; the
         // standard lets the master pass it again to be overwritten.
         unsafe { &mut *slot.cast::<SavedState>() }.bytes = bytes;
+    } else {
+        return Err(not_live::<V>(&format!("*{}", V::FMU_STATE_WORD)));
     }
     Ok(())
 }
 
-/// The saved state behind a master's FMU-state value.
-///
-/// # Safety
-/// A non-null `p` is a state this library made and has not freed.
-unsafe fn saved<'a>(p: *mut c_void, what: &str) -> Result<&'a SavedState, ModelError> {
+/// The saved state behind a master's FMU-state value; `null` says what a NULL one means.
+fn saved<'a, V: Version>(p: *mut c_void, null: &str) -> Result<&'a SavedState, ModelError> {
     if p.is_null() {
-        return Err(err(what.to_owned()));
+        return Err(err(null.to_owned()));
     }
-    // SAFETY: the caller's guarantee.
+    if !is_live(p) {
+        return Err(not_live::<V>(V::FMU_STATE_WORD));
+    }
+    // SAFETY: a live state: made by this library with Box::into_raw and not freed, and freed only
+    // by the master's call of fmiXFreeFMUstate, which does not overlap this call (FMI contract).
     Ok(unsafe { &*p.cast::<SavedState>() })
 }
 
@@ -402,7 +448,7 @@ pub(crate) fn get_fmu_state<V: Version>(
     slot: *mut *mut c_void,
 ) -> Status {
     state_guard::<V>(c, function, allowed, false, |inst| {
-        // SAFETY: FMI contract: the master's variable, NULL or a state of this library.
+        // SAFETY: FMI contract: the master's variable (what it holds is checked).
         unsafe { store::<V>(slot, inst.serialize()) }?;
         Ok(Status::Ok)
     })
@@ -420,9 +466,7 @@ pub(crate) fn set_fmu_state<V: Version>(
             V::FMU_STATE_WORD,
             V::PREFIX
         );
-        // SAFETY: FMI contract: a state made by this library and not freed.
-        let saved = unsafe { saved(state, &what) }?;
-        inst.restore(&saved.bytes)
+        inst.restore(&saved::<V>(state, &what)?.bytes)
     })
 }
 
@@ -432,18 +476,38 @@ pub(crate) fn free_fmu_state<V: Version>(
     allowed: u8,
     slot: *mut *mut c_void,
 ) -> Status {
-    state_guard::<V>(c, function, allowed, false, |_| {
+    state_guard::<V>(c, function, allowed, false, |inst| {
         if slot.is_null() {
             return Err(null_slot::<V>());
         }
-        // SAFETY: non-null pointer to the master's variable (FMI contract).
-        let slot = unsafe { &mut *slot };
-        if !slot.is_null() {
-            // SAFETY: made by this library with Box::into_raw and freed only here, once: the
-            // variable is cleared.
+        if live_states().remove(&(slot as usize)) {
+            // The state itself where the address of its variable belongs: what to free is not
+            // in doubt, so it is freed, and the master is told (fmusim does this).
+            // SAFETY: it was live, so made by this library with Box::into_raw and not freed; it
+            // has just left the live set, so this is its only free.
             drop(unsafe { Box::from_raw(slot.cast::<SavedState>()) });
-            *slot = std::ptr::null_mut();
+            inst.log.log(
+                Status::Warning,
+                category::WARNING,
+                &format!(
+                    "{function}: {}; freed it, but the variable still holds its old value",
+                    state_for_slot::<V>().message
+                ),
+            );
+            return Ok(Status::Ok);
         }
+        // SAFETY: non-null and not a state: the master's variable (FMI contract).
+        let slot = unsafe { &mut *slot };
+        if slot.is_null() {
+            return Ok(Status::Ok);
+        }
+        if !live_states().remove(&(*slot as usize)) {
+            return Err(not_live::<V>(&format!("*{}", V::FMU_STATE_WORD)));
+        }
+        // SAFETY: it was live, so made by this library with Box::into_raw and not freed; it has
+        // just left the live set, so this is its only free.
+        drop(unsafe { Box::from_raw(slot.cast::<SavedState>()) });
+        *slot = std::ptr::null_mut();
         Ok(Status::Ok)
     })
 }
@@ -460,8 +524,9 @@ pub(crate) fn serialized_fmu_state_size<V: Version>(
             return Err(err(format!("{} or size is NULL", V::FMU_STATE_WORD)));
         }
         let what = format!("{} or size is NULL", V::FMU_STATE_WORD);
-        // SAFETY: FMI contract: a state made by this library; `size` is the master's variable.
-        unsafe { put(size, saved(state, &what)?.bytes.len()) };
+        let n = saved::<V>(state, &what)?.bytes.len();
+        // SAFETY: non-null: the master's variable (FMI contract).
+        unsafe { put(size, n) };
         Ok(Status::Ok)
     })
 }
@@ -474,8 +539,7 @@ pub(crate) fn serialize_fmu_state<V: Version>(
     (out, size): (*mut u8, usize),
 ) -> Status {
     state_guard::<V>(c, function, allowed, true, |_| {
-        // SAFETY: FMI contract: a state made by this library.
-        let bytes = &unsafe { saved(state, &format!("{} is NULL", V::FMU_STATE_WORD)) }?.bytes;
+        let bytes = &saved::<V>(state, &format!("{} is NULL", V::FMU_STATE_WORD))?.bytes;
         if size < bytes.len() {
             return Err(err(format!(
                 "size = {size}, but the state needs {} bytes (ask {}Serialized{}Size)",
@@ -505,7 +569,7 @@ pub(crate) fn deserialize_fmu_state<V: Version>(
         // SAFETY: the master's buffer of `size` bytes (FMI contract).
         let bytes = unsafe { slice(data, size, "serializedState") }?;
         inst.check_serialized(bytes)?;
-        // SAFETY: FMI contract: the master's variable, NULL or a state of this library.
+        // SAFETY: FMI contract: the master's variable (what it holds is checked).
         unsafe { store::<V>(slot, bytes.to_vec()) }?;
         Ok(Status::Ok)
     })
