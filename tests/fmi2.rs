@@ -707,6 +707,33 @@ fn model_exchange_null_name_and_null_callbacks_are_refused() {
     }
 }
 
+/// A freed instance, a second free and a pointer that is no instance are refused (a free does
+/// nothing), never dereferenced.
+#[test]
+fn freed_and_foreign_instances_are_refused() {
+    let f = Fmu::ready("freed", 0.0);
+    // SAFETY: the library checks instance pointers before it uses them: that is what is tested.
+    unsafe {
+        (api().free)(f.c);
+        assert_eq!(
+            (api().do_step)(f.c, 0.0, 0.001, 0),
+            ERROR,
+            "a call after the free"
+        );
+        assert_eq!((api().enter_init)(f.c), ERROR);
+        // `f`'s drop frees it a third time.
+        (api().free)(f.c);
+    }
+    let mut local = [0u64; 16];
+    let foreign = local.as_mut_ptr().cast::<c_void>();
+    // SAFETY: as above.
+    unsafe {
+        assert_eq!((api().do_step)(foreign, 0.0, 0.001, 0), ERROR);
+        (api().free)(foreign);
+    }
+    assert_eq!(local, [0; 16], "nothing was written through it");
+}
+
 #[test]
 fn version_and_platform() {
     // SAFETY: as in `api`.

@@ -1360,6 +1360,50 @@ fn fmu_state_get_set_and_serialization_restore_exactly() {
     assert_eq!(a.free_state(&mut null), OK, "freeing NULL is a no-op");
 }
 
+/// An instance pointer is used only while this library's instantiation of the same FMI version
+/// made it and it has not been freed: a call after fmi3FreeInstance, a second free, an FMI 2.0
+/// instance in an FMI 3.0 call, and a pointer that is no instance get Error (a free does
+/// nothing), never a crash.
+#[test]
+fn freed_foreign_and_other_version_instances_are_refused() {
+    let f = Fmu::ready(0.0);
+    // SAFETY: the library checks instance pointers before it uses them: that is what is tested.
+    unsafe { (api().free)(f.c) };
+    assert_eq!(f.step(0.0, 0.001).status, ERROR, "a call after the free");
+    assert_eq!(f.exit_init(), ERROR);
+    // SAFETY: as above; `f`'s drop frees it a third time.
+    unsafe { (api().free)(f.c) };
+
+    let two = Fmi2::ready(0.0);
+    let mut local = [0u64; 16];
+    let foreign = local.as_mut_ptr().cast::<c_void>();
+    for c in [two.c, foreign] {
+        let (mut event, mut terminate, mut early, mut last) = (false, false, false, 0.0);
+        // SAFETY: as above; four valid out-pointers.
+        unsafe {
+            assert_eq!(
+                (api().do_step)(
+                    c,
+                    0.0,
+                    0.001,
+                    true,
+                    &mut event,
+                    &mut terminate,
+                    &mut early,
+                    &mut last
+                ),
+                ERROR
+            );
+            (api().free)(c);
+        }
+    }
+    assert_eq!(
+        local, [0; 16],
+        "nothing was written through the foreign pointer"
+    );
+    assert_eq!(two.step(0.0, 0.001), 0, "the FMI 2.0 instance is untouched");
+}
+
 /// As in FMI 2.0: the state where the address of its variable belongs, a pointer that is no
 /// state, and a freed state get an error and a log line, and are never dereferenced.
 #[test]

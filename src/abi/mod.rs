@@ -20,7 +20,9 @@
 //! library returned from its instantiation function and has not freed, calls on one instance do
 //! not overlap, every non-null array holds at least the given number of elements, and every
 //! non-null string is NUL-terminated. Within that contract the functions check what can be
-//! checked: null pointers, value references, counts, states, values. The exports are safe
+//! checked: null pointers, value references, counts, states, values, and whether an instance or
+//! FMU-state pointer is one this library made and has not freed (so that a call after a free, a
+//! second free, or a foreign pointer gets an error and is never dereferenced). The exports are safe
 //! functions (as in rustls-ffi): the pointers they take are the master's, and their validity is
 //! the contract above, which no Rust signature can express.
 #![allow(unsafe_code)]
@@ -38,7 +40,7 @@ use crate::fmi::log::{Log, Sink};
 use crate::fmi::model::{self, category, err, InstanceArgs, Logger as _, ModelError, Status};
 use crate::fmi::table::{ModelDescription, Vr};
 use crate::fmus;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Mutex, MutexGuard};
@@ -57,15 +59,16 @@ pub(crate) fn guard<V: Version>(
     allowed: u8,
     f: impl FnOnce(&mut Instance<V>) -> CallResult,
 ) -> Status {
-    if c.is_null() {
-        // No instance, so no logger to tell: the status is all a master gets.
+    if !is_live_instance::<V>(c) {
+        // No instance (NULL, freed, or one of the other FMI version), so no logger to tell: the
+        // status is all a master gets.
         return Status::Error;
     }
     let inst = c.cast::<Instance<V>>();
     let outcome = catch_unwind(AssertUnwindSafe(|| {
-        // SAFETY: `c` is non-null and, by the FMI contract (module docs), a live instance made by
-        // this version's instantiation function, not used concurrently; the reference lives
-        // only for this call.
+        // SAFETY: `c` is a live instance made by this version's instantiation function
+        // (checked above), not used concurrently (FMI contract, module docs); the reference
+        // lives only for this call.
         let inst = unsafe { &mut *inst };
         inst.check_state(function, allowed)?;
         let r = f(inst);
@@ -257,21 +260,45 @@ pub(crate) fn instantiate<V: Version>(
         }
     }));
     match made {
-        Ok(Some(inst)) => Box::into_raw(inst).cast::<c_void>(),
+        Ok(Some(inst)) => {
+            let c = Box::into_raw(inst).cast::<c_void>();
+            live_instances().insert(c as usize, V::PREFIX);
+            c
+        }
         _ => std::ptr::null_mut(),
     }
 }
 
 /// Frees an instance (a NULL is ignored, as the standard asks).
 pub(crate) fn free<V: Version>(c: *mut c_void) {
-    if c.is_null() {
-        return;
+    {
+        let mut live = live_instances();
+        if live.get(&(c as usize)) != Some(&V::PREFIX) {
+            // NULL (the standard's no-op), freed before, or not this version's: nothing to free.
+            return;
+        }
+        live.remove(&(c as usize));
     }
     let _ = catch_unwind(AssertUnwindSafe(|| {
-        // SAFETY: a live instance from this version's instantiation (FMI contract), freed
-        // exactly once here; the master does not use it afterwards.
+        // SAFETY: it was live, so made by this version's instantiation and not freed; it has
+        // just left the live set, so this is its only free.
         drop(unsafe { Box::from_raw(c.cast::<Instance<V>>()) });
     }));
+}
+
+/// Every instance made and not yet freed, with the FMI version that made it. A pointer the
+/// master passes as an instance is dereferenced only if it is here for the version called, so
+/// a call after fmiXFreeInstance, a second fmiXFreeInstance, or an FMI 2.0 instance passed to an
+/// FMI 3.0 function returns Error (or, for a free, does nothing) instead of crashing.
+static LIVE_INSTANCES: Mutex<BTreeMap<usize, &'static str>> = Mutex::new(BTreeMap::new());
+
+fn live_instances() -> MutexGuard<'static, BTreeMap<usize, &'static str>> {
+    // Each use is one insert, remove or lookup: a panic cannot leave the map half-changed.
+    LIVE_INSTANCES.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn is_live_instance<V: Version>(c: *mut c_void) -> bool {
+    live_instances().get(&(c as usize)) == Some(&V::PREFIX)
 }
 
 pub(crate) fn set_debug_logging<V: Version>(
