@@ -456,15 +456,19 @@ unsafe fn store<V: Version>(slot: *mut *mut c_void, bytes: Vec<u8>) -> Result<()
 }
 
 /// The saved state behind a master's FMU-state value; `null` says what a NULL one means.
-fn saved<'a, V: Version>(p: *mut c_void, null: &str) -> Result<&'a SavedState, ModelError> {
+///
+/// # Safety
+/// The reference is not held past the call it was made for: a live state is freed only by the
+/// master's fmiXFreeFMUstate, which does not overlap that call (FMI contract).
+unsafe fn saved<'a, V: Version>(p: *mut c_void, null: &str) -> Result<&'a SavedState, ModelError> {
     if p.is_null() {
         return Err(err(null.to_owned()));
     }
     if !is_live(p) {
         return Err(not_live::<V>(V::FMU_STATE_WORD));
     }
-    // SAFETY: a live state: made by this library with Box::into_raw and not freed, and freed only
-    // by the master's call of fmiXFreeFMUstate, which does not overlap this call (FMI contract).
+    // SAFETY: a live state: made by this library with Box::into_raw and not freed; it stays
+    // alive while the reference is used (the caller's guarantee).
     Ok(unsafe { &*p.cast::<SavedState>() })
 }
 
@@ -493,7 +497,8 @@ pub(crate) fn set_fmu_state<V: Version>(
             V::FMU_STATE_WORD,
             V::PREFIX
         );
-        inst.restore(&saved::<V>(state, &what)?.bytes)
+        // SAFETY: used within this call only.
+        inst.restore(&unsafe { saved::<V>(state, &what) }?.bytes)
     })
 }
 
@@ -551,7 +556,8 @@ pub(crate) fn serialized_fmu_state_size<V: Version>(
             return Err(err(format!("{} or size is NULL", V::FMU_STATE_WORD)));
         }
         let what = format!("{} or size is NULL", V::FMU_STATE_WORD);
-        let n = saved::<V>(state, &what)?.bytes.len();
+        // SAFETY: used within this call only.
+        let n = unsafe { saved::<V>(state, &what) }?.bytes.len();
         // SAFETY: non-null: the master's variable (FMI contract).
         unsafe { put(size, n) };
         Ok(Status::Ok)
@@ -566,7 +572,9 @@ pub(crate) fn serialize_fmu_state<V: Version>(
     (out, size): (*mut u8, usize),
 ) -> Status {
     state_guard::<V>(c, function, allowed, true, |_| {
-        let bytes = &saved::<V>(state, &format!("{} is NULL", V::FMU_STATE_WORD))?.bytes;
+        let null = format!("{} is NULL", V::FMU_STATE_WORD);
+        // SAFETY: used within this call only.
+        let bytes = &unsafe { saved::<V>(state, &null) }?.bytes;
         if size < bytes.len() {
             return Err(err(format!(
                 "size = {size}, but the state needs {} bytes (ask {}Serialized{}Size)",
