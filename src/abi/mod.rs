@@ -40,7 +40,7 @@ use crate::fmi::log::{Log, Sink};
 use crate::fmi::model::{self, category, err, InstanceArgs, Logger as _, ModelError, Status};
 use crate::fmi::table::{ModelDescription, Vr};
 use crate::fmus;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Mutex, MutexGuard};
@@ -59,7 +59,7 @@ pub(crate) fn guard<V: Version>(
     allowed: u8,
     f: impl FnOnce(&mut Instance<V>) -> CallResult,
 ) -> Status {
-    if !is_live_instance::<V>(c) {
+    if !is_live(c, instance::<V>()) {
         // No instance (NULL, freed, or one of the other FMI version), so no logger to tell: the
         // status is all a master gets.
         return Status::Error;
@@ -262,7 +262,7 @@ pub(crate) fn instantiate<V: Version>(
     match made {
         Ok(Some(inst)) => {
             let c = Box::into_raw(inst).cast::<c_void>();
-            live_instances().insert(c as usize, V::PREFIX);
+            live().insert(c as usize, instance::<V>());
             c
         }
         _ => std::ptr::null_mut(),
@@ -271,13 +271,9 @@ pub(crate) fn instantiate<V: Version>(
 
 /// Frees an instance (a NULL is ignored, as the standard asks).
 pub(crate) fn free<V: Version>(c: *mut c_void) {
-    {
-        let mut live = live_instances();
-        if live.get(&(c as usize)) != Some(&V::PREFIX) {
-            // NULL (the standard's no-op), freed before, or not this version's: nothing to free.
-            return;
-        }
-        live.remove(&(c as usize));
+    if !take(c, instance::<V>()) {
+        // NULL (the standard's no-op), freed before, or not this version's: nothing to free.
+        return;
     }
     let _ = catch_unwind(AssertUnwindSafe(|| {
         // SAFETY: it was live, so made by this version's instantiation and not freed; it has
@@ -286,19 +282,41 @@ pub(crate) fn free<V: Version>(c: *mut c_void) {
     }));
 }
 
-/// Every instance made and not yet freed, with the FMI version that made it. A pointer the
-/// master passes as an instance is dereferenced only if it is here for the version called, so
-/// a call after fmiXFreeInstance, a second fmiXFreeInstance, or an FMI 2.0 instance passed to an
-/// FMI 3.0 function returns Error (or, for a free, does nothing) instead of crashing.
-static LIVE_INSTANCES: Mutex<BTreeMap<usize, &'static str>> = Mutex::new(BTreeMap::new());
+/// What this library has handed the master and not yet taken back, by address: its instances,
+/// with the FMI version that made each, and its FMU states. A pointer the master passes is
+/// dereferenced only as what this map says it is, so that a call after fmiXFreeInstance, a
+/// second free, an FMI 2.0 instance in an FMI 3.0 call, a freed or foreign FMU state, or a state
+/// where the address of its variable belongs gets an error (a free does nothing) and no crash.
+static LIVE: Mutex<BTreeMap<usize, Handle>> = Mutex::new(BTreeMap::new());
 
-fn live_instances() -> MutexGuard<'static, BTreeMap<usize, &'static str>> {
-    // Each use is one insert, remove or lookup: a panic cannot leave the map half-changed.
-    LIVE_INSTANCES.lock().unwrap_or_else(|e| e.into_inner())
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Handle {
+    /// An instance, with its version's prefix.
+    Instance(&'static str),
+    State,
 }
 
-fn is_live_instance<V: Version>(c: *mut c_void) -> bool {
-    live_instances().get(&(c as usize)) == Some(&V::PREFIX)
+fn live() -> MutexGuard<'static, BTreeMap<usize, Handle>> {
+    // Each use is one insert, remove or lookup: a panic cannot leave the map half-changed.
+    LIVE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn is_live(p: *const c_void, what: Handle) -> bool {
+    live().get(&(p as usize)) == Some(&what)
+}
+
+/// Takes `p` out of the map if it is `what` there; true if it was.
+fn take(p: *const c_void, what: Handle) -> bool {
+    let mut live = live();
+    let live_as_what = live.get(&(p as usize)) == Some(&what);
+    if live_as_what {
+        live.remove(&(p as usize));
+    }
+    live_as_what
+}
+
+fn instance<V: Version>() -> Handle {
+    Handle::Instance(V::PREFIX)
 }
 
 pub(crate) fn set_debug_logging<V: Version>(
@@ -366,24 +384,12 @@ pub(crate) fn set_c_strings<V: Version>(
 
 // ---------------------------------------------------------------------------------------------
 // FMU states: an `fmiXFMUstate` is a `Box<SavedState>` made here; the master's variable holding
-// one is reused by later gets (FMI 2.0 and 3.0 alike). Every state made and not yet freed is in
-// `LIVE_STATES`, and a pointer the master passes as a state is dereferenced only if it is there:
-// a freed state or a foreign pointer gets an error, not a crash. A state passed to
+// one is reused by later gets (FMI 2.0 and 3.0 alike). A pointer the master passes as a state is
+// dereferenced only if `LIVE` holds it as one: a freed state or a foreign pointer gets an error,
+// not a crash. A state passed to
 // fmiXFreeFMUstate where the address of its variable belongs (as fmusim's FMU-state files do) is
 // freed, with a warning in the log.
 // ---------------------------------------------------------------------------------------------
-
-static LIVE_STATES: Mutex<BTreeSet<usize>> = Mutex::new(BTreeSet::new());
-
-fn live_states() -> MutexGuard<'static, BTreeSet<usize>> {
-    // A panic elsewhere cannot leave the set half-changed: each use is one insert, remove or
-    // lookup.
-    LIVE_STATES.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn is_live(p: *const c_void) -> bool {
-    live_states().contains(&(p as usize))
-}
 
 fn not_live<V: Version>(what: &str) -> ModelError {
     err(format!(
@@ -436,16 +442,16 @@ unsafe fn store<V: Version>(slot: *mut *mut c_void, bytes: Vec<u8>) -> Result<()
     if slot.is_null() {
         return Err(null_slot::<V>());
     }
-    if is_live(slot.cast()) {
+    if is_live(slot.cast(), Handle::State) {
         return Err(state_for_slot::<V>());
     }
     // SAFETY: non-null pointer to the master's variable (the caller's guarantee).
     let slot = unsafe { &mut *slot };
     if slot.is_null() {
         let state = Box::into_raw(Box::new(SavedState { bytes }));
-        live_states().insert(state as usize);
+        live().insert(state as usize, Handle::State);
         *slot = state.cast();
-    } else if is_live(*slot) {
+    } else if is_live(*slot, Handle::State) {
         // SAFETY: a live state: made by this library with Box::into_raw and not freed; the
         // standard lets the master pass it again to be overwritten.
         unsafe { &mut *slot.cast::<SavedState>() }.bytes = bytes;
@@ -464,7 +470,7 @@ unsafe fn saved<'a, V: Version>(p: *mut c_void, null: &str) -> Result<&'a SavedS
     if p.is_null() {
         return Err(err(null.to_owned()));
     }
-    if !is_live(p) {
+    if !is_live(p, Handle::State) {
         return Err(not_live::<V>(V::FMU_STATE_WORD));
     }
     // SAFETY: a live state: made by this library with Box::into_raw and not freed; it stays
@@ -512,7 +518,7 @@ pub(crate) fn free_fmu_state<V: Version>(
         if slot.is_null() {
             return Err(null_slot::<V>());
         }
-        if live_states().remove(&(slot as usize)) {
+        if take(slot.cast(), Handle::State) {
             // The state itself where the address of its variable belongs: what to free is not
             // in doubt, so it is freed, and the master is told (fmusim does this).
             // SAFETY: it was live, so made by this library with Box::into_raw and not freed; it
@@ -533,7 +539,7 @@ pub(crate) fn free_fmu_state<V: Version>(
         if slot.is_null() {
             return Ok(Status::Ok);
         }
-        if !live_states().remove(&(*slot as usize)) {
+        if !take(*slot, Handle::State) {
             return Err(not_live::<V>(&format!("*{}", V::FMU_STATE_WORD)));
         }
         // SAFETY: it was live, so made by this library with Box::into_raw and not freed; it has
