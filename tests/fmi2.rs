@@ -508,11 +508,15 @@ fn registry_guids_are_distinct_and_stable() {
 
 /// What the layer promises for every model of the registry, the plant's and the HIL adapter's
 /// too: a model description that fmi-schema reads, with every output's dependencies, and an
-/// instance that the C ABI makes and frees by GUID.
+/// instance that the C ABI makes and frees by GUID. The description an instance owns is the
+/// packaged one, found by the same GUID.
 #[test]
 fn every_registered_model_describes_itself_and_instantiates_by_guid() {
     for entry in fmus::MODELS {
         let d = (entry.description)();
+        assert_eq!(entry.fresh_description(), *d, "{}", d.model_name);
+        let (found, _) = flexjoint::fmi::model::fresh_by_guid(fmus::MODELS, &d.guid).unwrap();
+        assert_eq!((found.description)().model_name, d.model_name);
         let text = xml::fmi2_model_description(d);
         let md: fmi_schema::fmi2::Fmi2ModelDescription = text
             .parse()

@@ -229,11 +229,11 @@ pub(crate) fn instantiate<V: Version>(
             Ok(t) => t,
             Err(e) => return fail(e.message),
         };
-        let Some(entry) = model::by_guid(fmus::MODELS, token) else {
+        let Some((entry, desc)) = model::fresh_by_guid(fmus::MODELS, token) else {
             let known: Vec<String> = fmus::MODELS
                 .iter()
                 .map(|m| {
-                    let d = (m.description)();
+                    let d = m.fresh_description();
                     format!("{} {}", d.model_identifier, d.guid)
                 })
                 .collect();
@@ -245,11 +245,10 @@ pub(crate) fn instantiate<V: Version>(
                 known.join(", ")
             ));
         };
-        let desc = (entry.description)();
-        if let Err(msg) = check(desc) {
+        if let Err(msg) = check(&desc) {
             return fail(msg);
         }
-        let log = Log::new(sink(), req.logging_on, Some(desc));
+        let log = Log::new(sink(), req.logging_on, Some(&desc));
         let args = InstanceArgs {
             instance_name: req.name,
             resource_location: req.resources,
@@ -311,6 +310,11 @@ fn take(p: *const c_void, what: Handle) -> bool {
     let live_as_what = live.get(&(p as usize)) == Some(&what);
     if live_as_what {
         live.remove(&(p as usize));
+        if live.is_empty() {
+            // An emptied map still holds its node; a new one holds nothing, so that a library
+            // unloaded with nothing live leaves nothing on the heap.
+            *live = BTreeMap::new();
+        }
     }
     live_as_what
 }

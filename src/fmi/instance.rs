@@ -99,7 +99,7 @@ pub fn c_string(s: &str) -> CString {
 
 /// One Co-Simulation instance of version `V`.
 pub struct Instance<V: Version> {
-    pub desc: &'static ModelDescription,
+    pub desc: Box<ModelDescription>,
     model: Box<dyn Model>,
     values: Values,
     pub state: V::State,
@@ -115,15 +115,15 @@ pub struct Instance<V: Version> {
 }
 
 impl<V: Version> Instance<V> {
-    pub fn new(desc: &'static ModelDescription, model: Box<dyn Model>, log: Log) -> Self {
+    pub fn new(desc: ModelDescription, model: Box<dyn Model>, log: Log) -> Self {
         Instance {
-            desc,
             model,
-            values: Values::new(desc),
+            values: Values::new(&desc),
             state: V::INSTANTIATED,
             time: desc.default_experiment.start_time,
             stop_time: None,
             last_successful_time: desc.default_experiment.start_time,
+            desc: Box::new(desc),
             terminate_requested: false,
             log,
             outputs_dirty: true,
@@ -196,9 +196,8 @@ impl<V: Version> Instance<V> {
     }
 
     /// The variable behind `vr`, if it exists and has type `ty`.
-    fn variable(&self, vr: Vr, ty: Type) -> Result<&'static Variable, ModelError> {
-        let desc = self.desc;
-        let v = desc.variable(vr).ok_or_else(|| self.unknown(vr))?;
+    fn variable(&self, vr: Vr, ty: Type) -> Result<&Variable, ModelError> {
+        let v = self.desc.variable(vr).ok_or_else(|| self.unknown(vr))?;
         if v.ty() != ty {
             return Err(Self::wrong_type(v));
         }
@@ -497,7 +496,7 @@ impl<V: Version> Instance<V> {
     }
 
     pub fn reset(&mut self) -> CallResult {
-        self.values.reset(self.desc);
+        self.values.reset(&self.desc);
         self.time = self.desc.default_experiment.start_time;
         self.last_successful_time = self.time;
         self.stop_time = None;
@@ -724,7 +723,7 @@ impl<V: Version> Instance<V> {
         let has_stop = r.bytes(1).map_err(bad)?[0] != 0;
         let stop = r.f64().map_err(bad)?;
         let terminate_requested = r.bytes(1).map_err(bad)?[0] != 0;
-        let mut values = Values::new(self.desc);
+        let mut values = Values::new(&self.desc);
         values.deserialize(&mut r).map_err(bad)?;
         let n = r.u32().map_err(bad)? as usize;
         let model = r.bytes(n).map_err(bad)?;

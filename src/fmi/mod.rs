@@ -51,14 +51,18 @@
 //!    do; a panic is caught and becomes `fmi2Fatal` for that call. Internal state that is not in
 //!    `Values` is saved and restored byte-exactly by `save_state`/`restore_state` (FMU state and
 //!    its serialization are then free).
-//! 3. **One line in `crate::fmus::MODELS`**, with a [`ModelEntry`] `{ description, instantiate }`
-//!    exported by the model's file (`instantiate` is [`model::instantiate_default`] for a model
-//!    whose new instance is its `Default` value).
+//! 3. **One line in `crate::fmus::MODELS`**, with a [`ModelEntry`]
+//!    `{ description, build, instantiate }` exported by the model's file: the cached description
+//!    (for Rust callers), the function that builds the table (each instance made through the C
+//!    ABI owns a fresh copy, so that unloading the library frees everything), and
+//!    `instantiate` ([`model::instantiate_default`] for a model whose new instance is its
+//!    `Default` value).
 //!
 //! ```ignore
 //! // src/fmus/<model>.rs
 //! pub const ENTRY: ModelEntry = ModelEntry {
 //!     description,
+//!     build: build_description,
 //!     instantiate: model::instantiate_default::<MyFmu>,
 //! };
 //! pub fn description() -> &'static ModelDescription {

@@ -72,9 +72,22 @@ pub fn instantiate_default<M: Model + Default + 'static>(
 /// One model, as the list of a library's FMUs holds it (`crate::fmus::MODELS` for this project).
 #[derive(Clone, Copy)]
 pub struct ModelEntry {
-    /// Its description, built once on first use (immutable afterwards, shared by instances).
+    /// Its description, built once on first use and kept for the life of the process: for Rust
+    /// callers (packaging, the runner, tests), which link the crate rather than load it.
     pub description: fn() -> &'static ModelDescription,
+    /// Builds its table anew (unchecked: see [`ModelEntry::fresh_description`]).
+    pub build: fn() -> ModelDescription,
     pub instantiate: Instantiate,
+}
+
+impl ModelEntry {
+    /// A description of its own, for an instance to own. The exported functions keep nothing on
+    /// the heap beyond the instances and FMU states they hand out: a master that unloads the
+    /// library (fmpy does after every run) gets all of its memory back, which memory held by a
+    /// static would never return.
+    pub fn fresh_description(&self) -> ModelDescription {
+        checked((self.build)())
+    }
 }
 
 impl fmt::Debug for ModelEntry {
@@ -88,6 +101,17 @@ impl fmt::Debug for ModelEntry {
 /// The model of `models` whose GUID (FMI 2.0) or instantiation token (FMI 3.0) this is.
 pub fn by_guid<'a>(models: &'a [ModelEntry], guid: &str) -> Option<&'a ModelEntry> {
     models.iter().find(|m| (m.description)().guid == guid)
+}
+
+/// The same, with a fresh description of that model ([`ModelEntry::fresh_description`]).
+pub fn fresh_by_guid<'a>(
+    models: &'a [ModelEntry],
+    guid: &str,
+) -> Option<(&'a ModelEntry, ModelDescription)> {
+    models.iter().find_map(|m| {
+        let d = m.fresh_description();
+        (d.guid == guid).then_some((m, d))
+    })
 }
 
 /// Builds a model's description once and keeps it; for a model's `description` function:
@@ -105,10 +129,14 @@ pub fn cached(
     cell: &'static OnceLock<ModelDescription>,
     build: fn() -> ModelDescription,
 ) -> &'static ModelDescription {
-    cell.get_or_init(|| match build().finish() {
+    cell.get_or_init(|| checked(build()))
+}
+
+fn checked(table: ModelDescription) -> ModelDescription {
+    match table.finish() {
         Ok(d) => d,
         Err(e) => panic!("{e}"),
-    })
+    }
 }
 
 /// Status of a call, in the vocabulary shared by FMI 2.0 and 3.0.

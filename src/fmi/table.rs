@@ -245,8 +245,8 @@ pub struct TableError {
 }
 
 impl ModelDescription {
-    /// Checks the table and computes its GUID. Call once per model ([`super::model::cached`]
-    /// keeps the result).
+    /// Checks the table and computes its GUID ([`super::model::cached`] keeps the result for
+    /// Rust callers; each instance made through the C ABI owns one).
     pub fn finish(mut self) -> Result<Self, TableError> {
         let err = |reason: String| TableError {
             model: self.model_name,

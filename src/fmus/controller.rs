@@ -32,6 +32,7 @@ use std::sync::OnceLock;
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
+    build: build_description,
     instantiate: model::instantiate_default::<ControllerFmu>,
 };
 
@@ -498,7 +499,7 @@ impl Model for ControllerFmu {
     }
 
     fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
-        let h = self.h.unwrap_or(description().default_experiment.step_size);
+        let h = self.h.unwrap_or(super::arm::EXPERIMENT.step_size);
         let (c, x) = self.at(ctx)?;
         let out = c.evaluate(ctx.time, &x).map_err(|e| {
             ModelError::error(model::category::ERROR, format!("t = {}: {e}", ctx.time))

@@ -17,6 +17,7 @@ use std::sync::OnceLock;
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
+    build: build_description,
     instantiate: model::instantiate_default::<PlantFmu>,
 };
 

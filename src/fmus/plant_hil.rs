@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 
 pub const ENTRY: ModelEntry = ModelEntry {
     description,
+    build: build_description,
     instantiate,
 };
 
