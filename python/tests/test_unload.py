@@ -4,7 +4,7 @@ memory.
 fmpy's `freeInstance` unloads the shared library (dlclose). Memory that a library keeps in a
 static is never freed then: a sweep of thousands of runs in one Python process would grow by it
 every run. These tests make runs as fmpy makes them, 450 in a row on one extracted FMU, and bound
-what the process keeps over the last 300. A library that cached its model descriptions kept 19 kB (controller) to
+what the process keeps over the last 300. A library that cached its model descriptions kept 20 kB (controller) to
 47 kB (plant) per run, 6 to 14 MB over these runs.
 """
 
