@@ -66,7 +66,8 @@ def test_instances_in_parallel_threads_step_as_they_do_alone(tmp_path, name):
     assert sorted(together) == list(range(RUNS)), "a thread's run failed (see its traceback above)"
     for seed in range(RUNS):
         a, b = alone[seed], together[seed]
-        assert a.shape == (STEPS, len(a[0])) and np.isfinite(a).all()
+        n_outputs = sum(v.type == "Real" and v.causality == "output" for v in md.modelVariables)
+        assert a.shape == (STEPS, n_outputs) and n_outputs > 0 and np.isfinite(a).all()
         # The seeds differ, so a run that read another's state would differ from its run alone.
         assert np.array_equal(a, b), (
             f"{name}, run {seed}: in parallel it differs from alone by up to "
