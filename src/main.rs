@@ -50,6 +50,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    init_log();
     let result = match cli.command {
         None => main_job(&cli.fmu_dir),
         Some(Command::Fmu) => package(&cli.fmu_dir),
@@ -65,6 +66,25 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// The FMUs' log lines reach this process through the importer, which forwards them to `log`
+/// with the instance's name as the target; without a logger they would be lost, and an error
+/// that says "see the FMU's log above" would have nothing above it. RUST_LOG sets the level
+/// (default: warnings and errors, `RUST_LOG=info` adds every line an FMU logs, `RUST_LOG=off`
+/// none).
+fn init_log() {
+    use std::io::Write;
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn"))
+        .format(|out, r| {
+            let level = r.level().as_str().to_lowercase();
+            if r.module_path() == Some("logger") {
+                writeln!(out, "  {} FMU, {level}: {}", r.target(), r.args())
+            } else {
+                writeln!(out, "  {level}: {}", r.args())
+            }
+        })
+        .init();
 }
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;

@@ -18,7 +18,7 @@ use common::{
     Rng,
 };
 use libloading::Library;
-use std::ffi::{c_char, c_void, CString};
+use std::ffi::{c_char, c_int, c_void, CString};
 use std::path::PathBuf;
 use std::sync::{Mutex, OnceLock};
 
@@ -215,6 +215,38 @@ fn logs_of(instance: &str) -> Vec<(log::Level, String)> {
         .filter(|(n, _, _)| n == instance)
         .map(|(_, l, m)| (*l, m.clone()))
         .collect()
+}
+
+/// The importer's logger (crates/fmi-sys) gives every FMI 2.0 status a level an importer shows
+/// as it should: a Discard says why a step or value was refused, so it is a warning, not a trace
+/// line that a command line's default filter would drop.
+#[test]
+fn the_importers_logger_levels_each_status() {
+    install_log_capture();
+    let name = c"levels";
+    for (status, level) in [
+        (OK, log::Level::Info),
+        (fmi2Status_fmi2Warning, log::Level::Warn),
+        (DISCARD, log::Level::Warn),
+        (ERROR, log::Level::Error),
+        (fmi2Status_fmi2Fatal, log::Level::Error),
+        (fmi2Status_fmi2Pending, log::Level::Info),
+    ] {
+        // SAFETY: NUL-terminated strings alive for the call; "%s" with one string argument.
+        unsafe {
+            fmi_sys::fmi2::logger::callback_logger_handler(
+                std::ptr::null_mut(),
+                name.as_ptr(),
+                status,
+                c"logStatus".as_ptr(),
+                c"status %d: %s".as_ptr(),
+                status as c_int,
+                c"why".as_ptr(),
+            );
+        }
+        let last = logs_of("levels").pop().unwrap();
+        assert_eq!(last, (level, format!("status {status}: why")));
+    }
 }
 
 fn callbacks() -> &'static fmi2CallbackFunctions {

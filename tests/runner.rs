@@ -299,6 +299,60 @@ fn runs_write_results_and_figures() {
     );
 }
 
+/// A run an FMU stops says so, and the FMU's own line that says why is printed before it (the
+/// error points to it). A push of 1e9 N throws the plant far outside the model's range within
+/// two steps; the controller then refuses to give the torque its law computes (non-finite).
+#[test]
+fn a_run_an_fmu_stops_shows_the_fmus_log_line() {
+    let dir = tempdir().join("stopped");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("absurd.toml");
+    std::fs::write(
+        &file,
+        "name = \"absurd\"\nduration = 0.1\n\n[[push]]\nstart = 0.0\nend = 0.1\nforce = [1e9, 0.0]\n",
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .arg("--fmu-dir")
+        .arg(fmus())
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    let line = stderr
+        .find("controller FMU, error: fmi2GetReal: t = 0.")
+        .unwrap_or_else(|| panic!("no error line of the controller FMU in:\n{stderr}"));
+    assert!(
+        stderr[line..].contains("the law produced a non-finite"),
+        "{stderr}"
+    );
+    let stopped = stderr
+        .find("error: the run stopped early: ImpedanceController: fmi2GetReal failed")
+        .unwrap_or_else(|| panic!("{stderr}"));
+    assert!(
+        line < stopped,
+        "the FMU's line comes before the error:\n{stderr}"
+    );
+    // RUST_LOG=off is the way to silence them.
+    let quiet = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .env("RUST_LOG", "off")
+        .arg("--fmu-dir")
+        .arg(fmus())
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    let quiet_err = String::from_utf8_lossy(&quiet.stderr);
+    assert!(!quiet.status.success());
+    assert!(!quiet_err.contains("FMU, "), "{quiet_err}");
+}
+
 /// The main job as a newcomer runs it (`cargo run --release`, here the built binary in a fresh
 /// folder): it packages the FMUs, co-simulates them, and its CSV agrees with the same scenario
 /// on the exact reference loop.
@@ -317,6 +371,12 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("controller and plant FMUs"), "{stdout}");
+    // The FMUs' own log lines reach the terminal: the controller's sampling warning.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("controller FMU, warn: t = 0, step h = 0.001 s: K_theta[2]"),
+        "{stderr}"
+    );
     for f in [
         "ImpedanceController.fmu",
         "FlexibleJointArm.fmu",

@@ -1,5 +1,6 @@
 //! An FMI 2.0 logger callback that forwards an FMU's messages to the `log` facade, as the crates.io
-//! fmi-sys does: the C side (logger.c) formats the printf-style message.
+//! fmi-sys does (the C side, logger.c, formats the printf-style message), except that a Discard
+//! is a warning here: the crates.io crate logs it as a trace line, which a default filter drops.
 
 use crate::fmi2 as binding;
 use std::ffi::{c_char, c_int, c_void, CStr};
@@ -22,10 +23,11 @@ extern "C" fn callback_log(
         // alive for this call.
         unsafe { CStr::from_ptr(p) }.to_string_lossy()
     };
+    // Discard says why a step or a value was refused, which an importer shows like a warning
+    // (the fmi crate's FMI 3.0 logger does the same); Pending is progress.
     let level = match status as binding::fmi2Status {
-        binding::fmi2Status_fmi2OK => log::Level::Info,
-        binding::fmi2Status_fmi2Warning => log::Level::Warn,
-        binding::fmi2Status_fmi2Discard | binding::fmi2Status_fmi2Pending => log::Level::Trace,
+        binding::fmi2Status_fmi2OK | binding::fmi2Status_fmi2Pending => log::Level::Info,
+        binding::fmi2Status_fmi2Warning | binding::fmi2Status_fmi2Discard => log::Level::Warn,
         _ => log::Level::Error,
     };
     let instance = text_of(instance);
