@@ -140,6 +140,21 @@ def test_a_run_that_cannot_load_its_fmus_raises_the_runners_message(tmp_path):
     assert not partial.completed and "cannot load" in partial.error
 
 
+def test_the_fmus_log_lines_reach_pythons_logging(caplog):
+    # A 1e9 N push throws the plant far outside the model's range; the controller FMU refuses to
+    # give the non-finite torque its law computes, and its log line says so.
+    absurd = {"duration": 0.1, "push": [{"start": 0.0, "end": 0.1, "force": [1e9, 0.0]}]}
+    with caplog.at_level("WARNING"):
+        with pytest.raises(flexjoint.RunError, match="see the FMU's log above") as e:
+            flexjoint.run(absurd)
+    assert len(e.value.run) > 0
+    fmu = [r for r in caplog.records if r.name == "flexjoint.fmu.controller"]
+    assert any(r.levelname == "ERROR" and "the law produced a non-finite" in r.getMessage() for r in fmu), [
+        (r.name, r.levelname, r.getMessage()) for r in caplog.records
+    ]
+    assert any(r.levelname == "WARNING" and "K_theta[2]*h/I_M[2]" in r.getMessage() for r in fmu)
+
+
 def test_the_reference_backend_agrees_with_the_fmus():
     fmu = flexjoint.run(SHORT)
     ref = flexjoint.run(dict(SHORT, backend="reference"))

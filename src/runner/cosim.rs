@@ -189,8 +189,12 @@ impl Slave {
                 (v.name.clone(), (v.value_reference, kind))
             })
             .collect();
+        // The FMUs log every call they answer when logging is on; ask for that only when this
+        // process keeps info lines (RUST_LOG=info), since formatting 40,000 lines a run that a
+        // filter drops costs time. Warnings and errors come either way.
+        let logging_on = log::max_level() >= log::LevelFilter::Info;
         let instance = import
-            .instantiate_cs(instance_name, false, true)
+            .instantiate_cs(instance_name, false, logging_on)
             .map_err(load_err)?;
         Ok(Slave {
             name: import.model_description().model_name.clone(),

@@ -477,9 +477,51 @@ fn write_sweep_outputs(
     .map_err(RunError::new_err)
 }
 
+/// The importer hands the FMUs' log lines to `log` with the instance's name as the target
+/// ("controller", "plant"); here they become Python log records of `flexjoint.fmu.<instance>`,
+/// beside the crate's own lines under `flexjoint.<module>`. Without it a run's error that says
+/// "see the FMU's log above" would have nothing above it.
+struct FmuLog(pyo3_log::Logger);
+
+impl log::Log for FmuLog {
+    fn enabled(&self, m: &log::Metadata) -> bool {
+        m.level() <= log::max_level()
+    }
+
+    fn log(&self, r: &log::Record) {
+        if r.module_path() != Some("logger") {
+            return self.0.log(r);
+        }
+        let target = format!("flexjoint::fmu::{}", r.target());
+        self.0.log(
+            &log::Record::builder()
+                .args(*r.args())
+                .level(r.level())
+                .target(&target)
+                .module_path(r.module_path())
+                .build(),
+        );
+    }
+
+    fn flush(&self) {}
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
+    // Warnings and errors by default; a run asks its FMUs for every call's line only when info
+    // lines are kept (src/runner/cosim.rs), and Python's logging then filters by its own levels.
+    // `RUST_LOG=info` keeps them, as for the command line (a level only; anything else keeps
+    // the default).
+    let level = std::env::var("RUST_LOG")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(log::LevelFilter::Warn);
+    let logger = pyo3_log::Logger::new(py, pyo3_log::Caching::LoggersAndLevels)?.filter(level);
+    // A second import of the module in one process keeps the first logger.
+    if log::set_boxed_logger(Box::new(FmuLog(logger))).is_ok() {
+        log::set_max_level(level);
+    }
     m.add("ScenarioError", py.get_type::<ScenarioError>())?;
     m.add("RunError", py.get_type::<RunError>())?;
     m.add("COLUMNS", PyList::new(py, Record::COLUMNS)?)?;
