@@ -170,6 +170,54 @@ fn the_reference_backend_is_the_closed_loop() {
     assert!(c.ratio > 0.9 && c.ratio < 1.02, "{c:?}");
 }
 
+/// The summary reports only what the run measured: a push whose plateau the run never
+/// reached has no compliance line (the others keep their numbers), and with a force on the
+/// whole run the tracking error while free is "not measured", not 0 mm.
+#[test]
+fn the_summary_claims_nothing_a_run_did_not_reach() {
+    use flexjoint::runner::results::Summary;
+    let spec = RunSpec {
+        backend: Backend::Reference,
+        ..RunSpec::default()
+    };
+    let whole = simulate(&spec, Path::new("unused"));
+    let pushes: Vec<usize> = whole.summary.compliance.iter().map(|c| c.push).collect();
+    assert_eq!(pushes, [1, 2]);
+    assert!(whole.summary.free_samples > 0);
+    // Cut between the two pushes' plateau ends (2.3 s and 3.8 s).
+    let cut = &whole.records[..3000];
+    let part = Summary::of(&spec, cut);
+    assert!(part.diverged);
+    assert_eq!(part.compliance, whole.summary.compliance[..1]);
+    assert_eq!(part.compliance[0].push, 1);
+    // Before push 1's plateau ended, no compliance at all.
+    assert!(Summary::of(&spec, &whole.records[..2000])
+        .compliance
+        .is_empty());
+
+    let pushed = RunSpec {
+        duration: 1.5,
+        push: flexjoint::closed_loop::Push {
+            segments: vec![flexjoint::closed_loop::PushSegment {
+                start: 0.0,
+                end: 1.5,
+                force: [1.0, 0.0],
+                ramp: 0.0,
+            }],
+        },
+        ..spec
+    };
+    let out = simulate(&pushed, Path::new("unused"));
+    assert_eq!(out.summary.free_samples, 0);
+    let mut text = Vec::new();
+    out.summary.print(&mut text).unwrap();
+    let text = String::from_utf8(text).unwrap();
+    assert!(
+        text.contains("tracking error while free:   not measured"),
+        "{text}"
+    );
+}
+
 #[test]
 fn csv_round_trips_with_fmu_names() {
     let spec = RunSpec {

@@ -155,6 +155,14 @@ def test_the_fmus_log_lines_reach_pythons_logging(caplog):
     assert any(r.levelname == "WARNING" and "K_theta[2]*h/I_M[2]" in r.getMessage() for r in fmu)
 
 
+def test_the_summary_says_what_it_did_not_measure():
+    pushed = flexjoint.run({"duration": 0.3, "push": [{"start": 0.0, "end": 0.3, "force": [1.0, 0.0]}]})
+    assert pushed.summary["free_error"] is None
+    assert [c["push"] for c in pushed.summary["compliance"]] == [1]
+    free = flexjoint.run({"duration": 1.5, "push": []})
+    assert 0.0 <= free.summary["free_error"] < 1e-3
+
+
 def test_the_reference_backend_agrees_with_the_fmus():
     fmu = flexjoint.run(SHORT)
     ref = flexjoint.run(dict(SHORT, backend="reference"))

@@ -156,6 +156,8 @@ pub fn read_csv(path: &std::path::Path) -> Result<Vec<Record>, Box<dyn std::erro
 /// The compliance of one push: ΔP at the end of its plateau against K_d⁻¹ F.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Compliance {
+    /// Which push of the scenario (1 for the first).
+    pub push: usize,
     pub t: f64,
     pub force: [f64; 2],
     pub dp: [f64; 2],
@@ -174,8 +176,11 @@ pub struct Span {
 /// What the main job prints.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
-    /// Largest |ΔP| while no force acted for at least [`Summary::SETTLE`] s (m).
+    /// Largest |ΔP| while no force acted for at least [`Summary::SETTLE`] s (m); 0 when no
+    /// sample was (`free_samples`).
     pub free_error: f64,
+    /// How many samples that is.
+    pub free_samples: usize,
     pub compliance: Vec<Compliance>,
     pub peak_u: [f64; 2],
     /// Time with a torque limit active on either joint (s).
@@ -219,6 +224,7 @@ impl Summary {
         let sensed = |r: &Record| [r.signals.f[0] - bias[0], r.signals.f[1] - bias[1]];
         let mut last_force = f64::NEG_INFINITY;
         let mut free_error: f64 = 0.0;
+        let mut free_samples = 0usize;
         let mut peak_u = [0.0f64; 2];
         let mut peak_deflection = [0.0f64; 2];
         let mut saturated = 0usize;
@@ -235,6 +241,7 @@ impl Summary {
                 saturated_free += usize::from(r.saturated);
                 if r.t - last_force >= Self::SETTLE {
                     free_error = free_error.max(r.dp()[0].hypot(r.dp()[1]));
+                    free_samples += 1;
                 }
             }
             for i in 0..2 {
@@ -265,13 +272,21 @@ impl Summary {
         } else {
             1
         };
+        let expected_steps = (spec.duration / spec.step).round() as usize;
+        let diverged = records.len() < expected_steps;
         let compliance = spec
             .push
             .segments
             .iter()
-            .filter_map(|seg| {
+            .enumerate()
+            .filter_map(|(k, seg)| {
                 let ramp = seg.ramp.min(0.5 * (seg.end - seg.start));
                 let t = seg.end - ramp - spec.step;
+                // A run that stopped before the plateau's end has no compliance for this push
+                // (where the scenario's duration ends first, its last sample is measured).
+                if diverged && records.last()?.t < t - 0.5 * spec.step {
+                    return None;
+                }
                 let at = records.iter().rposition(|r| r.t <= t)?;
                 let rec = &records[at];
                 let from = at + 1 - window.min(at + 1);
@@ -285,6 +300,7 @@ impl Summary {
                 let expected = [force[0] / k_d[0], force[1] / k_d[1]];
                 let e = expected[0].hypot(expected[1]);
                 (e > 0.0).then(|| Compliance {
+                    push: k + 1,
                     t: rec.t,
                     force,
                     dp: rec.dp(),
@@ -293,9 +309,9 @@ impl Summary {
                 })
             })
             .collect();
-        let expected_steps = (spec.duration / spec.step).round() as usize;
         Summary {
             free_error,
+            free_samples,
             compliance,
             peak_u,
             saturated_time: saturated as f64 * spec.step,
@@ -307,23 +323,31 @@ impl Summary {
             ripple: ripple(records),
             peak_deflection,
             steps: records.len(),
-            diverged: records.len() < expected_steps,
+            diverged,
         }
     }
 
     pub fn print(&self, out: &mut impl Write) -> std::io::Result<()> {
-        writeln!(
-            out,
-            "  tracking error while free:   {:.3} mm (max |P - P_d| with no force for {} s)",
-            1e3 * self.free_error,
-            Self::SETTLE
-        )?;
-        for (k, c) in self.compliance.iter().enumerate() {
+        if self.free_samples == 0 {
+            writeln!(
+                out,
+                "  tracking error while free:   not measured (no sample with no force for {} s)",
+                Self::SETTLE
+            )?;
+        } else {
+            writeln!(
+                out,
+                "  tracking error while free:   {:.3} mm (max |P - P_d| with no force for {} s)",
+                1e3 * self.free_error,
+                Self::SETTLE
+            )?;
+        }
+        for c in &self.compliance {
             writeln!(
                 out,
                 "  push {} at t = {:.2} s:       F = ({:+.2}, {:+.2}) N, dP = ({:+.1}, {:+.1}) mm, \
                  K_d^-1 F = ({:+.1}, {:+.1}) mm: {:.1} %",
-                k + 1,
+                c.push,
                 c.t,
                 c.force[0],
                 c.force[1],

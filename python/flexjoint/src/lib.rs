@@ -174,10 +174,12 @@ fn pair<'py>(py: Python<'py>, v: [f64; 2]) -> PyResult<Bound<'py, PyList>> {
 
 fn summary_dict<'py>(py: Python<'py>, s: &Summary) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("free_error", s.free_error)?;
+    // None where no sample was free of force long enough to measure it.
+    d.set_item("free_error", (s.free_samples > 0).then_some(s.free_error))?;
     let pushes = PyList::empty(py);
     for c in &s.compliance {
         let p = PyDict::new(py);
+        p.set_item("push", c.push)?;
         p.set_item("t", c.t)?;
         p.set_item("force", pair(py, c.force)?)?;
         p.set_item("dP", pair(py, c.dp)?)?;
