@@ -360,15 +360,23 @@ fn a_run_an_fmu_stops_shows_the_fmus_log_line() {
         "name = \"absurd\"\nduration = 0.1\n\n[[push]]\nstart = 0.0\nend = 0.1\nforce = [1e9, 0.0]\n",
     )
     .unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
-        .arg("--fmu-dir")
-        .arg(fmus())
-        .arg("run")
-        .arg(&file)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
+    // The run with RUST_LOG as given (None: unset, the default).
+    let run = |rust_log: Option<&str>| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"));
+        cmd.env_remove("RUST_LOG");
+        if let Some(level) = rust_log {
+            cmd.env("RUST_LOG", level);
+        }
+        cmd.arg("--fmu-dir")
+            .arg(fmus())
+            .arg("run")
+            .arg(&file)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .unwrap()
+    };
+    let out = run(None);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
     let line = stderr
@@ -386,16 +394,7 @@ fn a_run_an_fmu_stops_shows_the_fmus_log_line() {
         "the FMU's line comes before the error:\n{stderr}"
     );
     // RUST_LOG=off is the way to silence them.
-    let quiet = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
-        .env("RUST_LOG", "off")
-        .arg("--fmu-dir")
-        .arg(fmus())
-        .arg("run")
-        .arg(&file)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
+    let quiet = run(Some("off"));
     let quiet_err = String::from_utf8_lossy(&quiet.stderr);
     assert!(!quiet.status.success());
     assert!(!quiet_err.contains("FMU, "), "{quiet_err}");
