@@ -409,6 +409,7 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
     std::fs::create_dir_all(&dir).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
         .current_dir(&dir)
+        .env_remove("RUST_LOG")
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
