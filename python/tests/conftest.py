@@ -1,5 +1,6 @@
 """Shared fixtures: the repository, the built controller FMU, and the Rust core's reference outputs."""
 
+import os
 import pathlib
 import subprocess
 
@@ -7,6 +8,10 @@ import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
+
+# The tests read the FMUs' log lines at the default level (flexjoint reads RUST_LOG when it is
+# imported, which is after this file).
+os.environ.pop("RUST_LOG", None)
 CONTROLLER_FMU = REPO / "fmu" / "ImpedanceController.fmu"
 
 
