@@ -67,7 +67,7 @@ fn every_shipped_scenario_parses_and_runs_a_short_version() {
         for out in [&fmu, &reference] {
             assert!(out.error.is_none(), "{}: {:?}", file.display(), out.error);
             assert_eq!(out.records.len(), 1500, "{}", file.display());
-            let e = out.summary.free_error;
+            let e = out.summary.free_error.expect("free for a second");
             assert!(e < 5e-3, "{}: {e:e}", file.display());
         }
         let dp = fmu
@@ -183,7 +183,7 @@ fn the_summary_claims_nothing_a_run_did_not_reach() {
     let whole = simulate(&spec, Path::new("unused"));
     let pushes: Vec<usize> = whole.summary.compliance.iter().map(|c| c.push).collect();
     assert_eq!(pushes, [1, 2]);
-    assert!(whole.summary.free_samples > 0);
+    assert!(whole.summary.free_error.is_some());
     // Cut between the two pushes' plateau ends (2.3 s and 3.8 s).
     let cut = &whole.records[..3000];
     let part = Summary::of(&spec, cut);
@@ -208,7 +208,7 @@ fn the_summary_claims_nothing_a_run_did_not_reach() {
         ..spec
     };
     let out = simulate(&pushed, Path::new("unused"));
-    assert_eq!(out.summary.free_samples, 0);
+    assert_eq!(out.summary.free_error, None);
     let mut text = Vec::new();
     out.summary.print(&mut text).unwrap();
     let text = String::from_utf8(text).unwrap();
@@ -456,11 +456,8 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
     assert!(dp < 1e-8, "max |p_fmu - p_ref| = {dp:e} m");
     assert!(du < 1e-6, "max |u_fmu - u_ref| = {du:e} N.m");
     let summary = flexjoint::runner::results::Summary::of(&spec, &fmu);
-    assert!(
-        summary.free_error < 1e-3,
-        "free tracking {:e}",
-        summary.free_error
-    );
+    let free = summary.free_error.expect("free for a second");
+    assert!(free < 1e-3, "free tracking {free:e}");
     for (c, r) in summary.compliance.iter().zip(&reference.summary.compliance) {
         assert!((c.ratio - r.ratio).abs() < 0.01, "{c:?} vs {r:?}");
     }
@@ -486,14 +483,15 @@ fn the_realistic_experiment_through_the_fmus_meets_its_bar() {
     let out = simulate(&spec, fmus());
     assert!(out.error.is_none(), "{:?}", out.error);
     let s = &out.summary;
+    let free = s.free_error.expect("free for a second");
     eprintln!(
         "realistic: free {:.3} mm, compliance {:?}, ripple {:?} N.m, joint 2 beyond its drive {:.3} s",
-        1e3 * s.free_error,
+        1e3 * free,
         s.compliance.iter().map(|c| c.ratio).collect::<Vec<_>>(),
         s.ripple,
         s.saturated_joint[1]
     );
-    assert!(s.free_error < 1.5e-3, "free tracking {:e} m", s.free_error);
+    assert!(free < 1.5e-3, "free tracking {free:e} m");
     assert_eq!(s.compliance.len(), 2);
     for c in &s.compliance {
         assert!((c.ratio - 1.0).abs() < 0.05, "{c:?}");

@@ -176,11 +176,9 @@ pub struct Span {
 /// What the main job prints.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
-    /// Largest |ΔP| while no force acted for at least [`Summary::SETTLE`] s (m); 0 when no
-    /// sample was (`free_samples`).
-    pub free_error: f64,
-    /// How many samples that is.
-    pub free_samples: usize,
+    /// Largest |ΔP| while no force acted for at least [`Summary::SETTLE`] s (m); None when no
+    /// sample was free that long.
+    pub free_error: Option<f64>,
     pub compliance: Vec<Compliance>,
     pub peak_u: [f64; 2],
     /// Time with a torque limit active on either joint (s).
@@ -223,8 +221,7 @@ impl Summary {
         let threshold = 1e-9 + 6.0 * spec.sensor.force_noise;
         let sensed = |r: &Record| [r.signals.f[0] - bias[0], r.signals.f[1] - bias[1]];
         let mut last_force = f64::NEG_INFINITY;
-        let mut free_error: f64 = 0.0;
-        let mut free_samples = 0usize;
+        let mut free_error: Option<f64> = None;
         let mut peak_u = [0.0f64; 2];
         let mut peak_deflection = [0.0f64; 2];
         let mut saturated = 0usize;
@@ -240,8 +237,8 @@ impl Summary {
             } else {
                 saturated_free += usize::from(r.saturated);
                 if r.t - last_force >= Self::SETTLE {
-                    free_error = free_error.max(r.dp()[0].hypot(r.dp()[1]));
-                    free_samples += 1;
+                    let e = r.dp()[0].hypot(r.dp()[1]);
+                    free_error = Some(free_error.map_or(e, |m| m.max(e)));
                 }
             }
             for i in 0..2 {
@@ -311,7 +308,6 @@ impl Summary {
             .collect();
         Summary {
             free_error,
-            free_samples,
             compliance,
             peak_u,
             saturated_time: saturated as f64 * spec.step,
@@ -328,19 +324,18 @@ impl Summary {
     }
 
     pub fn print(&self, out: &mut impl Write) -> std::io::Result<()> {
-        if self.free_samples == 0 {
-            writeln!(
+        match self.free_error {
+            Some(e) => writeln!(
+                out,
+                "  tracking error while free:   {:.3} mm (max |P - P_d| with no force for {} s)",
+                1e3 * e,
+                Self::SETTLE
+            )?,
+            None => writeln!(
                 out,
                 "  tracking error while free:   not measured (no sample with no force for {} s)",
                 Self::SETTLE
-            )?;
-        } else {
-            writeln!(
-                out,
-                "  tracking error while free:   {:.3} mm (max |P - P_d| with no force for {} s)",
-                1e3 * self.free_error,
-                Self::SETTLE
-            )?;
+            )?,
         }
         for c in &self.compliance {
             writeln!(

@@ -362,7 +362,8 @@ impl Sweep {
 #[derive(Debug, Clone)]
 pub struct Row {
     pub point: Point,
-    pub free_error: f64,
+    /// None where the run had no sample free of force long enough to measure it.
+    pub free_error: Option<f64>,
     pub compliance: Option<f64>,
     pub peak_u: [f64; 2],
     pub saturated_time: f64,
@@ -384,9 +385,10 @@ impl Row {
         let completed = out.error.is_none() && !s.diverged;
         // Stable: the run completed, no torque limit was held for more than 1 % of the time
         // while no force acted (a push that asks more than a drive gives is no instability),
-        // and the tip tracked within 5 mm while free.
-        let stable =
-            completed && s.saturated_free <= 0.01 * point.spec.duration && s.free_error < 5e-3;
+        // and the tip tracked within 5 mm while free (where it was ever free).
+        let stable = completed
+            && s.saturated_free <= 0.01 * point.spec.duration
+            && s.free_error.is_none_or(|e| e < 5e-3);
         Row {
             free_error: s.free_error,
             compliance: s.compliance.first().map(|c| c.ratio),
@@ -513,7 +515,7 @@ fn write_csv(
     for (k, r) in rows.iter().enumerate() {
         let mut rec = vec![k.to_string(), r.point.coupling.clone()];
         rec.extend(r.point.values.iter().map(|v| v.to_string()));
-        rec.push(format!("{:.6e}", r.free_error));
+        rec.push(r.free_error.map_or(String::new(), |e| format!("{e:.6e}")));
         rec.push(r.compliance.map_or(String::new(), |c| format!("{c:.4}")));
         rec.push(format!("{:.4}", r.peak_u[0]));
         rec.push(format!("{:.4}", r.peak_u[1]));
@@ -599,7 +601,7 @@ fn metrics(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::
     type Metric = (&'static str, fn(&Row) -> Vec<f64>);
     let panels: [Metric; 4] = [
         ("tracking error while free (mm)", |r| {
-            vec![1e3 * r.free_error]
+            r.free_error.map(|e| 1e3 * e).into_iter().collect()
         }),
         ("compliance |dP| / |K_d^-1 F| (%)", |r| {
             r.compliances.iter().map(|c| 100.0 * c).collect()

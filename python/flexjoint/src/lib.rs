@@ -175,7 +175,7 @@ fn pair<'py>(py: Python<'py>, v: [f64; 2]) -> PyResult<Bound<'py, PyList>> {
 fn summary_dict<'py>(py: Python<'py>, s: &Summary) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     // None where no sample was free of force long enough to measure it.
-    d.set_item("free_error", (s.free_samples > 0).then_some(s.free_error))?;
+    d.set_item("free_error", s.free_error)?;
     let pushes = PyList::empty(py);
     for c in &s.compliance {
         let p = PyDict::new(py);
@@ -350,7 +350,7 @@ fn sweep_plan<'py>(py: Python<'py>, sweep: &Bound<'py, PyAny>) -> PyResult<Bound
 /// A summary row's results (the run's values and coupling are the point's, added by Python).
 fn result_dict<'py>(py: Python<'py>, r: &Row) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("free_error_m", r.free_error)?;
+    d.set_item("free_error_m", r.free_error.unwrap_or(f64::NAN))?;
     d.set_item("compliance_ratio", r.compliance.unwrap_or(f64::NAN))?;
     d.set_item("peak_u1", r.peak_u[0])?;
     d.set_item("peak_u2", r.peak_u[1])?;
@@ -455,9 +455,10 @@ fn write_sweep_outputs(
         .map(|(p, d)| {
             let c: f64 = get(d, "compliance_ratio")?;
             let c2: f64 = get(d, "compliance2_ratio")?;
+            let free: f64 = get(d, "free_error_m")?;
             Ok(Row {
                 point: p.clone(),
-                free_error: get(d, "free_error_m")?,
+                free_error: (!free.is_nan()).then_some(free),
                 compliance: (!c.is_nan()).then_some(c),
                 peak_u: [get(d, "peak_u1")?, get(d, "peak_u2")?],
                 saturated_time: get(d, "saturated_s")?,
