@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
+CONTROLLER_FMU = REPO / "fmu" / "ImpedanceController.fmu"
 
 # The tests read the FMUs' log lines at the default level (flexjoint reads RUST_LOG when it is
 # imported, which is after this file).
 os.environ.pop("RUST_LOG", None)
-CONTROLLER_FMU = REPO / "fmu" / "ImpedanceController.fmu"
 
 
 @pytest.fixture(scope="session")
