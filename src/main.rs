@@ -27,7 +27,7 @@ enum Command {
     /// Package every FMU into fmu/<modelIdentifier>.fmu, and the SSP system that wires the
     /// controller to the plant (fmu/FlexibleJointImpedance.ssp).
     Fmu,
-    /// Run a scenario file (TOML; see scenarios/ and the README).
+    /// Run a scenario file (TOML; see scenarios/ and docs/scenarios.md).
     Run {
         scenario: PathBuf,
         /// Output folder; default out/<scenario name>.

@@ -103,7 +103,7 @@ pub struct RobotInfo {
 /// The spin margin of the hybrid wait by default (µs): on the 2-core KVM guests this project
 /// runs on (PREEMPT_DYNAMIC, SCHED_FIFO granted), a timer wakes a sleeping thread 57 µs late at
 /// p50 and 0.4 ms at p99; sleeping to 250 µs before the deadline and spinning the rest leaves
-/// the p99 at the machine's own descheduling (README, "Benchmarks"). It costs a quarter of a CPU
+/// the p99 at the machine's own descheduling (docs/benchmarks.md, "HIL timing"). It costs a quarter of a CPU
 /// at 1 kHz; 0 turns spinning off (a shared laptop).
 pub const DEFAULT_SPIN_US: u64 = 250;
 

@@ -12,7 +12,7 @@ flexible-joint arm, as FMI Co-Simulation FMUs, with the project's Rust runner an
     result.to_pandas()                                          # one row per run
 
 Runs go through the Rust runner (the same code as ``cargo run --release -- run``): the scenario
-fields, defaults and error messages are the runner's (README, "Scenarios and sweeps").
+fields, defaults and error messages are the runner's (docs/scenarios.md).
 """
 
 from __future__ import annotations
@@ -206,7 +206,7 @@ def run(
 
     ``scenario``: a TOML file's path, a dict with the same fields (unknown ones are refused, as in
     a file), a sweep's :class:`Point`, or None for the paper's experiment (the main job). Every
-    field is optional and defaults to the paper's experiment (README, "Scenarios and sweeps").
+    field is optional and defaults to the paper's experiment (docs/scenarios.md).
 
     ``out``: also write results.csv, the figures and summary.txt into this folder, and print the
     summary, as ``cargo run --release -- run`` does.
