@@ -11,7 +11,7 @@
 use flexjoint::closed_loop::{self, LoopConfig, Push};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
 use flexjoint::hil::adapter::AdapterCounters;
-use flexjoint::hil::auth::{Auth, KeyPair, Psk};
+use flexjoint::hil::auth::{Auth, KeyPair, Nonce, Psk};
 use flexjoint::hil::driver::{
     self, DriverConfig, DriverHandle, Operator, RobotDriver, RobotError, RobotInfo, Sensors,
     Snapshot,
@@ -334,8 +334,10 @@ struct RawClient {
     session: u32,
     seq: u32,
     keys: Option<KeyPair>,
-    /// The Hello that opened the session, as sent.
+    /// The Hello that opened the session, as sent: the one with the Challenge's cookie.
     hello: Vec<u8>,
+    /// Its first Hello, without a cookie, as sent.
+    hello_first: Vec<u8>,
     /// Every datagram sent in the session, as sent.
     sent: Vec<Vec<u8>>,
 }
@@ -355,6 +357,7 @@ impl RawClient {
             seq: 0,
             keys: None,
             hello: Vec::new(),
+            hello_first: Vec::new(),
             sent: Vec::new(),
         }
     }
@@ -366,10 +369,7 @@ impl RawClient {
         c
     }
 
-    /// Hello → Welcome: the session offered, its keys adopted, not yet taken up. Returns the
-    /// driver's answer (Welcome or Refused), or None.
-    fn hello(&mut self) -> Option<Datagram> {
-        let nonce = flexjoint::hil::auth::nonce().unwrap();
+    fn encode_hello(&self, nonce: Nonce, cookie: protocol::Cookie) -> Vec<u8> {
         let h = Header {
             session: 0,
             seq: 0,
@@ -377,9 +377,19 @@ impl RawClient {
             echo_ns: 0,
         };
         let mut buf = [0u8; MAX_DATAGRAM];
-        let n = protocol::encode(&h, &Body::Hello { nonce }, &self.hello_keys.c2d, &mut buf);
-        self.hello = buf[..n].to_vec();
-        self.sock.send(&self.hello).unwrap();
+        let body = Body::Hello { nonce, cookie };
+        let n = protocol::encode(&h, &body, &self.hello_keys.c2d, &mut buf);
+        buf[..n].to_vec()
+    }
+
+    /// Hello → Challenge → Hello with its cookie → Welcome: the session offered, its keys
+    /// adopted, not yet taken up. Returns the driver's answer to the second Hello (Welcome or
+    /// Refused), or None.
+    fn hello(&mut self) -> Option<Datagram> {
+        let nonce = flexjoint::hil::auth::nonce().unwrap();
+        self.hello_first = self.encode_hello(nonce, [0; protocol::COOKIE_LEN]);
+        self.hello.clear();
+        self.sock.send(&self.hello_first).unwrap();
         let start = Instant::now();
         let mut b = [0u8; 512];
         while start.elapsed() < Duration::from_millis(200) {
@@ -391,6 +401,14 @@ impl RawClient {
                 continue;
             };
             match d.body {
+                Body::Challenge {
+                    client_nonce,
+                    cookie,
+                } if client_nonce == nonce && self.hello.is_empty() => {
+                    assert!(protocol::verify(bytes, &self.hello_keys.d2c));
+                    self.hello = self.encode_hello(nonce, cookie);
+                    self.sock.send(&self.hello).unwrap();
+                }
                 Body::Welcome {
                     client_nonce,
                     driver_nonce,
@@ -1637,7 +1655,10 @@ impl Stranger {
             protocol::MacKey::Crc,
         ];
         let bodies = [
-            Body::Hello { nonce: [7; 16] },
+            Body::Hello {
+                nonce: [7; 16],
+                cookie: [0; 16],
+            },
             Body::Arm,
             Body::Command {
                 for_tick: tick,
@@ -1836,6 +1857,7 @@ fn the_handshake_race_is_never_won_by_a_stranger_or_a_replayed_hello() {
     let mut earlier = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
     earlier.hello().expect("a Welcome");
     let mut x = Stranger::new(d.addr());
+    let others: Vec<Stranger> = (0..5).map(|_| Stranger::new(d.addr())).collect();
     let mut won = 0;
     for attempt in 0..5 {
         let mut c = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
@@ -1844,11 +1866,17 @@ fn the_handshake_race_is_never_won_by_a_stranger_or_a_replayed_hello() {
             Some(Body::Welcome { .. })
         ));
         // Right after the client's Welcome, before its first datagram: a stranger's Hellos, the
-        // client's own Hello replayed from the stranger's address, and an earlier client's.
+        // client's own Hellos replayed from five other addresses (more than the driver keeps
+        // offers for), and an earlier client's.
         x.attack(0, 0);
         for _ in 0..5 {
             x.send(&c.hello);
+            x.send(&c.hello_first);
             x.send(&earlier.hello);
+        }
+        for y in &others {
+            y.send(&c.hello);
+            y.send(&c.hello_first);
         }
         match c.confirm().map(|d| d.body) {
             Some(Body::Status(_)) => {}
@@ -1865,35 +1893,89 @@ fn the_handshake_race_is_never_won_by_a_stranger_or_a_replayed_hello() {
     }
     assert_eq!(won, 5);
     eprintln!(
-        "handshake race: the client won {won} of 5, against {} forged datagrams (Hellos and requests) and 50 replayed Hellos",
+        "handshake race: the client won {won} of 5, against {} forged datagrams (Hellos and requests) and 125 replayed Hellos from 6 addresses",
         x.forged
     );
 }
 
+/// The kinds of the datagrams a stranger received.
+fn kinds_heard(x: &Stranger) -> Vec<Kind> {
+    let mut buf = [0u8; 512];
+    let mut kinds = Vec::new();
+    let deadline = Instant::now() + Duration::from_millis(300);
+    while Instant::now() < deadline {
+        match x.sock.recv(&mut buf) {
+            Ok(n) => kinds.push(protocol::decode(&buf[..n]).unwrap().body.kind()),
+            Err(_) => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+    kinds
+}
+
 #[test]
-fn a_replayed_hello_neither_opens_a_session_nor_disarms_a_running_one() {
+fn a_replayed_hello_is_worthless_and_tells_nothing() {
     let d = guarded_driver_with(Duration::from_secs(5), Duration::from_secs(3));
+    // The robot free: replays of a client's Hellos (with and without its cookie) from another
+    // address are answered with a Challenge only, never a Welcome, and open no offer.
+    let mut gone = RawClient::connect(d.addr(), d.auth());
+    assert!(matches!(gone.request(Body::Bye), Some(Body::Status(_))));
+    let x = Stranger::new(d.addr());
+    let free = wait_for(&d, Duration::from_secs(2), |s| {
+        s.session.is_none() && s.counters.sessions == 1
+    });
+    for _ in 0..5 {
+        x.send(&gone.hello);
+        x.send(&gone.hello_first);
+    }
+    let heard_free = kinds_heard(&x);
+    assert_eq!(heard_free, vec![Kind::Challenge; 10], "robot free");
+    let s = d.snapshot();
+    assert_eq!(
+        (s.counters.sessions, s.counters.refused),
+        (free.counters.sessions, free.counters.refused)
+    );
+
+    // A session holds the robot: the same replays hear the same, not Busy; from the client's
+    // own address its counted Hello is a duplicate and its first one gets a Challenge; the
+    // session stays armed and its own.
     let mut c = RawClient::connect(d.addr(), d.auth());
     c.arm();
     c.apply(&d, [0.2, 0.1]);
     let before = d.snapshot();
-    let x = Stranger::new(d.addr());
-    for _ in 0..10 {
-        // From the client's own address (its socket) and from a stranger's.
-        c.sock.send(&c.hello).unwrap();
+    for _ in 0..5 {
         x.send(&c.hello);
+        x.send(&c.hello_first);
+        x.send(&gone.hello);
+        c.sock.send(&c.hello).unwrap();
     }
+    let heard_held = kinds_heard(&x);
+    assert_eq!(heard_held, vec![Kind::Challenge; 15], "robot held");
     let s = wait_for(&d, Duration::from_secs(2), |s| {
-        s.counters.refused >= before.counters.refused + 20
+        s.counters.link.duplicate >= before.counters.link.duplicate + 5
     });
-    assert_eq!(s.counters.refused - before.counters.refused, 20);
-    assert_eq!(s.counters.sessions, before.counters.sessions);
+    assert_eq!(
+        s.counters.link.duplicate - before.counters.link.duplicate,
+        5
+    );
+    assert_eq!(
+        (s.counters.refused, s.counters.sessions),
+        (before.counters.refused, before.counters.sessions)
+    );
     assert_eq!((s.state, s.session), (DriverState::Armed, before.session));
     // Still the client's: its commands are applied.
     c.apply(&d, [0.25, 0.1]);
     assert_eq!(d.snapshot().state, DriverState::Armed);
+    // A key holder's fresh Hello is what hears Busy.
+    let mut other = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
+    assert!(matches!(
+        other.hello().map(|d| d.body),
+        Some(Body::Refused {
+            reason: Fault::Busy,
+            ..
+        })
+    ));
     eprintln!(
-        "replayed Hello: 20 replays (10 from the client's own address, 10 from a stranger's), 20 refused Busy, no session opened, the running session armed throughout"
+        "replayed Hello: 10 replays with the robot free and 15 with it held, from a stranger's address, all answered Challenge (no Welcome, no Busy); 5 from the client's own address dropped as duplicates; no session opened, the running session armed throughout"
     );
 }
 
@@ -2120,6 +2202,29 @@ fn estops_are_released_only_by_who_may() {
             ..
         })
     ));
+
+    // An orphaned e-stop: a session that leaves (Bye, here) with its e-stop engaged hands it to
+    // the operator; the next key holder can neither release it nor arm.
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    assert!(matches!(c.request(Body::EStop), Some(Body::Status(_))));
+    assert!(matches!(c.request(Body::Bye), Some(Body::Status(_))));
+    // (Waiting on what the close changes: the snapshot lags the driver by up to a tick.)
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.session.is_none() && s.estop == estop::OPERATOR
+    });
+    assert_eq!(
+        (s.estop, s.state, s.fault),
+        (estop::OPERATOR, DriverState::Faulted, Fault::EStop)
+    );
+    let mut next = RawClient::connect(d.addr(), d.auth());
+    assert!(refused(next.request(Body::Release), Kind::Release));
+    assert!(refused(next.request(Body::Arm), Kind::Arm));
+    assert_eq!(d.snapshot().estop, estop::OPERATOR);
+    d.operator(Operator::Release);
+    wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
+    next.arm();
+    next.apply(&d, [0.1, 0.1]);
 }
 
 #[test]
@@ -2377,4 +2482,87 @@ fn the_driver_cpu_is_any_cpu_online_whatever_the_callers_affinity() {
             .contains(&format!("--cpu {n}: this machine has CPUs 0 to {last}")),
         "{err}"
     );
+}
+
+/// docs/hil-protocol.md, "Said plainly": each point as the code does it.
+#[test]
+fn the_points_the_protocol_document_says_plainly_hold() {
+    let d = guarded_driver(Duration::from_secs(5));
+    let raw = |session: u32, body: Body, key: &protocol::MacKey| {
+        let h = Header {
+            session,
+            seq: 1,
+            send_ns: protocol::monotonic_ns(),
+            echo_ns: 0,
+        };
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = protocol::encode(&h, &body, key, &mut buf);
+        buf[..n].to_vec()
+    };
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    c.arm();
+    let before = d.snapshot().counters;
+
+    // Another version's datagram under an unknown session: bad_version.
+    let mut other = raw(0x1234_5678, Body::StatusRequest, &c.hello_keys.c2d);
+    other[4] = protocol::VERSION - 1;
+    c.sock.send(&other).unwrap();
+    // Session 0, authentic, not a Hello: rejected, unanswered.
+    let zero = raw(0, Body::StatusRequest, &c.hello_keys.c2d);
+    c.sock.send(&zero).unwrap();
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.counters.link.bad_version > before.link.bad_version
+            && s.counters.rejected > before.rejected
+    });
+    assert_eq!(
+        (
+            s.counters.link.bad_version - before.link.bad_version,
+            s.counters.link.unauthenticated - before.link.unauthenticated,
+            s.counters.rejected - before.rejected,
+        ),
+        (1, 0, 1)
+    );
+
+    // A push of exactly f_ext_max, and a torque of exactly u_max, are applied as sent.
+    let l = Limits::default();
+    let seq = c.apply_with_push(&d, [0.0, 0.0], [l.f_ext_max[0], -l.f_ext_max[1]]);
+    let a = *d.snapshot().applied.iter().find(|a| a.seq == seq).unwrap();
+    assert_eq!(a.f_ext, [l.f_ext_max[0], -l.f_ext_max[1]]);
+
+    // A Busy for an offer another client took first comes under the offer's own keys (the
+    // RawClient opens it with them), and a Hello's Busy under the Hello key (checked in hello()).
+    assert!(matches!(c.request(Body::Bye), Some(Body::Status(_))));
+    let mut late = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
+    assert!(matches!(
+        late.hello().map(|d| d.body),
+        Some(Body::Welcome { .. })
+    ));
+    let mut first = RawClient::connect(d.addr(), d.auth());
+    assert!(matches!(
+        late.confirm().map(|d| d.body),
+        Some(Body::Refused {
+            reason: Fault::Busy,
+            ..
+        })
+    ));
+    assert!(matches!(
+        late.hello().map(|d| d.body),
+        Some(Body::Refused {
+            reason: Fault::Busy,
+            ..
+        })
+    ));
+
+    // The Welcome's state: Faulted, with the fault latched in an earlier session.
+    first.arm();
+    let tripped = wait_for(&d, Duration::from_secs(2), |s| s.fault == Fault::Watchdog);
+    assert_eq!(tripped.state, DriverState::Faulted);
+    assert!(matches!(first.request(Body::Bye), Some(Body::Status(_))));
+    let mut next = RawClient::bind("127.0.0.1:0", d.addr(), d.auth());
+    match next.hello().map(|d| d.body) {
+        Some(Body::Welcome { state, fault, .. }) => {
+            assert_eq!((state, fault), (DriverState::Faulted, Fault::Watchdog))
+        }
+        other => panic!("no Welcome: {other:?}"),
+    }
 }

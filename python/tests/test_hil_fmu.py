@@ -11,6 +11,7 @@ initialization fails and says why; a key file that others may read is refused.
 
 import os
 import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -195,7 +196,9 @@ def run_strict(ctl, hil, loops):
 
 def test_without_a_driver_initialization_fails_and_says_why(tmp_path):
     key = tmp_path / "hil.key"
-    subprocess.run([str(DRIVER), "keygen", str(key)], check=True, capture_output=True)
+    made = subprocess.run([str(DRIVER), "keygen", str(key)], check=True, capture_output=True,
+                          text=True)
+    fingerprint = re.search(r"fingerprint ([0-9a-f]{8})", made.stdout + made.stderr).group(1)
     hil = Strict(fmu_path("FlexibleJointArmHIL"), "robot")
     try:
         hil.fmu.setupExperiment(startTime=0.0, stopTime=1.0)
@@ -208,8 +211,15 @@ def test_without_a_driver_initialization_fails_and_says_why(tmp_path):
         with pytest.raises(FMICallException):
             hil.fmu.exitInitializationMode()
         errors = [m for (status, _, m) in hil.logs if status >= 3]
-        assert any("initialization failed" in m and "fmi2Terminate has nothing to stop" in m
-                   for m in errors), errors
+        assert any("initialization failed" in m and "stays in initialization mode" in m
+                   and "fmi2Reset" in m and "fmi3" not in m for m in errors), errors
+        # The key's fingerprint, as keygen (and the driver) print it, so that a key mismatch,
+        # which the driver answers with silence, can be seen.
+        assert any(f"key fingerprint {fingerprint}" in m for m in errors), errors
+        # A master that goes on to terminate hears why it may not.
+        with pytest.raises(FMICallException):
+            hil.fmu.terminate()
+        assert "still initializing" in hil.logs[-1][2], hil.logs[-1]
         hil.fmu.reset()
     finally:
         hil.fmu.freeInstance()

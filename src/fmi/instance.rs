@@ -137,8 +137,19 @@ impl<V: Version> Instance<V> {
         if self.state.bit() & allowed != 0 {
             return Ok(());
         }
+        // In initialization mode the likely cause is an exit that failed: say so, since a master
+        // that saw the failure believes the instance has left initialization.
+        let why = if self.state == V::INITIALIZATION_MODE {
+            format!(
+                "; {}ExitInitializationMode has not completed, so the instance is still \
+                 initializing",
+                V::PREFIX
+            )
+        } else {
+            String::new()
+        };
         Err(err(format!(
-            "{function} is not allowed in state {:?} ({}, {})",
+            "{function} is not allowed in state {:?} ({}, {}){why}",
             self.state,
             V::NAME,
             V::STATES_SECTION
@@ -415,9 +426,25 @@ impl<V: Version> Instance<V> {
     /// Leaves initialization for stepping (Co-Simulation without event mode).
     pub fn exit_initialization_mode(&mut self) -> CallResult {
         self.params_dirty = true;
-        self.ensure_parameters()?;
-        let (mut ctx, model) = self.ctx();
-        model.exit_initialization(&mut ctx)?;
+        let done = self.ensure_parameters().and_then(|()| {
+            let (mut ctx, model) = self.ctx();
+            model.exit_initialization(&mut ctx)
+        });
+        if let Err(mut e) = done {
+            // The refused call leaves the instance where it was (docs/status-policy.md, Error),
+            // which a master rarely expects: say where it is and which calls lead on, in this
+            // version's words, whichever of the parameters or the model refused.
+            if e.status == Status::Error {
+                let p = V::PREFIX;
+                e.message = format!(
+                    "{}; the instance stays in initialization mode: fix the cause and call \
+                     {p}ExitInitializationMode again, or {p}Reset, or {p}FreeInstance \
+                     ({p}Terminate only follows a completed initialization)",
+                    e.message
+                );
+            }
+            return Err(e);
+        }
         self.outputs_dirty = true;
         self.state = V::STEP_MODE;
         Ok(Status::Ok)

@@ -117,7 +117,7 @@ fn build_description() -> ModelDescription {
         Value::Real(0.1),
         Some("s"),
         "longest wait for the driver in any call, a whole doStep included; a step without \
-         its measurement by then returns fmi2Discard; must exceed the step size",
+         its measurement by then returns Discard; must exceed the step size",
     )
     .bounds(Some(1e-3), Some(60.0));
     fixed_parameter(
@@ -126,7 +126,7 @@ fn build_description() -> ModelDescription {
         "realtime",
         Value::Boolean(true),
         None,
-        "fmi2DoStep(t, h) returns no earlier than the wall-clock instant of t + h, counted \
+        "A step (fmiXDoStep(t, h)) returns no earlier than the wall-clock instant of t + h, counted \
          from arming",
     );
     fixed_parameter(
@@ -220,23 +220,23 @@ fn build_description() -> ModelDescription {
 }
 
 const EQUATIONS_HTML: &str = r#"<h2>How it works</h2>
-<p>No equations: the robot is the model. At fmi2ExitInitializationMode the adapter opens a session
+<p>No equations: the robot is the model. At fmiXExitInitializationMode the adapter opens a session
 with the driver named by driver_host and driver_port (Hello, Welcome), arms the robot and takes its
-first measurement as the outputs at the start time. Each fmi2DoStep(t, h) sends u and F_ext as the
+first measurement as the outputs at the start time. Each fmiXDoStep(t, h) sends u and F_ext as the
 command answering the measurement of t, then waits for the measurement of the driver tick at
 t + h. h must be a multiple of the driver's period (1 ms by default).</p>
 <p>Every datagram is authenticated with the key in key_file (the driver's --key-file); a session
 belongs to this FMU until it terminates, is reset or freed, or stays silent past the driver's
 lease.</p>
 <ul>
-<li>fmi2OK: the measurement of t + h arrived. If the command was not applied in time (the driver
+<li>OK: the measurement of t + h arrived. If the command was not applied in time (the driver
 held the previous torque), or the co-simulation fell behind the robot, a line under logHil says
 so (at most one a second), and the outputs late_commands, held_periods, missed_deadlines and
 overruns count it: these are events of normal operation, never a warning.</li>
-<li>fmi2Discard: no measurement within timeout; the outputs keep the last one. The driver's
+<li>Discard: no measurement within timeout; the outputs keep the last one. The driver's
 watchdog zeroes the torque if commands stay away.</li>
-<li>fmi2Error: the driver faulted (watchdog, deflection limit, e-stop, sensor), closed the
-session, or is gone. The torque is zero; fmi2Reset and a new initialization re-arm the robot.</li>
+<li>Error: the driver faulted (watchdog, deflection limit, e-stop, sensor), closed the
+session, or is gone. The torque is zero; fmiXReset and a new initialization re-arm the robot.</li>
 </ul>
 <p>Safety lives in the driver (docs/hil-protocol.md): torque, torque-rate and spring-deflection
 limits, the watchdog and the e-stop hold whatever this FMU or the network does.</p>
@@ -325,6 +325,19 @@ pub struct HilFmu {
     _slot: ProcessSlot,
 }
 
+/// The link's authentication as the log shows it: the key's fingerprint, which the driver prints
+/// in its first line, so that an operator can see both ends hold the same key
+/// (docs/hil-protocol.md, "The key").
+fn key_words(auth: &Auth) -> String {
+    match auth {
+        Auth::Key(k) => format!(
+            "authenticated (HMAC-SHA-256), key fingerprint {}",
+            k.fingerprint()
+        ),
+        Auth::Insecure => "INSECURE (no key)".into(),
+    }
+}
+
 fn error(msg: impl Into<String>) -> ModelError {
     ModelError::error(model::category::ERROR, msg)
 }
@@ -342,9 +355,10 @@ impl HilFmu {
         if self.adapter.is_none() {
             let cfg = self.config()?;
             let (host, port) = (cfg.host.clone(), cfg.port);
+            let key = key_words(&cfg.auth);
             let a = HilAdapter::connect(cfg).map_err(|e| {
                 error(format!(
-                    "cannot open a session with the driver at {host}:{port}: {e}"
+                    "cannot open a session with the driver at {host}:{port} ({key}): {e}"
                 ))
             })?;
             self.adapter = Some(a);
@@ -409,13 +423,11 @@ impl Model for HilFmu {
 
     fn exit_initialization(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         let t = ctx.time;
-        // A failed initialization leaves the instance in initialization mode with nothing
-        // armed: the message says so, since the master's next calls (fmi2Terminate) are refused.
+        // A failed initialization arms nothing; the FMI layer adds where the instance is left
+        // and which calls lead on, in the master's version's words.
         let failed = |e: ModelError| {
             error(format!(
-                "initialization failed and nothing was armed (the torque is zero, and \
-                 fmi2Terminate has nothing to stop: fmi2Reset once the cause is fixed, or \
-                 fmi2FreeInstance): {}",
+                "initialization failed and nothing was armed (the torque is zero): {}",
                 e.message
             ))
         };
@@ -443,11 +455,7 @@ impl Model for HilFmu {
                 info.host.memory_locked,
                 info.host.cpu.map_or("any".into(), |c| c.to_string()),
                 info.host.spin_ns / 1000,
-                if a.config().auth.is_secure() {
-                    "authenticated (HMAC-SHA-256)"
-                } else {
-                    "INSECURE (no key)"
-                }
+                key_words(&a.config().auth)
             ),
         );
         Ok(())
@@ -489,7 +497,7 @@ impl Model for HilFmu {
             }
             StepStatus::Discard(msg) => Err(ModelError::discard(model::category::DISCARD, msg)),
             StepStatus::Error(msg) => Err(error(format!(
-                "{msg} (fmi2Reset and a new initialization re-arm the robot)"
+                "{msg} (reset the instance and initialize it again to re-arm the robot)"
             ))),
         }
     }

@@ -376,6 +376,8 @@ struct DriverLoop<R: RobotDriver> {
     lease_ns: u64,
     h: f64,
     hello_keys: KeyPair,
+    /// The handshake's cookies: only a fresh Hello counts (docs/hil-protocol.md, "The handshake").
+    cookies: auth::CookieJar,
     /// The session that holds the robot.
     owner: Option<Session>,
     /// Handshakes waiting for their client's first datagram.
@@ -456,9 +458,11 @@ impl<R: RobotDriver> DriverLoop<R> {
                 "an insecure link (no key) is only for a simulated robot: give the driver a key",
             ));
         }
+        let cookies = auth::CookieJar::new().map_err(|e| invalid(&e.0))?;
         let socket = UdpSocket::bind(cfg.bind)?;
         socket.set_nonblocking(true)?;
         Ok(DriverLoop {
+            cookies,
             h: period_ns as f64 * 1e-9,
             period_ns,
             watchdog_ns,
@@ -646,6 +650,12 @@ impl<R: RobotDriver> DriverLoop<R> {
         };
         if self.state != DriverState::Faulted {
             self.state = DriverState::Idle;
+        }
+        // An e-stop whose session is gone is orphaned: the next key holder cannot know why it
+        // was pressed, so it becomes the operator's, released at the driver by a person
+        // (docs/hil-protocol.md, "E-stop").
+        if self.estop & estop::NETWORK != 0 {
+            self.estop = (self.estop & !estop::NETWORK) | estop::OPERATOR;
         }
         self.zero_torque();
         self.closed = Some(s);

@@ -19,8 +19,11 @@ impl HilAdapter {
             self.offered = None;
             self.hello_nonce = auth::nonce().map_err(|e| HilError::Io(e.to_string()))?;
             self.last_peer_ns = 0;
+            // No cookie yet: the driver answers with a Challenge, whose cookie the same nonce
+            // sends back (docs/hil-protocol.md, "The handshake").
             let hello = Body::Hello {
                 nonce: self.hello_nonce,
+                cookie: [0; protocol::COOKIE_LEN],
             };
             self.send_hello(hello);
             let until = (protocol::monotonic_ns() + retry).min(deadline);
@@ -61,6 +64,13 @@ impl HilAdapter {
                             host,
                         };
                         break;
+                    }
+                    Body::Challenge { cookie, .. } => {
+                        let hello = Body::Hello {
+                            nonce: self.hello_nonce,
+                            cookie,
+                        };
+                        self.send_hello(hello);
                     }
                     Body::Refused { reason, .. } => {
                         return Err(HilError::Refused {
@@ -209,11 +219,14 @@ impl HilAdapter {
                 continue;
             };
             if d.header.session == 0 {
-                // The refusal of a Hello: ours only if it names our Hello's nonce.
+                // The Challenge or the refusal of a Hello: ours only if it names our Hello's
+                // nonce.
                 match d.body {
                     Body::Refused { nonce, .. }
-                        if self.session == 0 && nonce == self.hello_nonce =>
-                    {
+                    | Body::Challenge {
+                        client_nonce: nonce,
+                        ..
+                    } if self.session == 0 && nonce == self.hello_nonce => {
                         return Ok(Event::Datagram(d))
                     }
                     _ => {

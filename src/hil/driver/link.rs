@@ -184,12 +184,32 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
     }
 
-    /// An authentic Hello: an offer of a session, or Busy while one is held.
+    /// An authentic Hello: a Challenge without a fresh cookie; with one, an offer of a session,
+    /// or Busy while one is held (docs/hil-protocol.md, "The handshake").
     fn hello(&mut self, d: Datagram, from: SocketAddr) {
-        let Body::Hello { nonce } = d.body else {
+        let Body::Hello { nonce, cookie } = d.body else {
             self.counters.rejected += 1;
             return;
         };
+        let now = protocol::monotonic_ns();
+        match self.cookies.redeem(&from, &nonce, &cookie, now) {
+            auth::Redeem::Fresh => {}
+            // The same answer whatever the driver's state, so that a replayed Hello tells a
+            // stranger nothing, and of the Hello's size, so that it amplifies nothing.
+            auth::Redeem::Invalid => {
+                let body = Body::Challenge {
+                    client_nonce: nonce,
+                    cookie: self.cookies.issue(&from, &nonce, now),
+                };
+                self.send_hello_answer(body, d.header.send_ns, from);
+                return;
+            }
+            // A counted Hello again, from its own address: its offer or Busy went out already.
+            auth::Redeem::Replayed => {
+                self.counters.link.duplicate += 1;
+                return;
+            }
+        }
         if self.owner.is_some() {
             self.counters.refused += 1;
             self.refuse_hello(nonce, d.header.send_ns, from);
@@ -239,16 +259,21 @@ impl<R: RobotDriver> DriverLoop<R> {
     }
 
     fn refuse_hello(&mut self, nonce: Nonce, echo_ns: u64, to: SocketAddr) {
+        let body = Body::Refused {
+            request: Kind::Hello as u8,
+            reason: Fault::Busy,
+            nonce,
+        };
+        self.send_hello_answer(body, echo_ns, to);
+    }
+
+    /// Answers a Hello outside any session: tagged with the handshake's driver-to-client key.
+    fn send_hello_answer(&mut self, body: Body, echo_ns: u64, to: SocketAddr) {
         let h = Header {
             session: 0,
             seq: 0,
             send_ns: protocol::monotonic_ns(),
             echo_ns,
-        };
-        let body = Body::Refused {
-            request: Kind::Hello as u8,
-            reason: Fault::Busy,
-            nonce,
         };
         let mut buf = [0u8; MAX_DATAGRAM];
         let n = protocol::encode(&h, &body, &self.hello_keys.d2c, &mut buf);

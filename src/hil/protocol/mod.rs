@@ -8,7 +8,7 @@
 //! [`Datagram`] or a [`DecodeError`] that says which check failed, so that the receiver can count
 //! it under the right name.
 
-pub use super::auth::{MacKey, Nonce, NONCE_LEN, TAG_LEN};
+pub use super::auth::{Cookie, MacKey, Nonce, COOKIE_LEN, NONCE_LEN, TAG_LEN};
 use std::fmt;
 
 mod wire;
@@ -19,7 +19,7 @@ pub use wire::{
 /// The four bytes every datagram starts with.
 pub const MAGIC: [u8; 4] = *b"FJHL";
 /// The protocol version this code speaks; a receiver drops every other version.
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 /// Header length (bytes).
 pub const HEADER_LEN: usize = 32;
 /// Trailer (the tag) length (bytes).
@@ -74,6 +74,7 @@ pub enum Kind {
     Pong = 12,
     Refused = 13,
     Bye = 14,
+    Challenge = 15,
 }
 }
 
@@ -81,7 +82,7 @@ impl Kind {
     /// The payload length of this kind (bytes); a datagram of another length is corrupt.
     pub fn payload_len(self) -> usize {
         match self {
-            Kind::Hello => NONCE_LEN,
+            Kind::Hello | Kind::Challenge => NONCE_LEN + COOKIE_LEN,
             Kind::Welcome => 2 * NONCE_LEN + 4 + 4 + 4 + LIMITS_LEN + 2 + 2 + HOST_LEN,
             Kind::Arm
             | Kind::Disarm
@@ -414,9 +415,19 @@ pub struct DriverStatus {
 /// The payload of a datagram.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Body {
-    /// Client → driver: open a session; `nonce` is the client's fresh half of the session key.
+    /// Client → driver: open a session; `nonce` is the client's fresh half of the session key,
+    /// `cookie` the one the driver's Challenge gave for this nonce and address (zero: ask for
+    /// one). Only a Hello with a valid cookie is answered with an offer or Busy.
     Hello {
         nonce: Nonce,
+        cookie: Cookie,
+    },
+    /// Driver → client, answering an authentic Hello without a valid cookie: the cookie to send
+    /// back in a Hello with the same nonce. The same answer in every driver state, so that a
+    /// replayed Hello learns nothing (docs/hil-protocol.md, "The handshake").
+    Challenge {
+        client_nonce: Nonce,
+        cookie: Cookie,
     },
     /// Driver → client: an offer of a session (its id is in the header), keyed with both nonces;
     /// the client's first datagram in it completes the handshake.
@@ -469,6 +480,7 @@ impl Body {
     pub fn kind(&self) -> Kind {
         match self {
             Body::Hello { .. } => Kind::Hello,
+            Body::Challenge { .. } => Kind::Challenge,
             Body::Welcome { .. } => Kind::Welcome,
             Body::Arm => Kind::Arm,
             Body::Disarm => Kind::Disarm,

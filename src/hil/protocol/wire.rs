@@ -105,7 +105,17 @@ pub fn encode(header: &Header, body: &Body, key: &MacKey, buf: &mut [u8; MAX_DAT
     w.u64(header.send_ns);
     w.u64(header.echo_ns);
     match body {
-        Body::Hello { nonce } => w.bytes(nonce),
+        Body::Hello { nonce, cookie } => {
+            w.bytes(nonce);
+            w.bytes(cookie);
+        }
+        Body::Challenge {
+            client_nonce,
+            cookie,
+        } => {
+            w.bytes(client_nonce);
+            w.bytes(cookie);
+        }
         Body::Welcome {
             client_nonce,
             driver_nonce,
@@ -318,7 +328,14 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
         echo_ns: r.u64(),
     };
     let body = match kind {
-        Kind::Hello => Body::Hello { nonce: r.take() },
+        Kind::Hello => Body::Hello {
+            nonce: r.take(),
+            cookie: r.take(),
+        },
+        Kind::Challenge => Body::Challenge {
+            client_nonce: r.take(),
+            cookie: r.take(),
+        },
         Kind::Welcome => Body::Welcome {
             client_nonce: r.take(),
             driver_nonce: r.take(),
@@ -450,7 +467,14 @@ mod tests {
 
     #[test]
     fn every_kind_roundtrips_and_detects_single_bit_flips() {
-        roundtrip(Body::Hello { nonce: [9; 16] });
+        roundtrip(Body::Hello {
+            nonce: [9; 16],
+            cookie: [0; 16],
+        });
+        roundtrip(Body::Challenge {
+            client_nonce: [9; 16],
+            cookie: [3; 16],
+        });
         roundtrip(Body::Welcome {
             client_nonce: [9; 16],
             driver_nonce: [4; 16],
