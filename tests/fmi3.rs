@@ -1458,6 +1458,35 @@ fn fmu_state_is_refused_where_the_capability_is_not_declared() {
 }
 
 #[test]
+fn a_failed_initialization_says_where_the_instance_is_in_fmi3_words() {
+    // FlexibleJointArmHIL with its default, empty key_file: refused at the exit from
+    // initialization, which leaves the instance initializing; the master hears so, in FMI 3.0's
+    // calls, and hears why its Terminate that follows is refused.
+    let hil = fmus::by_identifier("FlexibleJointArmHIL").unwrap();
+    let f = Fmu::with_token(&(hil.description)().guid);
+    assert_eq!(f.enter_init(0.0), OK);
+    assert_eq!(f.exit_init(), ERROR);
+    let why = f.last_log();
+    for words in [
+        "key_file is empty",
+        "stays in initialization mode",
+        "fmi3Reset",
+    ] {
+        assert!(why.contains(words), "{why}");
+    }
+    assert!(!why.contains("fmi2"), "{why}");
+    // SAFETY: live instance.
+    assert_eq!(unsafe { (api().terminate)(f.c) }, ERROR);
+    let why = f.last_log();
+    assert!(
+        why.contains("fmi3Terminate")
+            && why.contains("still initializing")
+            && !why.contains("fmi2"),
+        "{why}"
+    );
+}
+
+#[test]
 fn directional_derivatives_equal_finite_differences_and_the_declared_dependencies() {
     let desc = ctl::description();
     let outs = real_outputs();
