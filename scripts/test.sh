@@ -5,10 +5,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # Debian packages, installed only when what the tests use is missing. Each guard asks for the exact
-# thing: a C compiler (the cc crate builds the FMI 2.0 logger; the tests compile the C headers), and
-# a Python that can make a virtual environment with pip.
+# thing: a C compiler (the cc crate builds the FMI 2.0 logger; the tests compile the C headers), a
+# C++ compiler (libfuzzer-sys builds libFuzzer), and a Python that can make a virtual environment
+# with pip.
 need=()
 command -v gcc >/dev/null 2>&1 || need+=(gcc libc6-dev)
+command -v g++ >/dev/null 2>&1 || need+=(g++)  # libFuzzer, for the fuzz targets
 command -v python3 >/dev/null 2>&1 || need+=(python3)
 python3 -c 'import venv, ensurepip' >/dev/null 2>&1 || need+=(python3-venv)
 if [ ${#need[@]} -gt 0 ]; then
@@ -37,3 +39,6 @@ echo "== Python package (python/flexjoint)"
 .venv/bin/pip install -q --disable-pip-version-check --no-build-isolation --no-deps --force-reinstall ./python/flexjoint
 echo "== Python tests"
 .venv/bin/python -m pytest -q python/tests
+
+echo "== fuzz targets: each over its checked-in corpus for a short time (docs/fuzzing.md)"
+bash scripts/fuzz.sh "${FUZZ_SECONDS:-15}"

@@ -2566,3 +2566,93 @@ fn the_points_the_protocol_document_says_plainly_hold() {
         other => panic!("no Welcome: {other:?}"),
     }
 }
+
+/// The fuzz target `datagram`'s seed corpus (fuzz/corpus/datagram, docs/fuzzing.md) is a datagram
+/// of every kind as this protocol makes it, tagged with the target's key and with the insecure
+/// link's CRC: regenerated with `FLEXJOINT_BLESS=1` when the protocol changes, checked otherwise.
+#[test]
+fn the_datagram_fuzz_seeds_are_the_protocol_of_this_version() {
+    use flexjoint::hil::protocol::{capabilities, flags, HostInfo};
+    let key = Auth::Key(Psk::from_bytes([0x5a; 32])).hello_keys().c2d;
+    let h = Header {
+        session: 7,
+        seq: 42,
+        send_ns: 123,
+        echo_ns: 456,
+    };
+    let bodies = [
+        Body::Hello {
+            nonce: [9; 16],
+            cookie: [0; 16],
+        },
+        Body::Challenge {
+            client_nonce: [9; 16],
+            cookie: [3; 16],
+        },
+        Body::Welcome {
+            client_nonce: [9; 16],
+            driver_nonce: [4; 16],
+            period_ns: 1_000_000,
+            watchdog_ns: 50_000_000,
+            lease_ms: 2000,
+            limits: Limits::default(),
+            state: DriverState::Ready,
+            fault: Fault::None,
+            capabilities: capabilities::VIRTUAL_PUSH,
+            host: HostInfo::default(),
+        },
+        Body::Arm,
+        Body::Disarm,
+        Body::EStop,
+        Body::Release,
+        Body::Command {
+            for_tick: 77,
+            u: [0.5, -0.25],
+            f_ext: [3.0, 0.0],
+        },
+        Body::Measurement(Measurement {
+            tick: 5,
+            theta: [0.1, 1.5],
+            state: DriverState::Armed,
+            flags: flags::HELD,
+            ..Default::default()
+        }),
+        Body::StatusRequest,
+        Body::Status(DriverStatus {
+            state: DriverState::Faulted,
+            fault: Fault::Deflection,
+            estop: estop::OPERATOR,
+            host: HostInfo::default(),
+            counters: Default::default(),
+        }),
+        Body::Ping,
+        Body::Pong,
+        Body::Refused {
+            request: Kind::Hello as u8,
+            reason: Fault::Busy,
+            nonce: [5; 16],
+        },
+        Body::Bye,
+    ];
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/datagram");
+    let bless = std::env::var_os("FLEXJOINT_BLESS").is_some();
+    for body in bodies {
+        for (tag, k) in [("hmac", &key), ("crc", &protocol::MacKey::Crc)] {
+            let mut buf = [0u8; MAX_DATAGRAM];
+            let n = protocol::encode(&h, &body, k, &mut buf);
+            let path = dir.join(format!("{:?}-{tag}", body.kind()).to_lowercase());
+            if bless {
+                std::fs::create_dir_all(&dir).unwrap();
+                std::fs::write(&path, &buf[..n]).unwrap();
+            } else {
+                let seed = std::fs::read(&path).unwrap_or_default();
+                assert!(
+                    seed == buf[..n],
+                    "{} is not this protocol's datagram: FLEXJOINT_BLESS=1 cargo test --release \
+                     --test hil datagram_fuzz_seeds, and commit it",
+                    path.display()
+                );
+            }
+        }
+    }
+}

@@ -143,6 +143,16 @@ fn bad_scenario_files_name_the_field() {
         Scenario::from_file(Path::new("/nonexistent/x.toml")),
         Err(ScenarioError::Io { .. })
     ));
+    // A path to something that is not a scenario's file is refused at once, never read on:
+    // a device that never ends, a directory.
+    for odd in ["/dev/zero", "/tmp"] {
+        match Scenario::from_file(Path::new(odd)) {
+            Err(e @ ScenarioError::Io { .. }) => {
+                assert!(e.to_string().contains("not a regular file"), "{e}")
+            }
+            other => panic!("{odd}: {other:?}"),
+        }
+    }
 }
 
 #[test]

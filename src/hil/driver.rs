@@ -31,8 +31,10 @@ use std::time::Duration;
 
 mod bare;
 mod link;
+mod stepper;
 
 pub use bare::{bare_loop, BareLoop, BareLoopResult};
+pub use stepper::DriverStepper;
 pub use os::{MissPhase, MissTrace};
 
 /// One reading of the robot's sensors, in the conventions that [`RobotDriver::read`] states.

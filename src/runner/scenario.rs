@@ -306,12 +306,35 @@ pub enum ScenarioError {
     Invalid { path: String, source: ParamError },
 }
 
-/// The text of a scenario or sweep file.
+/// The longest scenario or sweep file read (bytes): the shipped ones are under 3 kB, and a path
+/// that names something else (a device, a FIFO, a huge file) must not hang or fill memory.
+pub const MAX_FILE_LEN: u64 = 1 << 20;
+
+/// The text of a scenario or sweep file: a regular file of at most [`MAX_FILE_LEN`] bytes.
 pub(super) fn read_file(path: &std::path::Path) -> Result<String, ScenarioError> {
-    std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+    use std::io::{Error, Read};
+    let io = |source: Error| ScenarioError::Io {
         path: path.display().to_string(),
         source,
-    })
+    };
+    let f = std::fs::File::open(path).map_err(io)?;
+    let meta = f.metadata().map_err(io)?;
+    if !meta.is_file() {
+        return Err(io(Error::other(
+            "not a regular file: name a scenario's .toml file",
+        )));
+    }
+    if meta.len() > MAX_FILE_LEN {
+        return Err(io(Error::other(format!(
+            "{} bytes, more than a scenario file's {MAX_FILE_LEN}: is this the right file?",
+            meta.len()
+        ))));
+    }
+    let mut text = String::new();
+    f.take(MAX_FILE_LEN)
+        .read_to_string(&mut text)
+        .map_err(io)?;
+    Ok(text)
 }
 
 impl Scenario {

@@ -46,7 +46,7 @@ impl<R: RobotDriver> DriverLoop<R> {
 
     /// One datagram: authenticated first, with the key its session id selects; nothing else in
     /// it is read before its tag verifies.
-    fn receive(&mut self, bytes: &[u8], from: SocketAddr) {
+    pub(super) fn receive(&mut self, bytes: &[u8], from: SocketAddr) {
         self.counters.link.received += 1;
         let Some(id) = protocol::peek_session(bytes) else {
             self.counters.link.corrupt += 1;
