@@ -33,6 +33,13 @@ enum Command {
         /// Output folder; default out/<scenario name>.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Run against a robot: the driver (`flexjoint driver`) at HOST:PORT serves the plant
+        /// through the FlexibleJointArmHIL FMU (docs/hil.md, "A scenario against the robot").
+        #[arg(long, value_name = "HOST:PORT", requires = "key_file")]
+        hil: Option<String>,
+        /// The driver's pre-shared key file, with --hil.
+        #[arg(long, value_name = "PATH", requires = "hil")]
+        key_file: Option<PathBuf>,
     },
     /// Run a sweep file: a grid or random samples of scenario fields, on all cores.
     Sweep {
@@ -54,7 +61,15 @@ fn main() -> ExitCode {
     let result = match cli.command {
         None => main_job(&cli.fmu_dir),
         Some(Command::Fmu) => package(&cli.fmu_dir),
-        Some(Command::Run { scenario, out }) => run_file(&cli.fmu_dir, &scenario, out),
+        Some(Command::Run {
+            scenario,
+            out,
+            hil,
+            key_file,
+        }) => match (hil, key_file) {
+            (Some(addr), Some(key)) => run_file_hil(&cli.fmu_dir, &scenario, out, &addr, &key),
+            _ => run_file(&cli.fmu_dir, &scenario, out),
+        },
         Some(Command::Sweep { sweep, out }) => sweep_file(&cli.fmu_dir, &sweep, out),
         Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(*args),
         Some(Command::Keygen { path }) => flexjoint::hil::run_keygen(&path),
@@ -117,6 +132,26 @@ fn run_file(fmu_dir: &std::path::Path, file: &std::path::Path, out: Option<PathB
     }
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(&spec.name));
     let result = runner::run_and_report(&spec, fmu_dir, &out)?;
+    match result.error {
+        Some(e) => Err(format!("the run stopped early: {e}").into()),
+        None => Ok(()),
+    }
+}
+
+/// `run FILE --hil HOST:PORT --key-file KEY`: the scenario against the driver's robot.
+fn run_file_hil(
+    fmu_dir: &std::path::Path,
+    file: &std::path::Path,
+    out: Option<PathBuf>,
+    addr: &str,
+    key: &std::path::Path,
+) -> Result<()> {
+    let spec = Scenario::from_file(file)?;
+    let target = runner::hil::HilTarget::parse(addr, key)?;
+    runner::ensure_fmus(fmu_dir)?;
+    let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-hil", spec.name)));
+    let result =
+        runner::run_and_report_with(&spec, &out, || runner::hil::run(&spec, fmu_dir, &target))?;
     match result.error {
         Some(e) => Err(format!("the run stopped early: {e}").into()),
         None => Ok(()),

@@ -282,6 +282,23 @@ impl Slave {
             .map_err(|e| self.fail("fmi2SetReal", t, e))
     }
 
+    /// Sets a String parameter (FlexibleJointArmHIL's `driver_host`, `key_file`).
+    pub fn set_string(&mut self, name: &str, value: &str) -> Result<(), CosimError> {
+        let vr = self.vrs(&[name])?[0];
+        let v = std::ffi::CString::new(value)
+            .map_err(|_| self.fail("fmi2SetString", 0.0, format!("{name}: a NUL byte")))?;
+        self.instance
+            .set_string(&[vr], &[v])
+            .map_err(|e| self.fail("fmi2SetString", 0.0, e))
+    }
+
+    pub fn get_integers(&mut self, vrs: &[u32], out: &mut [i32], t: f64) -> Result<(), CosimError> {
+        self.instance
+            .get_integer(vrs, out)
+            .map(|_| ())
+            .map_err(|e| self.fail("fmi2GetInteger", t, e))
+    }
+
     pub fn get_bool(&mut self, vr: u32, t: f64) -> Result<bool, CosimError> {
         let mut v = [0];
         self.instance
@@ -341,7 +358,21 @@ fn run_into(
     plant.setup(&plant_params, spec.duration)?;
     ctl.exit_init()?;
     plant.exit_init()?;
+    *setup = start.elapsed().as_secs_f64();
+    co_simulate(spec, &mut ctl, &mut plant, records)?;
+    ctl.terminate();
+    plant.terminate();
+    Ok(())
+}
 
+/// Steps the initialized controller and plant-like FMU (the plant, or FlexibleJointArmHIL) over
+/// the scenario, recording each communication point.
+pub fn co_simulate(
+    spec: &RunSpec,
+    ctl: &mut Slave,
+    plant: &mut Slave,
+    records: &mut Vec<Record>,
+) -> Result<(), CosimError> {
     let mut plant_out: Vec<&str> = PLANT_OUT_TO_CONTROLLER.to_vec();
     plant_out.extend_from_slice(FORCE_RATE);
     plant_out.extend(["p[1]", "p[2]"]);
@@ -352,7 +383,6 @@ fn run_into(
     let ctl_in = ctl.vrs(&ctl_in)?;
     let ctl_out = ctl.vrs(&CONTROLLER_OUT)?;
     let saturated = ctl.vrs(&["saturated"])?[0];
-    *setup = start.elapsed().as_secs_f64();
 
     let n = (spec.duration / spec.step).round() as usize;
     records.reserve(n);
@@ -401,7 +431,5 @@ fn run_into(
         ctl.step(t, spec.step)?;
         plant.step(t, spec.step)?;
     }
-    ctl.terminate();
-    plant.terminate();
     Ok(())
 }

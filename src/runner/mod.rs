@@ -4,6 +4,7 @@
 
 pub mod cosim;
 pub mod figures;
+pub mod hil;
 pub mod results;
 pub mod scenario;
 pub mod ssp;
@@ -26,6 +27,8 @@ pub struct RunOutput {
     pub setup_time: f64,
     /// Why the run ended early, if it did.
     pub error: Option<String>,
+    /// A run against a robot ([`hil::run`]): the driver and the link's counters.
+    pub hil: Option<hil::HilReport>,
 }
 
 impl RunOutput {
@@ -73,6 +76,7 @@ pub fn simulate(spec: &RunSpec, fmu_dir: &Path) -> RunOutput {
         wall_time,
         setup_time,
         error,
+        hil: None,
     }
 }
 
@@ -82,9 +86,18 @@ pub fn run_and_report(
     fmu_dir: &Path,
     out_dir: &Path,
 ) -> Result<RunOutput, Box<dyn std::error::Error>> {
+    run_and_report_with(spec, out_dir, || simulate(spec, fmu_dir))
+}
+
+/// [`run_and_report`] with the run that `run` makes (a session against a robot: [`hil::run`]).
+pub fn run_and_report_with(
+    spec: &RunSpec,
+    out_dir: &Path,
+    run: impl FnOnce() -> RunOutput,
+) -> Result<RunOutput, Box<dyn std::error::Error>> {
     std::fs::create_dir_all(out_dir)
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
-    let out = simulate(spec, fmu_dir);
+    let out = run();
     if out.records.is_empty() {
         return Err(out
             .error
@@ -97,9 +110,10 @@ pub fn run_and_report(
         format!("cannot draw the figures: {e} (are fonts installed? fonts-dejavu-core)")
     })?;
     let mut text = Vec::new();
-    let backend = match spec.backend {
-        Backend::Fmu => "controller and plant FMUs",
-        Backend::Reference => "exact reference loop",
+    let backend = match (&out.hil, spec.backend) {
+        (Some(h), _) => h.backend(),
+        (None, Backend::Fmu) => "controller and plant FMUs".into(),
+        (None, Backend::Reference) => "exact reference loop".into(),
     };
     let coupling = match spec.coupling {
         closed_loop::Coupling::DirectFeedthrough => "direct feedthrough",
@@ -137,6 +151,9 @@ pub fn run_and_report(
         }
     }
     out.summary.print(&mut text)?;
+    if let Some(h) = &out.hil {
+        h.print(&mut text)?;
+    }
     writeln!(
         text,
         "  co-simulation wall time:     {:.3} s, {:.0} times faster than real time \
