@@ -38,6 +38,7 @@
 //! tests') set a hand's force, the e-stop input, injected I/O errors, and read the board's state
 //! as JSON.
 
+use flexjoint::closed_loop::{Push, PushSegment};
 use flexjoint::plant::{PlantParams, ReferencePlant, Wall};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -98,6 +99,22 @@ pub struct BoardConfig {
     #[serde(default)]
     pub estop_engaged_high: bool,
     pub force: ForceWiring,
+    /// A hand that pushes the tip on a schedule (the scenario's pushes, for a comparison with a
+    /// simulated robot that takes them as a virtual push), its clock started when the amplifier
+    /// is first enabled (the driver arms).
+    #[serde(default)]
+    pub hand: Vec<HandPush>,
+}
+
+/// One push of the scheduled hand, as a scenario's `[[push]]`.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandPush {
+    pub start: f64,
+    pub end: f64,
+    pub force: [f64; 2],
+    #[serde(default)]
+    pub ramp: f64,
 }
 
 fn eight() -> u32 {
@@ -206,6 +223,9 @@ struct Board {
     plant: ReferencePlant,
     /// A hand's push on the tip (N, workspace), from the control line.
     hand: [f64; 2],
+    /// The scheduled hand, and the step at which its clock started (the first enable).
+    script: Push,
+    armed_at: Option<u64>,
     open: bool,
     analog_out: Vec<f64>,
     /// Driven level of each output line; None: not an output, or tristate.
@@ -236,6 +256,19 @@ impl Board {
         Ok(Board {
             analog_out: vec![0.0; cfg.analog_outputs as usize],
             digital_out: vec![None; cfg.digital_lines as usize],
+            script: Push {
+                segments: cfg
+                    .hand
+                    .iter()
+                    .map(|h| PushSegment {
+                        start: h.start,
+                        end: h.end,
+                        force: h.force,
+                        ramp: h.ramp,
+                    })
+                    .collect(),
+            },
+            armed_at: None,
             cfg,
             plant,
             hand: [0.0; 2],
@@ -294,9 +327,21 @@ impl Board {
         })
     }
 
+    /// The force of every hand on the tip now: the control line's and the scheduled one's.
+    fn hands(&self) -> [f64; 2] {
+        let t = self.armed_at.map_or(f64::NEG_INFINITY, |k| {
+            (self.steps - k) as f64 * self.cfg.period
+        });
+        let f = self.script.at(t).0;
+        [self.hand[0] + f[0], self.hand[1] + f[1]]
+    }
+
     fn step(&mut self) {
+        if self.armed_at.is_none() && self.amplifier_enabled() {
+            self.armed_at = Some(self.steps);
+        }
         let u = self.torque();
-        self.plant.step(u, self.hand, self.cfg.period);
+        self.plant.step(u, self.hands(), self.cfg.period);
         self.steps += 1;
     }
 
@@ -327,7 +372,7 @@ impl Board {
             return 0.0;
         };
         let s = self.plant.state();
-        let fb = self.plant.sensor_force(self.hand);
+        let fb = self.plant.sensor_force(self.hands());
         // Base frame to the sensor's: rotate by −(θ1 + θ2 + mounting).
         let a = s.q[0] + s.q[1] + f.mounting;
         let (sn, cs) = a.sin_cos();

@@ -1,0 +1,921 @@
+//! The Quanser backend without hardware: the stand-in card (tests/standin/hil_standin.c, built
+//! here with gcc) and its board process (examples/standin_board.rs), which simulates the arm
+//! behind the card with the project's reference plant and records every call.
+//!
+//! - the card on its own, through its C ABI (libloading): every call the backend makes, its
+//!   conversions against the board's wiring, its refusals and messages, and its watchdog, which
+//!   expires on the board's clock when a killed client stops reloading it;
+//! - the runner's `run FILE --hil`, against `flexjoint driver --sim`.
+//!
+//! Timing is never asserted tightly: the watchdog's expiry is checked against its timeout with
+//! slack for a loaded machine, and the measured figures are printed.
+
+use std::ffi::{c_char, c_double, c_int, c_uint, c_void, CStr, CString};
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+/// This build's folder (target/release): the test binary is in its deps/.
+fn build_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().unwrap().parent().unwrap().to_owned()
+}
+
+/// The stand-in card, compiled once per test process into the build's folder.
+fn standin_library() -> &'static Path {
+    static LIB: OnceLock<PathBuf> = OnceLock::new();
+    LIB.get_or_init(|| {
+        let dir = build_dir().join("standin");
+        std::fs::create_dir_all(&dir).unwrap();
+        // One file per test process, moved into place: another process's test may be loading
+        // the one before.
+        let out = dir.join(format!("libhil_standin-{}.so", std::process::id()));
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/standin/hil_standin.c");
+        let status = Command::new("gcc")
+            .args([
+                "-shared",
+                "-fPIC",
+                "-O2",
+                "-Wall",
+                "-Werror",
+                "-fvisibility=hidden",
+            ])
+            .arg("-o")
+            .arg(&out)
+            .arg(&src)
+            .status()
+            .expect("gcc (scripts/test.sh installs it)");
+        assert!(status.success(), "gcc failed on {}", src.display());
+        out
+    })
+}
+
+/// The board process's binary: the example that `cargo test --release` builds; a targeted run
+/// (`--test quanser`) builds it here.
+fn board_binary() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let bin = build_dir().join("examples/standin_board");
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/standin_board.rs");
+        let stale = |b: &Path| {
+            let t = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+            t(b).is_none() || t(b) < t(&src)
+        };
+        if stale(&bin) {
+            let status = Command::new(env!("CARGO"))
+                .args(["build", "--release", "--example", "standin_board"])
+                .current_dir(env!("CARGO_MANIFEST_DIR"))
+                .status()
+                .unwrap();
+            assert!(status.success(), "cargo build --example standin_board");
+        }
+        bin
+    })
+}
+
+/// A temporary folder of this test, removed when dropped.
+struct TempDir(PathBuf);
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        let p =
+            std::env::temp_dir().join(format!("flexjoint-quanser-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+}
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+// The board of these tests: the paper's arm wired to a card with 8 channels of each kind, joint 1
+// on a current amplifier, joint 2 on a voltage amplifier, with negative signs on joint 2's
+// encoders and drive, so that every conversion has a sign and a mode to get wrong.
+const CARD: &str = "q8_usb";
+const CARD_ID: &str = "0";
+const THETA_0: [f64; 2] = [0.0, std::f64::consts::FRAC_PI_2];
+/// Encoders: [motor 1, link 1, motor 2, link 2] on channels 0..4, counts per revolution and sign.
+const ENC_CHANNEL: [[u32; 2]; 2] = [[0, 1], [2, 3]];
+const ENC_COUNTS: [[f64; 2]; 2] = [[409_600.0, 4096.0], [204_800.0, 4096.0]];
+const ENC_SIGN: [[f64; 2]; 2] = [[1.0, 1.0], [-1.0, -1.0]];
+const OUT_CHANNEL: [u32; 2] = [0, 1];
+const AMP_GAIN: [f64; 2] = [0.5, 1.0];
+const K_T: [f64; 2] = [0.119, 0.0502];
+const GEAR: [f64; 2] = [100.0, 100.0];
+const EFFICIENCY: [f64; 2] = [0.9, 0.85];
+const RESISTANCE: f64 = 3.9;
+const K_M: f64 = 0.0502;
+const TORQUE_SIGN: [f64; 2] = [1.0, -1.0];
+const ENABLE_LINE: u32 = 0;
+const ESTOP_LINE: u32 = 1;
+const FORCE_CHANNELS: [u32; 3] = [2, 3, 4];
+const VOLTS_PER_NEWTON: [[f64; 2]; 3] = [[0.1, 0.02], [-0.03, 0.12], [0.01, 0.0]];
+const FORCE_BIAS: [f64; 3] = [0.05, -0.02, 0.0];
+const MOUNTING: f64 = 0.3;
+
+fn board_toml() -> String {
+    let joint = |i: usize| {
+        format!(
+            "[[joints]]\nmotor_encoder = {}\nmotor_counts = {:?}\nmotor_sign = {:?}\n\
+             link_encoder = {}\nlink_counts = {:?}\nlink_sign = {:?}\noutput = {}\n\
+             amplifier = \"{}\"\namp_gain = {:?}\nk_t = {:?}\ngear = {:?}\nefficiency = {:?}\n\
+             resistance = {RESISTANCE:?}\nk_m = {K_M:?}\ntorque_sign = {:?}\n",
+            ENC_CHANNEL[i][0],
+            ENC_COUNTS[i][0],
+            ENC_SIGN[i][0],
+            ENC_CHANNEL[i][1],
+            ENC_COUNTS[i][1],
+            ENC_SIGN[i][1],
+            OUT_CHANNEL[i],
+            ["current", "voltage"][i],
+            AMP_GAIN[i],
+            K_T[i],
+            GEAR[i],
+            EFFICIENCY[i],
+            TORQUE_SIGN[i],
+        )
+    };
+    format!(
+        "card_type = \"{CARD}\"\ncard_identifier = \"{CARD_ID}\"\ntheta_0 = {THETA_0:?}\n\
+         enable_line = {ENABLE_LINE}\nestop_line = {ESTOP_LINE}\n\n{}\n{}\n[force]\n\
+         channels = {FORCE_CHANNELS:?}\nvolts_per_newton = {VOLTS_PER_NEWTON:?}\n\
+         mounting = {MOUNTING:?}\nbias = {FORCE_BIAS:?}\n",
+        joint(0),
+        joint(1)
+    )
+}
+
+/// The torque after the gear that volts `v` on joint i's output make at motor velocity
+/// `dtheta_m` (after the gear), by the amplifier models of examples/standin_board.rs.
+fn torque_of(i: usize, v: f64, dtheta_m: f64) -> f64 {
+    let s = TORQUE_SIGN[i];
+    let current = if i == 0 {
+        AMP_GAIN[0] * v
+    } else {
+        (AMP_GAIN[1] * v - K_M * GEAR[1] * s * dtheta_m) / RESISTANCE
+    };
+    s * EFFICIENCY[i] * GEAR[i] * K_T[i] * current
+}
+
+/// A running board process; killed and reaped when dropped.
+struct Board {
+    child: Child,
+    socket: PathBuf,
+    log: PathBuf,
+    _dir: TempDir,
+}
+
+impl Board {
+    fn start(name: &str) -> Board {
+        Self::start_with(name, &board_toml())
+    }
+
+    fn start_with(name: &str, toml: &str) -> Board {
+        let dir = TempDir::new(name);
+        let config = dir.0.join("board.toml");
+        std::fs::write(&config, toml).unwrap();
+        let socket = dir.0.join("board.sock");
+        let log = dir.0.join("board.log");
+        let mut child = Command::new(board_binary())
+            .arg("--config")
+            .arg(&config)
+            .arg("--socket")
+            .arg(&socket)
+            .arg("--log")
+            .arg(&log)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("the board process");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert!(line.contains("listening"), "board: {line:?}");
+        Board {
+            child,
+            socket,
+            log,
+            _dir: dir,
+        }
+    }
+
+    /// One control line (`ctl ...`); its answer after the result.
+    fn ctl(&self, cmd: &str) -> String {
+        let mut s = UnixStream::connect(&self.socket).unwrap();
+        s.write_all(format!("ctl {cmd}\n").as_bytes()).unwrap();
+        let mut line = String::new();
+        BufReader::new(s).read_line(&mut line).unwrap();
+        let line = line.trim_end();
+        let (result, rest) = line.split_once(' ').unwrap_or((line, ""));
+        assert_eq!(result, "0", "ctl {cmd}: {line}");
+        rest.to_owned()
+    }
+
+    fn state(&self) -> serde_json::Value {
+        serde_json::from_str(&self.ctl("state")).unwrap()
+    }
+
+    /// The recorded calls and events, one per line.
+    fn log(&self) -> Vec<String> {
+        std::fs::read_to_string(&self.log)
+            .unwrap()
+            .lines()
+            .map(str::to_owned)
+            .collect()
+    }
+}
+
+impl Drop for Board {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn f64s(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+type Card = *mut c_void;
+
+/// The HIL API as the stand-in exports it, by the public headers' signatures.
+struct Hil {
+    _lib: libloading::Library,
+    open: unsafe extern "C" fn(*const c_char, *const c_char, *mut Card) -> c_int,
+    close: unsafe extern "C" fn(Card) -> c_int,
+    read_encoder: unsafe extern "C" fn(Card, *const c_uint, c_uint, *mut i32) -> c_int,
+    read_analog: unsafe extern "C" fn(Card, *const c_uint, c_uint, *mut c_double) -> c_int,
+    write_analog: unsafe extern "C" fn(Card, *const c_uint, c_uint, *const c_double) -> c_int,
+    read_digital: unsafe extern "C" fn(Card, *const c_uint, c_uint, *mut c_char) -> c_int,
+    write_digital: unsafe extern "C" fn(Card, *const c_uint, c_uint, *const c_char) -> c_int,
+    set_encoder_counts: unsafe extern "C" fn(Card, *const c_uint, c_uint, *const i32) -> c_int,
+    set_digital_directions:
+        unsafe extern "C" fn(Card, *const c_uint, c_uint, *const c_uint, c_uint) -> c_int,
+    wd_analog: unsafe extern "C" fn(Card, *const c_uint, c_uint, *const c_double) -> c_int,
+    wd_digital: unsafe extern "C" fn(Card, *const c_uint, c_uint, *const c_int) -> c_int,
+    wd_start: unsafe extern "C" fn(Card, c_double) -> c_int,
+    wd_reload: unsafe extern "C" fn(Card) -> c_int,
+    wd_stop: unsafe extern "C" fn(Card) -> c_int,
+    wd_clear: unsafe extern "C" fn(Card) -> c_int,
+    wd_is_expired: unsafe extern "C" fn(Card) -> c_int,
+    message: unsafe extern "C" fn(*const c_char, c_int, *mut c_char, usize) -> c_int,
+}
+
+impl Hil {
+    fn load() -> Hil {
+        // SAFETY: the stand-in is this test's own C file; loading it runs no initializer.
+        let lib = unsafe { libloading::Library::new(standin_library()) }.unwrap();
+        macro_rules! sym {
+            ($name:literal) => {
+                // SAFETY: the types are hil.h's signatures, which hil_standin.c defines.
+                *unsafe { lib.get($name) }.unwrap()
+            };
+        }
+        Hil {
+            open: sym!(b"hil_open"),
+            close: sym!(b"hil_close"),
+            read_encoder: sym!(b"hil_read_encoder"),
+            read_analog: sym!(b"hil_read_analog"),
+            write_analog: sym!(b"hil_write_analog"),
+            read_digital: sym!(b"hil_read_digital"),
+            write_digital: sym!(b"hil_write_digital"),
+            set_encoder_counts: sym!(b"hil_set_encoder_counts"),
+            set_digital_directions: sym!(b"hil_set_digital_directions"),
+            wd_analog: sym!(b"hil_watchdog_set_analog_expiration_state"),
+            wd_digital: sym!(b"hil_watchdog_set_digital_expiration_state"),
+            wd_start: sym!(b"hil_watchdog_start"),
+            wd_reload: sym!(b"hil_watchdog_reload"),
+            wd_stop: sym!(b"hil_watchdog_stop"),
+            wd_clear: sym!(b"hil_watchdog_clear"),
+            wd_is_expired: sym!(b"hil_watchdog_is_expired"),
+            message: sym!(b"msg_get_error_message"),
+            _lib: lib,
+        }
+    }
+
+    fn msg(&self, code: c_int) -> String {
+        let mut buf = [0 as c_char; 512];
+        // SAFETY: the buffer and its length are this frame's.
+        let n = unsafe { (self.message)(std::ptr::null(), code, buf.as_mut_ptr(), buf.len()) };
+        assert!(n >= 0, "msg_get_error_message({code}) = {n}");
+        // SAFETY: msg_get_error_message NUL-terminates within the buffer.
+        unsafe { CStr::from_ptr(buf.as_ptr()) }
+            .to_string_lossy()
+            .into_owned()
+    }
+
+    /// hil_open against the board at `socket` (the stand-in reads FLEXJOINT_STANDIN_SOCKET at
+    /// each open; the tests that open cards run one at a time, [`serial`]).
+    fn open_at(&self, socket: &Path, ty: &str, id: &str) -> Result<Card, c_int> {
+        std::env::set_var("FLEXJOINT_STANDIN_SOCKET", socket);
+        let (ty, id) = (CString::new(ty).unwrap(), CString::new(id).unwrap());
+        let mut card: Card = std::ptr::null_mut();
+        // SAFETY: valid C strings and an out-pointer of this frame.
+        let r = unsafe { (self.open)(ty.as_ptr(), id.as_ptr(), &mut card) };
+        if r < 0 {
+            Err(r)
+        } else {
+            Ok(card)
+        }
+    }
+}
+
+/// Every call below passes a card from `open_at` and slices of the lengths it names.
+macro_rules! hil {
+    ($api:expr, $f:ident($($a:expr),*)) => {
+        // SAFETY: a card that hil_open returned and not closed; pointers and lengths of slices.
+        unsafe { ($api.$f)($($a),*) }
+    };
+}
+
+/// The tests that set FLEXJOINT_STANDIN_SOCKET in this process run one at a time.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// counts = ⌊sign·angle·counts/2π⌋, less the same at the pose where they were set, plus what
+/// was set: the counter's arithmetic (examples/standin_board.rs).
+fn expected_counts(angle: f64, at_set: f64, counts: f64, sign: f64, set: i32) -> i32 {
+    let raw = |a: f64| (sign * a * counts / std::f64::consts::TAU).floor() as i64;
+    (raw(angle) - raw(at_set) + i64::from(set)) as i32
+}
+
+/// Volts on the force channels for a tip force `f` (base frame) at link angles `q`: rotated by
+/// −(q1 + q2 + mounting) into the sensor's frame, through the inverse calibration, plus the bias.
+fn expected_volts(f: [f64; 2], q: [f64; 2]) -> [f64; 3] {
+    let (s, c) = (q[0] + q[1] + MOUNTING).sin_cos();
+    let fs = [c * f[0] + s * f[1], -s * f[0] + c * f[1]];
+    std::array::from_fn(|k| {
+        let g = VOLTS_PER_NEWTON[k];
+        g[0] * fs[0] + g[1] * fs[1] + FORCE_BIAS[k]
+    })
+}
+
+#[test]
+fn the_standin_card_answers_every_call_and_converts_exactly() {
+    let _serial = serial();
+    let board = Board::start("api");
+    let api = Hil::load();
+
+    // Refusals: a card that is not there, a board that is not running.
+    let e = api.open_at(&board.socket, CARD, "7").unwrap_err();
+    assert!(api.msg(e).contains("could not be found"), "{}", api.msg(e));
+    let e = api
+        .open_at(Path::new("/nonexistent/board.sock"), CARD, CARD_ID)
+        .unwrap_err();
+    assert!(
+        api.msg(e).contains("board process not running"),
+        "{}",
+        api.msg(e)
+    );
+    assert!(api.msg(-99_999).contains("99999"));
+
+    let card = api.open_at(&board.socket, CARD, CARD_ID).unwrap();
+    let enc: Vec<u32> = ENC_CHANNEL.iter().flatten().copied().collect();
+    let mut counts = [0i32; 4];
+    // A channel the card lacks.
+    let r = hil!(
+        api,
+        read_encoder(card, [8u32].as_ptr(), 1, counts.as_mut_ptr())
+    );
+    assert!(
+        r < 0 && api.msg(r).contains("does not have that channel"),
+        "{r}"
+    );
+
+    // Calibration: the counts at the start pose.
+    let set = [1000, -2000, 0, 123_456];
+    assert_eq!(
+        hil!(api, set_encoder_counts(card, enc.as_ptr(), 4, set.as_ptr())),
+        0
+    );
+    assert_eq!(
+        hil!(
+            api,
+            read_encoder(card, enc.as_ptr(), 4, counts.as_mut_ptr())
+        ),
+        0
+    );
+    assert_eq!(counts, set);
+
+    // Digital lines: the enable line is an output only once set so; the e-stop reads its level.
+    let on = [1 as c_char];
+    let r = hil!(
+        api,
+        write_digital(card, [ENABLE_LINE].as_ptr(), 1, on.as_ptr())
+    );
+    assert!(
+        r < 0 && api.msg(r).contains("not configured as an output"),
+        "{r}"
+    );
+    let r = hil!(
+        api,
+        set_digital_directions(card, [ESTOP_LINE].as_ptr(), 1, [ENABLE_LINE].as_ptr(), 1)
+    );
+    assert_eq!(r, 0);
+    assert_eq!(
+        hil!(
+            api,
+            write_digital(card, [ENABLE_LINE].as_ptr(), 1, on.as_ptr())
+        ),
+        0
+    );
+    let mut level = [9 as c_char];
+    assert_eq!(
+        hil!(
+            api,
+            read_digital(card, [ESTOP_LINE].as_ptr(), 1, level.as_mut_ptr())
+        ),
+        0
+    );
+    assert_eq!(level[0], 1, "released: the e-stop input reads high");
+    board.ctl("estop 1");
+    hil!(
+        api,
+        read_digital(card, [ESTOP_LINE].as_ptr(), 1, level.as_mut_ptr())
+    );
+    assert_eq!(level[0], 0, "engaged: it reads low");
+    board.ctl("estop 0");
+
+    // Torque: volts through each amplifier model, at rest (no back-EMF yet).
+    let volts = [0.8, -1.5];
+    assert_eq!(
+        hil!(
+            api,
+            write_analog(card, OUT_CHANNEL.as_ptr(), 2, volts.as_ptr())
+        ),
+        0
+    );
+    let st = board.state();
+    assert_eq!(st["amplifier_enabled"], true);
+    let torque = f64s(&st["torque"]);
+    for i in 0..2 {
+        let want = torque_of(i, volts[i], 0.0);
+        assert!(
+            (torque[i] - want).abs() <= 1e-12 * want.abs(),
+            "joint {}: {} against {want}",
+            i + 1,
+            torque[i]
+        );
+    }
+
+    // The watchdog's expiration states, then the paced run: one plant step per reload.
+    let zero = [0.0f64; 2];
+    assert_eq!(
+        hil!(api, wd_analog(card, OUT_CHANNEL.as_ptr(), 2, zero.as_ptr())),
+        0
+    );
+    assert_eq!(
+        hil!(
+            api,
+            wd_digital(card, [ENABLE_LINE].as_ptr(), 1, [0 as c_int].as_ptr())
+        ),
+        0
+    );
+    let timeout = 0.05;
+    assert_eq!(hil!(api, wd_start(card, timeout)), 0);
+    let n = 200;
+    for _ in 0..n {
+        assert_eq!(hil!(api, wd_reload(card)), 1);
+    }
+    let st = board.state();
+    assert_eq!(st["steps"], n);
+    // The counts are the counter's arithmetic on the arm's angles, exactly, for both signs.
+    let (q, th) = (f64s(&st["q"]), f64s(&st["theta_m"]));
+    assert_eq!(
+        hil!(
+            api,
+            read_encoder(card, enc.as_ptr(), 4, counts.as_mut_ptr())
+        ),
+        0
+    );
+    for i in 0..2 {
+        let motor = expected_counts(
+            th[i],
+            THETA_0[i],
+            ENC_COUNTS[i][0],
+            ENC_SIGN[i][0],
+            set[2 * i],
+        );
+        let link = expected_counts(
+            q[i],
+            THETA_0[i],
+            ENC_COUNTS[i][1],
+            ENC_SIGN[i][1],
+            set[2 * i + 1],
+        );
+        assert_eq!(
+            [counts[2 * i], counts[2 * i + 1]],
+            [motor, link],
+            "joint {}",
+            i + 1
+        );
+    }
+    assert_ne!(counts, set, "the torque moved the arm");
+    // The voltage amplifier's torque falls with the back-EMF of the motor's velocity.
+    let torque = f64s(&st["torque"]);
+    let dth = f64s(&st["dtheta_m"]);
+    let want = torque_of(1, volts[1], dth[1]);
+    assert!(
+        (torque[1] - want).abs() <= 1e-12 * want.abs(),
+        "{} against {want}",
+        torque[1]
+    );
+    assert_ne!(torque[1], torque_of(1, volts[1], 0.0));
+
+    // Force: a hand's push through the rotation into the sensor's frame and the calibration.
+    board.ctl("hand 2.5 -1.25");
+    let mut v = [0.0f64; 3];
+    assert_eq!(
+        hil!(
+            api,
+            read_analog(card, FORCE_CHANNELS.as_ptr(), 3, v.as_mut_ptr())
+        ),
+        0
+    );
+    let want = expected_volts([2.5, -1.25], [q[0], q[1]]);
+    for k in 0..3 {
+        assert!(
+            (v[k] - want[k]).abs() < 1e-12,
+            "channel {}: {} against {}",
+            FORCE_CHANNELS[k],
+            v[k],
+            want[k]
+        );
+    }
+    board.ctl("hand 0 0");
+
+    // An injected I/O error, with the API's message, until it is cleared.
+    board.ctl("fail read_analog -1004");
+    let r = hil!(
+        api,
+        read_analog(card, FORCE_CHANNELS.as_ptr(), 3, v.as_mut_ptr())
+    );
+    assert!(r < 0 && api.msg(r).contains("I/O error"), "{r}");
+    board.ctl("fail read_analog 0");
+
+    // No reload: the watchdog expires on the board's clock, the outputs take their expiration
+    // states, and the card refuses writes until cleared.
+    let t0 = Instant::now();
+    while hil!(api, wd_is_expired(card)) == 0 && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert_eq!(hil!(api, wd_is_expired(card)), 1);
+    let st = board.state();
+    assert_eq!(f64s(&st["analog_out"])[..2], [0.0, 0.0]);
+    assert_eq!(st["amplifier_enabled"], false);
+    assert_eq!(f64s(&st["torque"]), [0.0, 0.0]);
+    let after = st["expired_after"].as_f64().unwrap();
+    assert!(after >= timeout, "expired {after} s after the last reload");
+    assert_eq!(hil!(api, wd_reload(card)), 0, "reload after expiry");
+    let r = hil!(
+        api,
+        write_analog(card, OUT_CHANNEL.as_ptr(), 2, volts.as_ptr())
+    );
+    assert!(
+        r < 0 && api.msg(r).contains("watchdog timer has expired"),
+        "{r}"
+    );
+    assert_eq!(hil!(api, wd_clear(card)), 0);
+    assert_eq!(
+        hil!(
+            api,
+            write_analog(card, OUT_CHANNEL.as_ptr(), 2, zero.as_ptr())
+        ),
+        0
+    );
+    assert_eq!(hil!(api, wd_stop(card)), 0);
+    assert_eq!(hil!(api, close(card)), 0);
+
+    // Every call is in the log, with its answer.
+    let log = board.log();
+    let calls = |name: &str| {
+        log.iter()
+            .filter(|l| l.contains(&format!(" {name} ")))
+            .count()
+    };
+    assert_eq!(calls("watchdog_reload"), n as usize + 1);
+    assert!(log.iter().any(|l| l.contains("board watchdog expired")));
+    assert!(log
+        .iter()
+        .any(|l| l.contains("write_analog 0,1 0.80000000000000004,-1.5 -> 0")));
+    eprintln!("stand-in card: watchdog of {timeout} s expired {after:.4} s after the last reload");
+}
+
+/// Holds the card named by FLEXJOINT_STANDIN_SOCKET as a driver would (amplifier enabled,
+/// torque on, watchdog reloaded every millisecond) until killed; run as a child process by
+/// `a_killed_client_leaves_the_board_to_expire_its_watchdog`. Without the variable, it returns.
+#[test]
+fn child_card_holder() {
+    let Ok(socket) = std::env::var("FLEXJOINT_STANDIN_CHILD") else {
+        return;
+    };
+    let api = Hil::load();
+    let card = api.open_at(Path::new(&socket), CARD, CARD_ID).unwrap();
+    hil!(
+        api,
+        set_digital_directions(card, [ESTOP_LINE].as_ptr(), 1, [ENABLE_LINE].as_ptr(), 1)
+    );
+    hil!(
+        api,
+        wd_analog(card, OUT_CHANNEL.as_ptr(), 2, [0.0f64; 2].as_ptr())
+    );
+    hil!(
+        api,
+        wd_digital(card, [ENABLE_LINE].as_ptr(), 1, [0 as c_int].as_ptr())
+    );
+    let timeout: f64 = std::env::var("FLEXJOINT_STANDIN_TIMEOUT")
+        .unwrap()
+        .parse()
+        .unwrap();
+    hil!(api, wd_start(card, timeout));
+    hil!(
+        api,
+        write_digital(card, [ENABLE_LINE].as_ptr(), 1, [1 as c_char].as_ptr())
+    );
+    loop {
+        hil!(api, wd_reload(card));
+        hil!(
+            api,
+            write_analog(card, OUT_CHANNEL.as_ptr(), 2, [0.2f64, -0.1].as_ptr())
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[test]
+fn a_killed_client_leaves_the_board_to_expire_its_watchdog() {
+    let board = Board::start("killed");
+    let timeout = 0.02;
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args([
+            "child_card_holder",
+            "--exact",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env("FLEXJOINT_STANDIN_CHILD", &board.socket)
+        .env("FLEXJOINT_STANDIN_TIMEOUT", timeout.to_string())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    loop {
+        let st = board.state();
+        if st["steps"].as_u64().unwrap() >= 200 {
+            assert_eq!(st["amplifier_enabled"], true);
+            assert_ne!(f64s(&st["torque"]), [0.0, 0.0]);
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the child never ran: {st}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL: no handler, no goodbye
+    let killed = Instant::now();
+    child.wait().unwrap();
+    let st = loop {
+        let st = board.state();
+        if st["watchdog_expired"] == true || killed.elapsed() > Duration::from_secs(5) {
+            break st;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let seen = killed.elapsed().as_secs_f64();
+    assert_eq!(st["watchdog_expired"], true, "{st}");
+    assert_eq!(f64s(&st["analog_out"])[..2], [0.0, 0.0]);
+    assert_eq!(st["amplifier_enabled"], false);
+    assert_eq!(f64s(&st["torque"]), [0.0, 0.0]);
+    let after = st["expired_after"].as_f64().unwrap();
+    // The board's own bound is the timeout; the slack covers a loaded scheduler.
+    assert!(
+        (timeout..timeout + 0.05).contains(&after),
+        "expired {after} s after the last reload"
+    );
+    assert!(board.log().iter().any(|l| l.contains("gone")));
+    eprintln!(
+        "kill -9 of the card's client: the watchdog ({:.0} ms) expired {:.1} ms after the last \
+         reload, seen {:.1} ms after the kill",
+        timeout * 1e3,
+        after * 1e3,
+        seen * 1e3
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The runner against a driver: `flexjoint run FILE --hil HOST:PORT --key-file KEY`.
+
+fn flexjoint() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+}
+
+/// `flexjoint keygen` into `dir`.
+fn keygen(dir: &TempDir) -> PathBuf {
+    let path = dir.0.join("hil.key");
+    let out = flexjoint().arg("keygen").arg(&path).output().unwrap();
+    assert!(out.status.success(), "{out:?}");
+    path
+}
+
+/// `flexjoint driver ARGS` as a process (stdin piped: the operator's), killed when dropped; its
+/// address from its start-up lines.
+struct Driver {
+    child: Child,
+    addr: std::net::SocketAddr,
+    banner: Vec<String>,
+}
+
+impl Driver {
+    fn start(args: &[&str], env: &[(&str, &Path)]) -> Driver {
+        let mut cmd = flexjoint();
+        cmd.arg("driver").args(args);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("driver process");
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        let mut banner: Vec<String> = Vec::new();
+        while banner
+            .last()
+            .is_none_or(|l| !l.contains("operator commands"))
+        {
+            let mut line = String::new();
+            if out.read_line(&mut line).unwrap() == 0 {
+                let mut err = String::new();
+                let _ = std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err);
+                panic!("the driver ended during start-up: {banner:?} {err}");
+            }
+            banner.push(line);
+        }
+        let addr = banner
+            .iter()
+            .find_map(|l| l.split("udp://").nth(1))
+            .and_then(|s| s.split([',', ' ']).next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("driver banner: {banner:?}"));
+        std::thread::spawn(move || for _ in out.lines() {});
+        Driver {
+            child,
+            addr,
+            banner,
+        }
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `flexjoint run SCENARIO --hil ADDR --key-file KEY --out OUT`: its output and exit status.
+fn run_hil(scenario: &Path, addr: &str, key: &Path, dir: &TempDir) -> std::process::Output {
+    flexjoint()
+        .arg("--fmu-dir")
+        .arg(dir.0.join("fmu"))
+        .arg("run")
+        .arg(scenario)
+        .args(["--hil", addr, "--key-file"])
+        .arg(key)
+        .arg("--out")
+        .arg(dir.0.join("out"))
+        .env("RUST_LOG", "off")
+        .output()
+        .unwrap()
+}
+
+fn tips(records: &[flexjoint::runner::results::Record]) -> Vec<[f64; 2]> {
+    records.iter().map(|r| r.p).collect()
+}
+
+fn max_distance(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+        .fold(0.0, f64::max)
+}
+
+/// How far a run through the link may stray from the same run on the plant: a period the driver
+/// held the torque over is a one-step delay in the loop, and a loaded machine makes dozens in
+/// 5 s, which move the tip by up to about 2 mm (tests/hil.rs, LINK_TOLERANCE_M); 5 mm is 6 % of
+/// the tip's 86 mm yield to the 3 N push, so it still tells a faithful run from a wrong one.
+const LINK_TOLERANCE_M: f64 = 5e-3;
+
+/// The paper's scenario from the runner against the simulated driver (the reference plant, wide
+/// torque limits): the same records as the run on the exact reference loop within the link's
+/// tolerance, the summary with the robot's and the link's lines, the CSV and the figures.
+#[test]
+fn the_runner_runs_the_paper_scenario_against_the_simulated_driver() {
+    let dir = TempDir::new("runner-sim");
+    let key = keygen(&dir);
+    let key_s = key.to_str().unwrap();
+    let driver = Driver::start(
+        &[
+            "--sim",
+            "--plant",
+            "reference",
+            "--key-file",
+            key_s,
+            "--port",
+            "0",
+            "--status-every",
+            "0",
+            "--u-max",
+            "25",
+            "25",
+            "--no-realtime",
+            "--spin-us",
+            "0",
+        ],
+        &[],
+    );
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/paper.toml");
+    let out = run_hil(&scenario, &driver.addr.to_string(), &key, &dir);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = std::fs::read_to_string(dir.0.join("out/summary.txt")).unwrap();
+    assert!(summary.contains("FlexibleJointArmHIL"), "{summary}");
+    assert!(
+        summary.contains("simulated (the scenario's push was sent to it)"),
+        "{summary}"
+    );
+    assert!(summary.contains("late commands"), "{summary}");
+    assert!(summary.contains("push 1 at t = 2.30 s"), "{summary}");
+    for f in ["results.csv", "fig2_workspace_path.png", "fig4_xy_time.png"] {
+        assert!(dir.0.join("out").join(f).is_file(), "{f}");
+    }
+
+    let spec = flexjoint::runner::scenario::Scenario::from_file(&scenario).unwrap();
+    let reference = flexjoint::runner::simulate(
+        &flexjoint::runner::scenario::RunSpec {
+            backend: flexjoint::runner::scenario::Backend::Reference,
+            ..spec.clone()
+        },
+        Path::new("unused"),
+    );
+    let records = flexjoint::runner::results::read_csv(&dir.0.join("out/results.csv")).unwrap();
+    assert_eq!(records.len(), reference.records.len());
+    let worst = max_distance(&tips(&records), &tips(&reference.records));
+    let link = summary
+        .lines()
+        .find(|l| l.contains("late commands"))
+        .unwrap_or("");
+    eprintln!("runner --hil against driver --sim (reference plant): max tip difference {worst:.3e} m from the reference loop; {}", link.trim());
+    assert!(worst < LINK_TOLERANCE_M, "{worst} m apart\n{summary}");
+    // The summary's compliance is the reference run's, within the same tolerance.
+    let ratio = |s: &flexjoint::runner::results::Summary| s.compliance[0].ratio;
+    let hil = flexjoint::runner::results::Summary::of(&spec, &records);
+    assert!(
+        (ratio(&hil) - ratio(&reference.summary)).abs() < 0.06,
+        "{hil:?}"
+    );
+}
+
+#[test]
+fn the_runner_without_a_driver_says_so_and_fails() {
+    let dir = TempDir::new("runner-none");
+    let key = keygen(&dir);
+    // A port nothing listens on: the OS's choice, released at once.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/paper.toml");
+    let out = run_hil(&scenario, &format!("127.0.0.1:{port}"), &key, &dir);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("cannot open a session with the driver"),
+        "{err}"
+    );
+    let out = run_hil(&scenario, "no-port", &key, &dir);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("HOST:PORT"));
+}
