@@ -49,7 +49,9 @@ fn standin_library() -> &'static Path {
             .status()
             .expect("gcc (scripts/test.sh installs it)");
         assert!(status.success(), "gcc failed on {}", src.display());
-        out
+        let lib = dir.join("libhil_standin.so");
+        std::fs::rename(&out, &lib).unwrap();
+        lib
     })
 }
 
@@ -93,20 +95,24 @@ impl Drop for TempDir {
     }
 }
 
-// The board of these tests: the paper's arm wired to a card with 8 channels of each kind, joint 1
+// The rig of these tests: the paper's arm wired to a card with 8 channels of each kind, joint 1
 // on a current amplifier, joint 2 on a voltage amplifier, with negative signs on joint 2's
-// encoders and drive, so that every conversion has a sign and a mode to get wrong.
+// encoders and drive, so that every conversion has a sign and a mode to get wrong. The board's
+// wiring (board_toml) and the driver's robot file (robot_toml) are written from these numbers.
 const CARD: &str = "q8_usb";
 const CARD_ID: &str = "0";
 const THETA_0: [f64; 2] = [0.0, std::f64::consts::FRAC_PI_2];
-/// Encoders: [motor 1, link 1, motor 2, link 2] on channels 0..4, counts per revolution and sign.
+/// Encoders: [motor, link] channels of each joint, counts per revolution of the shaft they sit
+/// on (the motor's before the gear) and their signs.
 const ENC_CHANNEL: [[u32; 2]; 2] = [[0, 1], [2, 3]];
-const ENC_COUNTS: [[f64; 2]; 2] = [[409_600.0, 4096.0], [204_800.0, 4096.0]];
+const ENC_CPR: f64 = 4096.0;
 const ENC_SIGN: [[f64; 2]; 2] = [[1.0, 1.0], [-1.0, -1.0]];
+const GEAR: [f64; 2] = [100.0, 50.0];
+/// Counts per revolution of θ_M (after the gear) and of q, as the board counts them.
+const ENC_COUNTS: [[f64; 2]; 2] = [[ENC_CPR * GEAR[0], ENC_CPR], [ENC_CPR * GEAR[1], ENC_CPR]];
 const OUT_CHANNEL: [u32; 2] = [0, 1];
 const AMP_GAIN: [f64; 2] = [0.5, 1.0];
-const K_T: [f64; 2] = [0.119, 0.0502];
-const GEAR: [f64; 2] = [100.0, 100.0];
+const K_T: [f64; 2] = [0.0993, 0.0502];
 const EFFICIENCY: [f64; 2] = [0.9, 0.85];
 const RESISTANCE: f64 = 3.9;
 const K_M: f64 = 0.0502;
@@ -114,11 +120,21 @@ const TORQUE_SIGN: [f64; 2] = [1.0, -1.0];
 const ENABLE_LINE: u32 = 0;
 const ESTOP_LINE: u32 = 1;
 const FORCE_CHANNELS: [u32; 3] = [2, 3, 4];
+/// The board's volts per newton (sensor frame); the robot file's calibration is its inverse.
 const VOLTS_PER_NEWTON: [[f64; 2]; 3] = [[0.1, 0.02], [-0.03, 0.12], [0.01, 0.0]];
 const FORCE_BIAS: [f64; 3] = [0.05, -0.02, 0.0];
 const MOUNTING: f64 = 0.3;
+/// The card's watchdog in the robot file, in driver periods of 1 ms: longer than the shipped
+/// file's 5, since the tests share 2 cores with builds and other tests, where a driver's tick is
+/// now and then 10 ms late; the expiry is what is measured, not its length.
+const CARD_WATCHDOG_PERIODS: u32 = 30;
 
 fn board_toml() -> String {
+    board_toml_with(&[])
+}
+
+/// The board, with a hand that pushes as `push` says from the arming on.
+fn board_toml_with(push: &[flexjoint::closed_loop::PushSegment]) -> String {
     let joint = |i: usize| {
         format!(
             "[[joints]]\nmotor_encoder = {}\nmotor_counts = {:?}\nmotor_sign = {:?}\n\
@@ -140,13 +156,76 @@ fn board_toml() -> String {
             TORQUE_SIGN[i],
         )
     };
+    let hand: String = push
+        .iter()
+        .map(|p| {
+            format!(
+                "[[hand]]\nstart = {:?}\nend = {:?}\nforce = {:?}\nramp = {:?}\n",
+                p.start, p.end, p.force, p.ramp
+            )
+        })
+        .collect();
     format!(
         "card_type = \"{CARD}\"\ncard_identifier = \"{CARD_ID}\"\ntheta_0 = {THETA_0:?}\n\
-         enable_line = {ENABLE_LINE}\nestop_line = {ESTOP_LINE}\n\n{}\n{}\n[force]\n\
+         enable_line = {ENABLE_LINE}\nestop_line = {ESTOP_LINE}\n\n{}\n{}\n{hand}\n[force]\n\
          channels = {FORCE_CHANNELS:?}\nvolts_per_newton = {VOLTS_PER_NEWTON:?}\n\
          mounting = {MOUNTING:?}\nbias = {FORCE_BIAS:?}\n",
         joint(0),
         joint(1)
+    )
+}
+
+/// The robot file's calibration rows for F_x and F_y: the left inverse of the board's volts per
+/// newton, C = (GᵀG)⁻¹Gᵀ, so that C·G = I.
+fn calibration_matrix() -> [[f64; 3]; 2] {
+    let g = nalgebra::Matrix3x2::from_fn(|r, c| VOLTS_PER_NEWTON[r][c]);
+    let c = (g.transpose() * g).try_inverse().unwrap() * g.transpose();
+    std::array::from_fn(|r| std::array::from_fn(|k| c[(r, k)]))
+}
+
+/// The driver's robot file (src/hil/quanser/config.rs) for the board of [`board_toml`].
+fn robot_toml() -> String {
+    let joint = |i: usize| {
+        let voltage = i == 1;
+        format!(
+            "[[joint]]\nname = \"joint {}\"\ngear_ratio = {:?}\ncalibration = {:?}\n\
+             [joint.motor_encoder]\nchannel = {}\ncounts_per_rev = {ENC_CPR:?}\nsign = {:?}\n\
+             after_gear = false\n[joint.link_encoder]\nchannel = {}\ncounts_per_rev = \
+             {ENC_CPR:?}\nsign = {:?}\n[joint.drive]\nchannel = {}\nmode = \"{}\"\nsign = {:?}\n\
+             gain = {:?}\ntorque_constant = {:?}\nefficiency = {:?}\n{}output_range = \
+             [-10.0, 10.0]\ntorque_limit = 25.0\n",
+            i + 1,
+            GEAR[i],
+            THETA_0[i],
+            ENC_CHANNEL[i][0],
+            ENC_SIGN[i][0],
+            ENC_CHANNEL[i][1],
+            ENC_SIGN[i][1],
+            OUT_CHANNEL[i],
+            if voltage { "voltage" } else { "current" },
+            TORQUE_SIGN[i],
+            AMP_GAIN[i],
+            K_T[i],
+            EFFICIENCY[i],
+            if voltage {
+                format!("resistance = {RESISTANCE:?}\nback_emf = {K_M:?}\n")
+            } else {
+                String::new()
+            },
+        )
+    };
+    let m = calibration_matrix();
+    format!(
+        "name = \"stand-in 2-DOF serial flexible joint\"\n[card]\ntype = \"{CARD}\"\n\
+         identifier = \"{CARD_ID}\"\nwatchdog_periods = {CARD_WATCHDOG_PERIODS}\n\n{}\n{}\n\
+         [amplifier]\nenable_line = {ENABLE_LINE}\nenable_level = \"high\"\n\
+         expiration_state = \"tristate\"\nestop_line = {ESTOP_LINE}\nestop_level = \"low\"\n\
+         [force]\nchannels = {FORCE_CHANNELS:?}\nmatrix = [{:?}, {:?}]\nmounting_angle = \
+         {MOUNTING:?}\ntare_samples = 100\n",
+        joint(0),
+        joint(1),
+        m[0],
+        m[1]
     )
 }
 
@@ -918,4 +997,325 @@ fn the_runner_without_a_driver_says_so_and_fails() {
     let out = run_hil(&scenario, "no-port", &key, &dir);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("HOST:PORT"));
+}
+
+// ---------------------------------------------------------------------------------------------
+// The driver on the Quanser backend (`flexjoint driver --robot quanser`) on the stand-in.
+
+/// A board, the driver's robot file for it, and a key.
+struct Rig {
+    board: Board,
+    robot: PathBuf,
+    key: PathBuf,
+    _dir: TempDir,
+}
+
+impl Rig {
+    fn new(name: &str, board: &str, robot: &str) -> Rig {
+        let dir = TempDir::new(&format!("{name}-rig"));
+        let key = keygen(&dir);
+        let path = dir.0.join("robot.toml");
+        std::fs::write(&path, robot).unwrap();
+        Rig {
+            board: Board::start_with(name, board),
+            robot: path,
+            key,
+            _dir: dir,
+        }
+    }
+
+    fn standard(name: &str) -> Rig {
+        Rig::new(name, &board_toml(), &robot_toml())
+    }
+
+    fn args<'a>(&'a self, extra: &[&'a str]) -> Vec<&'a str> {
+        let mut a = vec![
+            "--robot",
+            "quanser",
+            "--robot-config",
+            self.robot.to_str().unwrap(),
+            "--key-file",
+            self.key.to_str().unwrap(),
+            "--port",
+            "0",
+            "--status-every",
+            "0",
+        ];
+        a.extend_from_slice(extra);
+        a
+    }
+
+    fn env(&self) -> [(&'static str, &Path); 2] {
+        [
+            ("FLEXJOINT_HIL_LIBRARY", standin_library()),
+            ("FLEXJOINT_STANDIN_SOCKET", &self.board.socket),
+        ]
+    }
+
+    /// The driver on this board, started and waiting for a client.
+    fn driver(&self, extra: &[&str]) -> Driver {
+        Driver::start(&self.args(extra), &self.env())
+    }
+
+    /// The driver run to its end (a refusal): its exit status and stderr.
+    fn refused(&self, extra: &[&str], env: &[(&str, &Path)]) -> (bool, String) {
+        let mut cmd = flexjoint();
+        cmd.arg("driver")
+            .args(self.args(extra))
+            .args(["--duration", "2"]);
+        for (k, v) in self.env().iter().chain(env) {
+            cmd.env(k, v);
+        }
+        let out = cmd.stdin(Stdio::null()).output().unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    }
+}
+
+fn adapter(addr: std::net::SocketAddr, key: &Path) -> flexjoint::hil::HilAdapter {
+    let auth = flexjoint::hil::Auth::Key(flexjoint::hil::Psk::from_file(key).unwrap());
+    flexjoint::hil::HilAdapter::connect(flexjoint::hil::AdapterConfig {
+        port: addr.port(),
+        timeout: Duration::from_millis(500),
+        realtime: false,
+        ..flexjoint::hil::AdapterConfig::new(auth)
+    })
+    .unwrap()
+}
+
+/// Steps the adapter `n` times with torque `u` (a step's error ends it and is returned).
+fn hold(a: &mut flexjoint::hil::HilAdapter, t0: f64, n: usize, u: [f64; 2]) -> Result<f64, String> {
+    let mut t = t0;
+    for _ in 0..n {
+        match a.do_step(t, 1e-3, u) {
+            flexjoint::hil::StepStatus::Ok | flexjoint::hil::StepStatus::Noted(_) => {}
+            flexjoint::hil::StepStatus::Discard(m) | flexjoint::hil::StepStatus::Error(m) => {
+                return Err(m)
+            }
+        }
+        t += 1e-3;
+    }
+    Ok(t)
+}
+
+/// Polls the board until `pred` holds, at most `limit`; its state then.
+fn wait_board(
+    board: &Board,
+    limit: Duration,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let st = board.state();
+        if pred(&st) || t0.elapsed() > limit {
+            return st;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+fn outputs_zero_and_disabled(st: &serde_json::Value) -> bool {
+    f64s(&st["analog_out"])[..2] == [0.0, 0.0] && st["amplifier_enabled"] == false
+}
+
+/// The log's calls from line `from` on, and whether they end with both outputs written to zero
+/// and the enable line to disabled (the backend's cut), after the last nonzero torque.
+fn cut_recorded(log: &[String], from: usize) -> bool {
+    let tail = &log[from.min(log.len())..];
+    let zero = tail
+        .iter()
+        .rposition(|l| l.contains(" write_analog 0,1 0,0 -> 0"));
+    let off = tail
+        .iter()
+        .rposition(|l| l.contains(&format!(" write_digital {ENABLE_LINE} 0 -> 0")));
+    let last_torque = tail
+        .iter()
+        .rposition(|l| l.contains(" write_analog 0,1 ") && !l.contains(" write_analog 0,1 0,0 "));
+    match (zero, off) {
+        (Some(z), Some(o)) => last_torque.is_none_or(|t| t < z && t < o),
+        _ => false,
+    }
+}
+
+#[test]
+fn kill_9_of_the_driver_leaves_the_card_watchdog_to_zero_and_disable() {
+    let rig = Rig::standard("kill9");
+    let mut driver = rig.driver(&[]);
+    let mut a = adapter(driver.addr, &rig.key);
+    a.arm(0.0).unwrap();
+    hold(&mut a, 0.0, 300, [0.3, -0.1]).unwrap();
+    let st = rig.board.state();
+    assert_eq!(st["amplifier_enabled"], true, "{st}");
+    assert_ne!(f64s(&st["torque"]), [0.0, 0.0]);
+    driver.child.kill().unwrap(); // SIGKILL: the driver zeroes nothing
+    let killed = Instant::now();
+    driver.child.wait().unwrap();
+    let st = wait_board(&rig.board, Duration::from_secs(5), |s| {
+        s["watchdog_expired"] == true
+    });
+    let seen = killed.elapsed().as_secs_f64();
+    assert_eq!(st["watchdog_expired"], true, "{st}");
+    assert!(outputs_zero_and_disabled(&st), "{st}");
+    assert_eq!(f64s(&st["torque"]), [0.0, 0.0]);
+    let timeout = st["watchdog_timeout"].as_f64().unwrap();
+    assert_eq!(timeout, f64::from(CARD_WATCHDOG_PERIODS) * 1e-3);
+    let after = st["expired_after"].as_f64().unwrap();
+    assert!(
+        (timeout..timeout + 0.05).contains(&after),
+        "expired {after} s after the last reload"
+    );
+    // Nothing after the kill wrote zero: the card did it by itself.
+    let log = rig.board.log();
+    assert!(
+        !cut_recorded(&log, 0) || {
+            let last_torque = log
+                .iter()
+                .rposition(|l| l.contains(" write_analog 0,1 ") && !l.contains(" 0,0 "))
+                .unwrap();
+            !log[last_torque..]
+                .iter()
+                .any(|l| l.contains(" write_analog 0,1 0,0 "))
+        }
+    );
+    eprintln!(
+        "kill -9 of the Quanser driver: the card's watchdog ({:.0} ms) expired {:.1} ms after \
+         the last reload, seen {:.1} ms after the kill; outputs 0 V, amplifier disabled",
+        timeout * 1e3,
+        after * 1e3,
+        seen * 1e3
+    );
+}
+
+/// Every way a session ends or faults leaves zero output and the amplifier disabled, written by
+/// the backend (the recorded calls) and so on the board: the driver's watchdog, the deflection
+/// limit, the e-stop input, an I/O error, a disarm, and the driver's exit.
+#[test]
+fn every_fault_path_zeroes_the_outputs_and_disables_the_amplifier() {
+    let rig = Rig::standard("faults");
+    let mut driver = rig.driver(&["--watchdog-ms", "40", "--deflection-max", "0.2", "0.2"]);
+    let board = &rig.board;
+    type Fault<'a> = &'a dyn Fn(&mut flexjoint::hil::HilAdapter);
+    // Each path on a session of its own, as a master's reset would open (a new adapter).
+    let check = |addr, what: &str, fault: Fault, clear: &dyn Fn()| {
+        let mut a = adapter(addr, &rig.key);
+        a.arm(0.0).unwrap_or_else(|e| panic!("{what}: arming: {e}"));
+        hold(&mut a, 0.0, 100, [0.3, -0.1]).unwrap_or_else(|e| panic!("{what}: {e}"));
+        let st = board.state();
+        assert!(
+            st["amplifier_enabled"] == true && f64s(&st["torque"]) != [0.0, 0.0],
+            "{what}: {st}"
+        );
+        let from = board.log().len();
+        fault(&mut a);
+        let st = wait_board(board, Duration::from_secs(3), outputs_zero_and_disabled);
+        assert!(outputs_zero_and_disabled(&st), "{what}: {st}");
+        // The cut is the backend's own calls, not the card watchdog's expiry.
+        assert_eq!(st["watchdog_expired"], false, "{what}");
+        let log = board.log();
+        assert!(
+            cut_recorded(&log, from),
+            "{what}: {:?}",
+            &log[from..(from + 40).min(log.len())]
+        );
+        clear();
+        eprintln!("{what}: zero output and amplifier disabled, in the recorded calls");
+    };
+    check(
+        driver.addr,
+        "driver watchdog",
+        &|_| std::thread::sleep(Duration::from_millis(200)),
+        &|| {},
+    );
+    check(
+        driver.addr,
+        "e-stop input",
+        &|a| {
+            board.ctl("estop 1");
+            let _ = hold(a, 0.1, 50, [0.3, -0.1]);
+        },
+        &|| {
+            board.ctl("estop 0");
+        },
+    );
+    check(
+        driver.addr,
+        "I/O error",
+        &|a| {
+            board.ctl("fail read_encoder -1004");
+            let _ = hold(a, 0.1, 50, [0.3, -0.1]);
+        },
+        &|| {
+            board.ctl("fail read_encoder 0");
+        },
+    );
+    check(
+        driver.addr,
+        "disarm",
+        &|a| {
+            a.disarm();
+            std::thread::sleep(Duration::from_millis(100));
+        },
+        &|| {},
+    );
+    let mut a = adapter(driver.addr, &rig.key);
+    let t = 0.0;
+    // Exit: SIGTERM, the driver's normal end.
+    a.arm(t).unwrap();
+    hold(&mut a, t, 100, [0.3, -0.1]).unwrap();
+    let from = board.log().len();
+    // SAFETY-free: the child's pid, a signal the driver handles.
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(driver.child.id().to_string())
+        .status();
+    let status = driver.child.wait().unwrap();
+    drop(a);
+    assert!(status.success(), "{status:?}");
+    let st = board.state();
+    assert!(outputs_zero_and_disabled(&st), "exit: {st}");
+    let log = board.log();
+    assert!(cut_recorded(&log, from), "exit");
+    assert!(log[from..]
+        .iter()
+        .any(|l| l.contains(" watchdog_stop -> 0")));
+    assert!(log[from..].iter().any(|l| l.contains(" close -> 0")));
+    // Deflection last, on a driver of its own: the arm swings on after it (the board's plant has no
+    // friction), beyond the limit that refuses to arm again.
+    let driver = rig.driver(&["--deflection-max", "0.2", "0.2"]);
+    check(
+        driver.addr,
+        "deflection",
+        // A torque the spring cannot hold within the limit.
+        &|a| {
+            let _ = hold(a, 0.1, 2000, [25.0, 0.0]);
+        },
+        &|| {},
+    );
+}
+
+#[test]
+fn refusals_name_the_cause_and_exit_non_zero() {
+    // No library.
+    let rig = Rig::standard("refusals");
+    let (ok, err) = rig.refused(
+        &[],
+        &[("FLEXJOINT_HIL_LIBRARY", Path::new("/nonexistent/libhil.so"))],
+    );
+    assert!(!ok);
+    assert!(err.contains("/nonexistent/libhil.so"), "{err}");
+    // A card that will not open: the board is card 1, the file asks for card 0.
+    let other = board_toml().replace("card_identifier = \"0\"", "card_identifier = \"1\"");
+    let rig = Rig::new("refusals-card", &other, &robot_toml());
+    let (ok, err) = rig.refused(&[], &[]);
+    assert!(!ok);
+    assert!(err.contains("could not be found"), "{err}");
+    // A channel the card lacks.
+    let robot = robot_toml().replacen("channel = 3", "channel = 9", 1);
+    let rig = Rig::new("refusals-channel", &board_toml(), &robot);
+    let (ok, err) = rig.refused(&[], &[]);
+    assert!(!ok);
+    assert!(err.contains("does not have that channel"), "{err}");
+    eprintln!("refusals: {}", err.lines().last().unwrap_or(""));
 }
