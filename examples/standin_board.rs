@@ -12,8 +12,9 @@
 //!   driven by the torque that the analog outputs command through the amplifier (current mode:
 //!   τ = η·N·K_t·k_a·V; voltage mode: τ = η·N·K_t·(k_a·V − K_m·N·θ̇_M)/R_m), zero while the
 //!   amplifier-enable line is not driven to its enabled level;
-//! - quadrature encoders: counts = ⌊sign·angle·counts/2π⌋ plus the offset that
-//!   `hil_set_encoder_counts` sets, as a counter does;
+//! - quadrature encoders: a counter of the edges passed since `hil_set_encoder_counts` set its
+//!   value, the edges at sign·angle·counts/2π, the pose where the value was set in the middle of
+//!   its count;
 //! - the force sensor: the tip force (the wall's contact and a hand's push set on the control
 //!   line) rotated into the sensor's frame by −(θ1 + θ2 + mounting) and turned into volts by the
 //!   inverse calibration (`volts_per_newton`, the first two columns of C⁻¹), plus a bias;
@@ -232,7 +233,8 @@ struct Board {
     digital_out: Vec<Option<bool>>,
     outputs: BTreeSet<u32>,
     estop: bool,
-    offsets: BTreeMap<u32, i64>,
+    /// Per encoder channel: its continuous count when the counts were set, and the value set.
+    offsets: BTreeMap<u32, (f64, i64)>,
     /// Injected errors: call name → code, until cleared.
     fail: BTreeMap<String, i32>,
     wd: Watchdog,
@@ -360,9 +362,14 @@ impl Board {
         })
     }
 
+    /// The counter: the edges passed since the counts were set, plus the value set. The pose
+    /// where they were set sits in the middle of its count (a real arm's pose is anywhere within
+    /// it, and the middle is its mean: the sensor model's rounding about the calibrated pose,
+    /// src/plant/sensor.rs), so that the counter reads ⌊raw − raw_set + ½⌋ + set.
     fn counts(&self, ch: u32) -> i64 {
-        let raw = self.raw_counts(ch).map_or(0, |c| c.floor() as i64);
-        raw + self.offsets.get(&ch).copied().unwrap_or(0)
+        let raw = self.raw_counts(ch).unwrap_or(0.0);
+        let (at_set, set) = self.offsets.get(&ch).copied().unwrap_or((0.0, 0));
+        (raw - at_set + 0.5).floor() as i64 + set
     }
 
     /// The sensor's volts on one analog input channel.
@@ -539,8 +546,8 @@ impl Board {
                 self.check(name, "encoder", &ch)?;
                 same_len(&ch, &v)?;
                 for (c, v) in ch.iter().zip(v) {
-                    let raw = self.raw_counts(*c).map_or(0, |r| r.floor() as i64);
-                    self.offsets.insert(*c, v as i64 - raw);
+                    let raw = self.raw_counts(*c).unwrap_or(0.0);
+                    self.offsets.insert(*c, (raw, v as i64));
                 }
                 Ok(String::new())
             }
@@ -697,9 +704,17 @@ struct Shared {
     changed: Condvar,
 }
 
+/// The board's threads run at SCHED_FIFO where the host grants it, as a card's firmware runs
+/// beside the host rather than under its scheduler: on a loaded machine a board at normal
+/// priority answers late, and the driver's ticks (which wait for each answer) with it, so that
+/// the tests would measure the host's load instead of the backend. Below the driver's loop,
+/// which blocks in each call anyway.
+const BOARD_PRIORITY: i32 = 45;
+
 /// The card's watchdog on the board's own clock: it expires at last reload + timeout whether or
 /// not anyone is connected.
 fn watchdog(shared: Arc<Shared>) {
+    flexjoint::hil::os::try_realtime(BOARD_PRIORITY);
     let mut b = shared.board.lock().unwrap();
     loop {
         let due = match (b.wd.running, b.wd.timeout) {
@@ -721,6 +736,11 @@ fn watchdog(shared: Arc<Shared>) {
 }
 
 fn serve(shared: Arc<Shared>, stream: UnixStream, client: u64) {
+    let realtime = flexjoint::hil::os::try_realtime(BOARD_PRIORITY);
+    shared.board.lock().unwrap().event(&format!(
+        "client {client} connected (board thread SCHED_FIFO {})",
+        if realtime { "granted" } else { "refused" }
+    ));
     let mut out = match stream.try_clone() {
         Ok(s) => s,
         Err(_) => return,

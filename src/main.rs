@@ -150,6 +150,12 @@ fn run_file_hil(
     let target = runner::hil::HilTarget::parse(addr, key)?;
     runner::ensure_fmus(fmu_dir)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-hil", spec.name)));
+    // The co-simulation is the driver's real-time client: a step it takes late is a period the
+    // driver holds the torque over, and 50 ms of them its watchdog's fault. SCHED_FIFO where the
+    // host grants it (below the driver's loop), normal priority otherwise.
+    if !flexjoint::hil::os::try_realtime(40) {
+        println!("  note: SCHED_FIFO refused: the run's steps are at normal priority");
+    }
     let result =
         runner::run_and_report_with(&spec, &out, || runner::hil::run(&spec, fmu_dir, &target))?;
     match result.error {

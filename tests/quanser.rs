@@ -424,11 +424,11 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// counts = ⌊sign·angle·counts/2π⌋, less the same at the pose where they were set, plus what
-/// was set: the counter's arithmetic (examples/standin_board.rs).
+/// The counter's arithmetic (examples/standin_board.rs): ⌊raw − raw_set + ½⌋ + set, with
+/// raw = sign·angle·counts/2π.
 fn expected_counts(angle: f64, at_set: f64, counts: f64, sign: f64, set: i32) -> i32 {
-    let raw = |a: f64| (sign * a * counts / std::f64::consts::TAU).floor() as i64;
-    (raw(angle) - raw(at_set) + i64::from(set)) as i32
+    let raw = |a: f64| sign * a * counts / std::f64::consts::TAU;
+    ((raw(angle) - raw(at_set) + 0.5).floor() as i64 + i64::from(set)) as i32
 }
 
 /// Volts on the force channels for a tip force `f` (base frame) at link angles `q`: rotated by
@@ -879,7 +879,7 @@ fn run_hil(scenario: &Path, addr: &str, key: &Path, dir: &TempDir) -> std::proce
         .arg(key)
         .arg("--out")
         .arg(dir.0.join("out"))
-        .env("RUST_LOG", "off")
+        .env("RUST_LOG", "error")
         .output()
         .unwrap()
 }
@@ -1318,4 +1318,144 @@ fn refusals_name_the_cause_and_exit_non_zero() {
     assert!(!ok);
     assert!(err.contains("does not have that channel"), "{err}");
     eprintln!("refusals: {}", err.lines().last().unwrap_or(""));
+}
+
+/// The paper's scenario with the robot's signals: encoders, velocities from their differences,
+/// and the controller's estimator on them (as scenarios/realistic.toml, without its force noise).
+const SESSION_SCENARIO: &str = r#"
+name = "standin"
+duration = 5.0
+step = 0.001
+coupling = "direct"
+backend = "fmu"
+[path]
+p_o = [0.343, 0.267]
+p_f = [0.15, 0.40]
+t_f = 5.0
+[gains]
+K_theta = [4.5, 2.0]
+u_max = [25.0, 25.0]
+[estimator]
+velocities = true
+cutoff_link = 30.0
+cutoff_motor = 150.0
+[[push]]
+start = 1.0
+end = 2.5
+force = [3.0, 0.0]
+ramp = 0.2
+[[push]]
+start = 3.0
+end = 4.0
+force = [0.0, -2.0]
+ramp = 0.2
+"#;
+
+/// A whole session from the runner: the controller FMU, FlexibleJointArmHIL and the driver on the
+/// Quanser backend on the stand-in (its hand pushing as the scenario says), against the same
+/// scenario on the simulator backend (the reference plant, encoders of the same resolution,
+/// velocities from their differences, the push a virtual one). The tips agree within the
+/// encoders' quantization carried through the loop.
+#[test]
+fn a_session_through_the_standin_follows_the_simulator_backend() {
+    let dir = TempDir::new("session-files");
+    let scenario = dir.0.join("standin.toml");
+    std::fs::write(&scenario, SESSION_SCENARIO).unwrap();
+    let spec = flexjoint::runner::scenario::Scenario::from_file(&scenario).unwrap();
+    let rig = Rig::new(
+        "session",
+        &board_toml_with(&spec.push.segments),
+        &robot_toml(),
+    );
+    let driver = rig.driver(&["--u-max", "25", "25"]);
+    let run = TempDir::new("session-quanser");
+    let out = run_hil(&scenario, &driver.addr.to_string(), &rig.key, &run);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("physical (no virtual push"), "{text}");
+    assert!(text.contains("push segment(s) were not sent"), "{text}");
+    let standin = flexjoint::runner::results::read_csv(&run.0.join("out/results.csv")).unwrap();
+    drop(driver);
+
+    let motor = format!("{}", ENC_COUNTS[0][0]);
+    let motor2 = format!("{}", ENC_COUNTS[1][0]);
+    let link = format!("{ENC_CPR}");
+    let sim = Driver::start(
+        &[
+            "--sim",
+            "--plant",
+            "reference",
+            "--key-file",
+            rig.key.to_str().unwrap(),
+            "--port",
+            "0",
+            "--status-every",
+            "0",
+            "--u-max",
+            "25",
+            "25",
+            "--enc-link",
+            &link,
+            &link,
+            "--enc-motor",
+            &motor,
+            &motor2,
+            "--velocity-from-counts",
+        ],
+        &[],
+    );
+    let run = TempDir::new("session-sim");
+    let out = run_hil(&scenario, &sim.addr.to_string(), &rig.key, &run);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let simulated = flexjoint::runner::results::read_csv(&run.0.join("out/results.csv")).unwrap();
+
+    assert_eq!(standin.len(), simulated.len());
+    let worst = max_distance(&tips(&standin), &tips(&simulated));
+    let rms = (tips(&standin)
+        .iter()
+        .zip(tips(&simulated))
+        .map(|(p, q)| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2))
+        .sum::<f64>()
+        / standin.len() as f64)
+        .sqrt();
+    let before = (0..standin.len())
+        .filter(|k| standin[*k].t < 1.0)
+        .map(|k| {
+            let (p, q) = (standin[k].p, simulated[k].p);
+            (p[0] - q[0]).hypot(p[1] - q[1])
+        })
+        .fold(0.0, f64::max);
+    let link_line = |t: &str| {
+        t.lines()
+            .find(|l| l.contains("late commands"))
+            .unwrap_or("")
+            .trim()
+            .to_owned()
+    };
+    eprintln!(
+        "session: Quanser backend on the stand-in against the simulator backend: tip difference \
+         max {:.3} mm, RMS {:.3} mm, max before the first push {:.3} mm; stand-in {}",
+        worst * 1e3,
+        rms * 1e3,
+        before * 1e3,
+        link_line(&text)
+    );
+    // One link count is 1.5 mrad, 0.5 mm at the tip; the two backends round at different points
+    // (the counter's floor from the calibration count, the sensor model's rounding about the
+    // pose), which the law's estimator turns into torques that differ by its quantization noise.
+    assert!(worst < LINK_TOLERANCE_M, "tips {worst} m apart");
+    // The push reached the arm through the hand: the tip yields as much as on the simulator.
+    let yield_x = |r: &[flexjoint::runner::results::Record]| {
+        let k = r.iter().position(|x| x.t >= 2.3).unwrap();
+        r[k].dp()[0]
+    };
+    assert!((yield_x(&standin) - yield_x(&simulated)).abs() < 0.1 * yield_x(&simulated).abs());
 }
