@@ -2378,3 +2378,45 @@ fn the_driver_cpu_is_any_cpu_online_whatever_the_callers_affinity() {
         "{err}"
     );
 }
+
+/// The Quanser backend without the Quanser SDK (this machine, CI): the driver refuses to start
+/// before it listens, says which library is missing and how to point at one, and exits non-zero.
+/// The robot file is the shipped one, so that it is also checked to pass validation.
+#[test]
+fn the_quanser_backend_without_the_sdk_says_what_is_missing_and_exits_non_zero() {
+    let dir = TempDir::new("quanser-no-sdk");
+    let (key, _) = keygen(&dir);
+    let missing = dir.0.join("no-sdk-here/libhil.so");
+    let robot = concat!(env!("CARGO_MANIFEST_DIR"), "/robots/quanser-2dsfj.toml");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .args([
+            "driver",
+            "--robot",
+            "quanser",
+            "--robot-config",
+            robot,
+            "--key-file",
+        ])
+        .arg(&key)
+        // The override names a library that is not there, whatever is installed here.
+        .env("FLEXJOINT_HIL_LIBRARY", &missing)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{out:?}");
+    assert!(
+        out.stdout.is_empty(),
+        "nothing started: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    for what in [
+        "cannot load the Quanser HIL library",
+        missing.to_str().unwrap(),
+        "Is the Quanser HIL SDK installed",
+        "FLEXJOINT_HIL_LIBRARY",
+        "[card] library",
+    ] {
+        assert!(stderr.contains(what), "{what:?} in {stderr}");
+    }
+}

@@ -2,9 +2,11 @@
 //! stdin, and `flexjoint keygen`.
 
 use super::auth::{Auth, Psk};
+use super::driver::RobotDriver;
 use super::driver::{self, DriverConfig, DriverHandle, Operator, Snapshot};
 use super::os;
 use super::protocol::Limits;
+use super::quanser::{config::RobotFile, QuanserRobot};
 use super::sim::SimRobot;
 use crate::plant::rapier::RapierPlant;
 use crate::plant::{PlantParams, ReferencePlant, Sensor, SensorParams, Wall};
@@ -22,13 +24,28 @@ pub enum SimPlantKind {
     Reference,
 }
 
+/// Which robot the driver drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RobotKind {
+    /// The simulated robot (the same as --sim).
+    Sim,
+    /// A robot on a Quanser card through the Quanser HIL API (the SDK's libhil.so, loaded at
+    /// start), described by --robot-config (robots/quanser-2dsfj.toml: the paper's robot).
+    Quanser,
+}
+
 /// `flexjoint driver`: the robot-side driver of an HIL session.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DriverArgs {
-    /// Run the simulated robot (the only backend of this build; a physical arm needs a
-    /// `RobotDriver` implementation for its I/O boards).
+    /// Run the simulated robot (the same as --robot sim).
     #[arg(long)]
     pub sim: bool,
+    /// The robot to drive: the simulated one, or one on a Quanser card (docs/robot-setup.md).
+    #[arg(long, value_enum)]
+    pub robot: Option<RobotKind>,
+    /// The robot file of --robot quanser: card, channels, signs, conversions (TOML).
+    #[arg(long, value_name = "FILE")]
+    pub robot_config: Option<PathBuf>,
     /// The pre-shared key (64 hex digits, mode 0600; make one with `flexjoint keygen PATH`):
     /// every datagram is authenticated with it, and the client needs the same file.
     #[arg(long, value_name = "PATH")]
@@ -241,10 +258,29 @@ fn operator_line(line: &str, handle: &DriverHandle, t: f64) {
     );
 }
 
+/// Which robot the arguments choose, or why they choose none.
+fn robot_kind(args: &DriverArgs) -> Result<RobotKind, String> {
+    match (args.sim, args.robot) {
+        (true, Some(RobotKind::Quanser)) => {
+            Err("--sim and --robot quanser exclude each other: choose one robot".into())
+        }
+        (true, _) | (false, Some(RobotKind::Sim)) => Ok(RobotKind::Sim),
+        (false, Some(RobotKind::Quanser)) => Ok(RobotKind::Quanser),
+        (false, None) => Err(
+            "no robot: give --sim for the simulated robot, or --robot quanser \
+             --robot-config FILE for one on a Quanser card (robots/quanser-2dsfj.toml is the \
+             paper's; docs/robot-setup.md)"
+                .into(),
+        ),
+    }
+}
+
 /// The `driver` subcommand.
-pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>> {
-    if !args.sim {
-        return Err("no hardware backend in this build: run the simulated robot with --sim".into());
+pub fn run_driver_cli(mut args: DriverArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let kind = robot_kind(&args)?;
+    args.sim = kind == RobotKind::Sim;
+    if kind == RobotKind::Sim && args.robot_config.is_some() {
+        return Err("--robot-config is for --robot quanser; the simulated robot takes none".into());
     }
     let (auth, key_from) = driver_auth(&args)?;
     let limits = Limits {
@@ -269,24 +305,43 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         lock_memory: !args.no_mlock,
         record_applied: 0,
     };
-    let plant = PlantParams {
-        wall: args.wall.then(Wall::default),
-        ..PlantParams::default()
-    };
-    let sensor = Sensor::new(args.sensor.params()?, plant.theta_0)?;
-    let handle = match args.plant {
-        SimPlantKind::Rapier => {
-            driver::spawn(cfg, SimRobot::with_sensor(RapierPlant::new(plant)?, sensor))?
+    let (handle, robot) = match kind {
+        RobotKind::Sim => {
+            let plant = PlantParams {
+                wall: args.wall.then(Wall::default),
+                ..PlantParams::default()
+            };
+            let sensor = Sensor::new(args.sensor.params()?, plant.theta_0)?;
+            let handle = match args.plant {
+                SimPlantKind::Rapier => {
+                    driver::spawn(cfg, SimRobot::with_sensor(RapierPlant::new(plant)?, sensor))?
+                }
+                SimPlantKind::Reference => driver::spawn(
+                    cfg,
+                    SimRobot::with_sensor(ReferencePlant::new(plant)?, sensor),
+                )?,
+            };
+            (handle, format!("simulated robot ({:?} plant)", args.plant))
         }
-        SimPlantKind::Reference => driver::spawn(
-            cfg,
-            SimRobot::with_sensor(ReferencePlant::new(plant)?, sensor),
-        )?,
+        RobotKind::Quanser => {
+            let path = args.robot_config.as_ref().ok_or(
+                "--robot quanser needs --robot-config FILE (robots/quanser-2dsfj.toml is the \
+                 paper's robot; docs/robot-setup.md)",
+            )?;
+            let file = RobotFile::load(path)?;
+            let robot = QuanserRobot::open(file, cfg.period)?;
+            let what = format!(
+                "{} (HIL library {}, card watchdog {} ms)",
+                robot.info().name,
+                robot.library().display(),
+                robot.watchdog_timeout() * 1e3
+            );
+            (driver::spawn(cfg, robot)?, what)
+        }
     };
     let stop = os::stop_on_signals();
     println!(
-        "flexjoint driver: simulated robot ({:?} plant) on udp://{}, period {} µs, watchdog {} ms, lease {} ms",
-        args.plant,
+        "flexjoint driver: {robot} on udp://{}, period {} µs, watchdog {} ms, lease {} ms",
         handle.addr(),
         args.period_us,
         args.watchdog_ms,
@@ -331,9 +386,17 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
     let operator = read_operator_lines();
     let started = Instant::now();
     let mut next_status = args.status_every;
+    let mut robot_error = None;
     while !stop.load(Ordering::SeqCst) && handle.is_running() {
         std::thread::sleep(Duration::from_millis(20));
         let t = started.elapsed().as_secs_f64();
+        let s = handle.snapshot();
+        if s.robot_error.is_some() && s.robot_error != robot_error {
+            if let Some((tick, msg)) = &s.robot_error {
+                eprintln!("flexjoint driver: robot I/O at tick {tick}: {msg}");
+            }
+            robot_error = s.robot_error;
+        }
         while let Ok(line) = operator.try_recv() {
             operator_line(&line, &handle, t);
         }

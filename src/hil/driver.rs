@@ -38,7 +38,9 @@ pub use os::{MissPhase, MissTrace};
 /// One reading of the robot's sensors, in the conventions that [`RobotDriver::read`] states.
 pub type Sensors = crate::model::Signals;
 
-/// A failure of the robot's I/O; the driver latches [`Fault::Sensor`] on it.
+/// A failure of the robot's I/O, in the backend's words; the driver latches [`Fault::Sensor`]
+/// on one from `read` or `write_torque`, [`Fault::Hardware`] on one from `heartbeat`, and keeps
+/// the last message in its snapshot (`robot_error`) for its log.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("robot I/O: {0}")]
 pub struct RobotError(pub String);
@@ -91,6 +93,12 @@ pub trait RobotDriver: Send + 'static {
     /// One period of wall-clock time has passed. A simulated robot integrates its physics over
     /// it with the torque last written; for hardware, time passes by itself.
     fn advance(&mut self, _h: f64) {}
+    /// Once per tick, before `read`: a backend with a hardware watchdog reloads it here (the
+    /// first call starts it). An error (the watchdog had expired, the card failed) latches
+    /// [`Fault::Hardware`].
+    fn heartbeat(&mut self) -> Result<(), RobotError> {
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -221,6 +229,9 @@ pub struct Snapshot {
     pub applied: Vec<Applied>,
     /// The loop ended with this error.
     pub error: Option<String>,
+    /// The robot's last I/O error, in its backend's words (the card's own message), and the
+    /// tick it came at.
+    pub robot_error: Option<(u64, String)>,
 }
 
 /// What the loop recorded since it last published, while capture is on.
@@ -405,6 +416,7 @@ struct DriverLoop<R: RobotDriver> {
     pending_applied: Vec<Applied>,
     fault_tick: u64,
     last_applied_tick: u64,
+    robot_error: Option<(u64, String)>,
 }
 
 fn invalid(msg: &str) -> io::Error {
@@ -490,6 +502,7 @@ impl<R: RobotDriver> DriverLoop<R> {
             pending_applied: Vec::new(),
             fault_tick: 0,
             last_applied_tick: 0,
+            robot_error: None,
         })
     }
 
@@ -590,6 +603,9 @@ impl<R: RobotDriver> DriverLoop<R> {
         s.tick = self.tick;
         s.fault_tick = self.fault_tick;
         s.last_applied_tick = self.last_applied_tick;
+        if s.robot_error != self.robot_error {
+            s.robot_error = self.robot_error.clone();
+        }
         s.torque = self.u_now;
         s.last = self.last;
         s.session = self.owner.as_ref().map(|o| (o.id, o.peer));
@@ -616,6 +632,11 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
     }
 
+    /// Keeps a robot I/O error's message for the snapshot.
+    fn robot_failed(&mut self, e: &RobotError) {
+        self.robot_error = Some((self.tick, e.0.clone()));
+    }
+
     fn latch(&mut self, fault: Fault) {
         if self.state != DriverState::Faulted {
             self.counters.faults += 1;
@@ -638,8 +659,9 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
     }
 
-    /// Ends the session that holds the robot: torque zero, the robot free for another client.
-    /// A latched fault and the e-stops stay as they are (the next session sees them).
+    /// Ends the session that holds the robot: torque zero and the power stage disabled, the
+    /// robot free for another client. A latched fault and the e-stops stay as they are (the
+    /// next session sees them).
     fn close_session(&mut self) {
         let Some(s) = self.owner.take() else {
             return;
@@ -648,6 +670,7 @@ impl<R: RobotDriver> DriverLoop<R> {
             self.state = DriverState::Idle;
         }
         self.zero_torque();
+        self.robot.disable();
         self.closed = Some(s);
     }
 
@@ -696,7 +719,15 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.offers
             .retain(|o| now.saturating_sub(o.heard_ns) <= lease_ns);
 
+        // The hardware's watchdog first: a card whose watchdog expired has cut its outputs.
+        if let Err(e) = self.robot.heartbeat() {
+            self.robot_failed(&e);
+            self.latch(Fault::Hardware);
+        }
         let reading = self.robot.read();
+        if let Err(e) = &reading {
+            self.robot_failed(e);
+        }
         // The hardware e-stop is the hardware's: engaged while its input says so, released
         // only when the input clears.
         if self.robot.estop_engaged() {

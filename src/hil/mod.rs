@@ -6,6 +6,8 @@
 //! - [`adapter`]: the co-simulation end, one command and one measurement per step;
 //! - [`driver`]: the robot end, its 1 kHz loop and every safety rule;
 //! - [`sim`]: the simulated robot the driver runs without hardware;
+//! - [`quanser`]: the Quanser backend: the paper's robot through a Quanser card and the HIL API,
+//!   loaded at run time, with the card's own watchdog (`unsafe` in its `ffi` only);
 //! - [`os`]: clocks, timers, the hybrid wait, scheduling, memory locking and pinning, hil's only
 //!   `unsafe` and its only libc calls;
 //! - [`cli`]: the `driver` and `keygen` subcommands.
@@ -16,6 +18,7 @@ pub mod cli;
 pub mod driver;
 pub mod os;
 pub mod protocol;
+pub mod quanser;
 pub mod sim;
 
 pub use adapter::{AdapterConfig, HilAdapter, HilError, PlantOutputs, StepStatus};

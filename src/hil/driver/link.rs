@@ -154,6 +154,7 @@ impl<R: RobotDriver> DriverLoop<R> {
                 if self.state == DriverState::Armed {
                     self.state = DriverState::Ready;
                     self.zero_torque();
+                    self.robot.disable();
                 }
                 self.send(Slot::Owner, self.status_body());
             }
@@ -275,7 +276,13 @@ impl<R: RobotDriver> DriverLoop<R> {
                 r => r,
             }
         };
-        let refuse = refuse.or_else(|| self.robot.enable().err().map(|_| Fault::Sensor));
+        let refuse = refuse.or_else(|| match self.robot.enable() {
+            Ok(()) => None,
+            Err(e) => {
+                self.robot_failed(&e);
+                Some(Fault::Sensor)
+            }
+        });
         if let Some(reason) = refuse {
             self.send(Slot::Owner, refused(Kind::Arm as u8, reason));
             return;
@@ -320,7 +327,8 @@ impl<R: RobotDriver> DriverLoop<R> {
                 self.period_flags |= flags::RATE_LIMITED;
             }
         }
-        if self.robot.write_torque(u).is_err() {
+        if let Err(e) = self.robot.write_torque(u) {
+            self.robot_failed(&e);
             self.latch(Fault::Sensor);
             return;
         }

@@ -138,6 +138,9 @@ pub enum Fault {
     /// The session named was closed (Bye, the lease ran out, or the operator closed it): open a
     /// new one.
     NoSession = 7,
+    /// The robot's hardware cut its outputs by itself (its I/O card's watchdog expired) or its
+    /// card failed: the driver's log has the card's message.
+    Hardware = 9,
 }
 }
 
@@ -156,6 +159,10 @@ impl Fault {
             Fault::BadState => "request not valid in the driver's current state",
             Fault::NoSession => {
                 "the session is closed (Bye, its lease ran out, or the operator closed it)"
+            }
+            Fault::Hardware => {
+                "the robot's I/O card cut its outputs (its watchdog expired) or failed: see the \
+                 driver's log"
             }
         }
     }
