@@ -189,7 +189,7 @@ fn driver_auth(args: &DriverArgs) -> Result<(Auth, String), String> {
 fn status_line(t: f64, s: &Snapshot) -> String {
     let c = s.counters;
     format!(
-        "t={t:.0}s {:?} {} estop={} session={} ticks={} missed={} applied={} held={} late={} dup={} reord={} rejected={} unauth={} foreign={} refused={} corrupt={} faults={} u=[{:.3}, {:.3}]",
+        "t={t:.0}s {:?} {} estop={} session={} ticks={} missed={} applied={} held={} late={} dup={} reord={} rejected={} unauth={} foreign={} refused={} corrupt={} faults={} u=[{:.3}, {:.3}] q=[{:.4}, {:.4}] theta_m=[{:.4}, {:.4}] F=[{:.3}, {:.3}]",
         s.state,
         s.fault,
         s.estop,
@@ -208,7 +208,15 @@ fn status_line(t: f64, s: &Snapshot) -> String {
         c.link.corrupt,
         c.faults,
         s.torque[0],
-        s.torque[1]
+        s.torque[1],
+        // The last reading: what a person turning a joint by hand, or pressing on the force
+        // sensor, checks the channels and signs with (docs/robot-setup.md).
+        s.last.theta[0],
+        s.last.theta[1],
+        s.last.theta_m[0],
+        s.last.theta_m[1],
+        s.last.force[0],
+        s.last.force[1]
     )
 }
 

@@ -245,6 +245,35 @@ impl QuanserRobot {
     }
 }
 
+impl QuanserRobot {
+    /// The card's watchdog expired: the card has cut the outputs and refuses I/O until it is
+    /// cleared. Clear it, make sure of zero and disabled, and start it again, so that the driver
+    /// reports the fault and can re-arm later; the error says what happened.
+    fn expired(&mut self, reload: Option<HilError>) -> RobotError {
+        let cleared = self.card.watchdog_clear();
+        let cut = self.cut();
+        let restarted = self
+            .card
+            .watchdog_start(self.timeout)
+            .and_then(|()| self.card.watchdog_reload().map(drop));
+        let mut msg = format!(
+            "the card's watchdog expired: the driver did not reload it within {} ms (a late \
+             tick or a stalled bus); the card set the outputs to 0 V and the enable line to its \
+             expiration state",
+            self.timeout * 1e3
+        );
+        if let Some(e) = reload {
+            msg.push_str(&format!(" ({e})"));
+        }
+        for r in [cleared, cut, restarted] {
+            if let Err(e) = r {
+                msg.push_str(&format!("; then {e}"));
+            }
+        }
+        RobotError(msg)
+    }
+}
+
 fn io(e: HilError) -> RobotError {
     RobotError(e.to_string())
 }
@@ -343,8 +372,11 @@ impl RobotDriver for QuanserRobot {
     }
 
     fn enable(&mut self) -> Result<(), RobotError> {
+        // The tare: the mean of the readings since the last arming (nobody touches the tip
+        // while the client arms); with none, the last tare stands.
         if self.file.force.is_some() && !self.recent.is_empty() {
             self.tare = self.mean_recent();
+            self.recent.clear();
         }
         let a = self.file.amplifier;
         self.card
@@ -363,31 +395,20 @@ impl RobotDriver for QuanserRobot {
 
     fn heartbeat(&mut self) -> Result<(), RobotError> {
         if !self.watchdog_running {
+            // Started at the first tick, not at open: the driver's set-up between the two may
+            // take longer than the timeout. Reloaded at once, so that every tick reloads it.
             self.card.watchdog_start(self.timeout).map_err(io)?;
             self.watchdog_running = true;
-            return Ok(());
         }
-        if self.card.watchdog_reload().map_err(io)? {
-            return Ok(());
+        match self.card.watchdog_reload() {
+            Ok(true) => Ok(()),
+            Ok(false) => Err(self.expired(None)),
+            // A card may report the expiry as an error of the reload itself.
+            Err(e) => match self.card.watchdog_is_expired() {
+                Ok(true) => Err(self.expired(Some(e))),
+                _ => Err(io(e)),
+            },
         }
-        // It expired: the card has cut the outputs and refuses I/O until cleared. Clear it,
-        // make sure of zero and disabled, and start it again, so that the driver can report
-        // the fault and re-arm later.
-        let cleared = self.card.watchdog_clear();
-        let cut = self.cut();
-        let restarted = self.card.watchdog_start(self.timeout);
-        let mut msg = format!(
-            "the card's watchdog expired: the driver did not reload it within {} ms (a late \
-             tick or a stalled bus); the card set the outputs to 0 V and the enable line to its \
-             expiration state",
-            self.timeout * 1e3
-        );
-        for r in [cleared, cut, restarted] {
-            if let Err(e) = r {
-                msg.push_str(&format!("; then {e}"));
-            }
-        }
-        Err(RobotError(msg))
     }
 
     fn advance(&mut self, h: f64) {
