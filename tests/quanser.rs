@@ -418,6 +418,13 @@ macro_rules! hil {
     };
 }
 
+/// The sessions run one at a time: their drivers, boards and co-simulations run at SCHED_FIFO,
+/// and side by side on 2 cores they would make each other miss the periods they measure.
+fn paced() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The tests that set FLEXJOINT_STANDIN_SOCKET in this process run one at a time.
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -816,6 +823,7 @@ fn keygen(dir: &TempDir) -> PathBuf {
 struct Driver {
     child: Child,
     addr: std::net::SocketAddr,
+    /// Its start-up lines.
     banner: Vec<String>,
 }
 
@@ -907,6 +915,7 @@ const LINK_TOLERANCE_M: f64 = 5e-3;
 /// tolerance, the summary with the robot's and the link's lines, the CSV and the figures.
 #[test]
 fn the_runner_runs_the_paper_scenario_against_the_simulated_driver() {
+    let _paced = paced();
     let dir = TempDir::new("runner-sim");
     let key = keygen(&dir);
     let key_s = key.to_str().unwrap();
@@ -924,9 +933,6 @@ fn the_runner_runs_the_paper_scenario_against_the_simulated_driver() {
             "--u-max",
             "25",
             "25",
-            "--no-realtime",
-            "--spin-us",
-            "0",
         ],
         &[],
     );
@@ -1141,8 +1147,12 @@ fn cut_recorded(log: &[String], from: usize) -> bool {
 
 #[test]
 fn kill_9_of_the_driver_leaves_the_card_watchdog_to_zero_and_disable() {
+    let _paced = paced();
     let rig = Rig::standard("kill9");
     let mut driver = rig.driver(&[]);
+    let banner = driver.banner.concat();
+    assert!(banner.contains("card watchdog 30 ms"), "{banner}");
+    assert!(banner.contains("libhil_standin.so"), "{banner}");
     let mut a = adapter(driver.addr, &rig.key);
     a.arm(0.0).unwrap();
     hold(&mut a, 0.0, 300, [0.3, -0.1]).unwrap();
@@ -1193,6 +1203,7 @@ fn kill_9_of_the_driver_leaves_the_card_watchdog_to_zero_and_disable() {
 /// limit, the e-stop input, an I/O error, a disarm, and the driver's exit.
 #[test]
 fn every_fault_path_zeroes_the_outputs_and_disables_the_amplifier() {
+    let _paced = paced();
     let rig = Rig::standard("faults");
     let mut driver = rig.driver(&["--watchdog-ms", "40", "--deflection-max", "0.2", "0.2"]);
     let board = &rig.board;
@@ -1321,10 +1332,11 @@ fn refusals_name_the_cause_and_exit_non_zero() {
 }
 
 /// The paper's scenario with the robot's signals: encoders, velocities from their differences,
-/// and the controller's estimator on them (as scenarios/realistic.toml, without its force noise).
+/// and the controller's estimator on them (as scenarios/realistic.toml, without its force noise);
+/// its first 2.6 s, the first push whole, to keep the test's time short.
 const SESSION_SCENARIO: &str = r#"
 name = "standin"
-duration = 5.0
+duration = 2.6
 step = 0.001
 coupling = "direct"
 backend = "fmu"
@@ -1344,11 +1356,6 @@ start = 1.0
 end = 2.5
 force = [3.0, 0.0]
 ramp = 0.2
-[[push]]
-start = 3.0
-end = 4.0
-force = [0.0, -2.0]
-ramp = 0.2
 "#;
 
 /// A whole session from the runner: the controller FMU, FlexibleJointArmHIL and the driver on the
@@ -1358,6 +1365,7 @@ ramp = 0.2
 /// encoders' quantization carried through the loop.
 #[test]
 fn a_session_through_the_standin_follows_the_simulator_backend() {
+    let _paced = paced();
     let dir = TempDir::new("session-files");
     let scenario = dir.0.join("standin.toml");
     std::fs::write(&scenario, SESSION_SCENARIO).unwrap();
