@@ -1467,3 +1467,227 @@ fn a_session_through_the_standin_follows_the_simulator_backend() {
     };
     assert!((yield_x(&standin) - yield_x(&simulated)).abs() < 0.1 * yield_x(&simulated).abs());
 }
+
+/// Percentile `p` (0..1) of `v` (sorted here), in µs from ns.
+fn percentile_us(v: &mut [u64], p: f64) -> f64 {
+    v.sort_unstable();
+    v[((v.len() - 1) as f64 * p).round() as usize] as f64 / 1e3
+}
+
+/// The driver's tick cost (wake-up to measurement sent, docs/benchmarks.md "HIL timing") with the
+/// Quanser backend on the stand-in beside the simulator backend's (the reference plant), armed
+/// and holding a torque, one after the other on the same machine. A measurement, not a claim:
+/// `cargo test --release --test quanser tick_cost -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn tick_cost_of_the_quanser_backend_beside_the_simulator() {
+    use flexjoint::hil::driver::{self, DriverConfig};
+    let _serial = serial();
+    let _paced = paced();
+    let secs: f64 = std::env::var("TICK_COST_SECS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3.0);
+    let measure = |name: &str, d: flexjoint::hil::DriverHandle| {
+        let key = TempDir::new(&format!("tick-{name}"));
+        let path = key.0.join("hil.key");
+        match d.auth() {
+            flexjoint::hil::Auth::Key(k) => k.write_new(&path).unwrap(),
+            flexjoint::hil::Auth::Insecure => unreachable!(),
+        }
+        d.wait_started(Duration::from_secs(2));
+        let mut a = adapter(d.addr(), &path);
+        std::thread::sleep(Duration::from_millis(300));
+        if let Err(e) = a.arm(0.0) {
+            panic!("{name}: {e} {:?}", d.snapshot());
+        }
+        flexjoint::hil::os::try_realtime(40);
+        d.clear_logs();
+        d.capture_lateness(true);
+        let n = (secs * 1e3) as usize;
+        let _ = hold(&mut a, 0.0, n, [0.2, -0.05]);
+        d.capture_lateness(false);
+        let s = d.snapshot();
+        let mut tick = s.tick_ns.clone();
+        let mut late = s.lateness_ns.clone();
+        let (p50, p99, max) = (
+            percentile_us(&mut tick, 0.5),
+            percentile_us(&mut tick, 0.99),
+            percentile_us(&mut tick, 1.0),
+        );
+        eprintln!(
+            "{name}: tick cost p50 {p50:.1} µs, p99 {p99:.1} µs, max {max:.0} µs over {} ticks; \
+             lateness p50 {:.1} µs, p99 {:.1} µs; missed deadlines {}",
+            tick.len(),
+            percentile_us(&mut late, 0.5),
+            percentile_us(&mut late, 0.99),
+            s.counters.missed_deadlines
+        );
+        drop(a);
+        d.stop();
+    };
+    let sim = flexjoint::hil::SimRobot::new(
+        flexjoint::plant::ReferencePlant::new(flexjoint::plant::PlantParams::default()).unwrap(),
+    );
+    measure(
+        "simulator backend (reference plant)",
+        driver::spawn(DriverConfig::default(), sim).unwrap(),
+    );
+    let board = Board::start("tick");
+    std::env::set_var("FLEXJOINT_HIL_LIBRARY", standin_library());
+    std::env::set_var("FLEXJOINT_STANDIN_SOCKET", &board.socket);
+    let file =
+        flexjoint::hil::quanser::config::RobotFile::parse(&robot_toml(), "robot.toml").unwrap();
+    let robot =
+        flexjoint::hil::quanser::QuanserRobot::open(file, Duration::from_millis(1)).unwrap();
+    measure(
+        "Quanser backend on the stand-in",
+        driver::spawn(DriverConfig::default(), robot).unwrap(),
+    );
+    let calls = board.log().len();
+    eprintln!(
+        "(the stand-in recorded {calls} calls; load: {})",
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
+    );
+}
+
+/// One recorded call of the driver's: its name, arguments and answer's values.
+struct Call {
+    name: String,
+    args: Vec<String>,
+    answer: Vec<String>,
+}
+
+fn calls(log: &[String]) -> Vec<Call> {
+    log.iter()
+        .filter(|l| !l.contains(" board "))
+        .filter_map(|l| {
+            let (req, ans) = l.split_once(" -> ")?;
+            let mut w = req.split_whitespace().skip(2);
+            Some(Call {
+                name: w.next()?.to_owned(),
+                args: w.map(str::to_owned).collect(),
+                answer: ans.split_whitespace().skip(1).map(str::to_owned).collect(),
+            })
+        })
+        .collect()
+}
+
+fn list(s: &str) -> Vec<f64> {
+    s.split(',').map(|x| x.parse().unwrap()).collect()
+}
+
+/// Counts to radians and radians per second, volts to newtons, torque to amperes (current mode)
+/// and volts (voltage mode, with the back-EMF of the motor's velocity from the counts): what the
+/// driver reports and writes, against the robot file's numbers and the board's recorded calls.
+/// Joint 2 has negative signs on its encoders and its drive.
+#[test]
+fn conversions_are_exact_against_the_robot_file_in_the_recorded_calls() {
+    let _paced = paced();
+    let rig = Rig::standard("conversions");
+    let driver = rig.driver(&["--u-max", "25", "25"]);
+    let mut a = adapter(driver.addr, &rig.key);
+    // The backend reads the e-stop input before it lets the driver arm.
+    std::thread::sleep(Duration::from_millis(300));
+    a.arm(0.0).unwrap();
+    let hand = [1.5, -0.75];
+    rig.board.ctl(&format!("hand {} {}", hand[0], hand[1]));
+    let u = [0.4, -0.15];
+    hold(&mut a, 0.0, 300, u).unwrap();
+    let y = a.outputs().signals;
+    let log = rig.board.log();
+    let calls = calls(&log);
+    let tau = std::f64::consts::TAU;
+    let per_rad = |i: usize, motor: bool| {
+        if motor {
+            ENC_CPR * GEAR[i] / tau
+        } else {
+            ENC_CPR / tau
+        }
+    };
+
+    // Every reported angle is sign·counts/(counts per radian) of counts the card gave.
+    let reads: Vec<Vec<i64>> = calls
+        .iter()
+        .filter(|c| c.name == "read_encoder" && c.args[0] == "0,1,2,3")
+        .map(|c| c.answer.iter().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert!(reads.len() > 300, "{} reads", reads.len());
+    for (i, motor, angle, ch) in [
+        (0, true, y.theta_m[0], 0),
+        (0, false, y.theta[0], 1),
+        (1, true, y.theta_m[1], 2),
+        (1, false, y.theta[1], 3),
+    ] {
+        let sign = ENC_SIGN[i][usize::from(!motor)];
+        let n = (sign * angle * per_rad(i, motor)).round() as i64;
+        assert_eq!(angle, sign * n as f64 / per_rad(i, motor), "channel {ch}");
+        assert!(
+            reads.iter().any(|r| r[ch] == n),
+            "channel {ch}: {n} never read"
+        );
+    }
+
+    // Torque to volts, on every write with the torque held (after the rate limit's first ticks):
+    // joint 1 current mode, v = s·τ/(K_t·N·η)/k_a; joint 2 voltage mode,
+    // v = s·(R·τ/(K_t·N·η) + K_b·N·θ̇_M)/k_a, θ̇_M the difference of the last two reads of its
+    // motor counts over the period between them.
+    let mut checked = 0;
+    let mut last_reads: Vec<&[String]> = Vec::new();
+    // Ticks between the last two reads (one reload each): the velocity's period.
+    let (mut reloads, mut gap) = (0, 0);
+    for c in &calls {
+        match c.name.as_str() {
+            "read_encoder" if c.args[0] == "0,1,2,3" => {
+                last_reads.push(&c.answer);
+                gap = reloads;
+                reloads = 0;
+            }
+            "watchdog_reload" => reloads += 1,
+            "write_analog" if c.args[0] == "0,1" => {
+                let v = list(&c.args[1]);
+                if v == [0.0, 0.0] || last_reads.len() < 2 || gap != 1 {
+                    continue;
+                }
+                let i0 = u[0] / (K_T[0] * GEAR[0] * EFFICIENCY[0]);
+                let want0 = TORQUE_SIGN[0] * (i0 / AMP_GAIN[0]);
+                if (v[0] - want0).abs() > 1e-12 * want0.abs() {
+                    continue; // still on the rate limit's ramp
+                }
+                let angle =
+                    |r: &[String]| ENC_SIGN[1][0] * r[2].parse::<f64>().unwrap() / per_rad(1, true);
+                let k = last_reads.len();
+                let w = (angle(last_reads[k - 1]) - angle(last_reads[k - 2])) / 1e-3;
+                let i1 = u[1] / (K_T[1] * GEAR[1] * EFFICIENCY[1]);
+                // The card's output range clips it.
+                let want1 = (TORQUE_SIGN[1] * ((RESISTANCE * i1 + K_M * GEAR[1] * w) / AMP_GAIN[1]))
+                    .clamp(-10.0, 10.0);
+                assert!(
+                    (v[1] - want1).abs() <= 1e-12 * want1.abs().max(1.0),
+                    "joint 2: {} V written, {want1} V by the robot file (θ̇_M = {w}) reads {:?}",
+                    v[1],
+                    &last_reads[k.saturating_sub(4)..]
+                );
+                checked += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(checked > 200, "{checked} writes checked");
+
+    // Volts to newtons: the hand's force comes back through the calibration and the rotation
+    // by q1 + q2 + mounting, within the angle error of the encoders' counts.
+    let f = y.f;
+    let err = (f[0] - hand[0]).hypot(f[1] - hand[1]);
+    let angle_error = 2.0 * tau / ENC_CPR;
+    assert!(
+        err <= hand[0].hypot(hand[1]) * angle_error + 1e-9,
+        "F = {f:?} for a hand of {hand:?}"
+    );
+    eprintln!(
+        "conversions: {checked} torque writes exact for both modes and signs; force {f:?} N for a \
+         hand of {hand:?} N"
+    );
+}
