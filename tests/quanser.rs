@@ -1662,7 +1662,8 @@ fn conversions_are_exact_against_the_robot_file_in_the_recorded_calls() {
                 let w = (angle(last_reads[k - 1]) - angle(last_reads[k - 2])) / 1e-3;
                 let i1 = u[1] / (K_T[1] * GEAR[1] * EFFICIENCY[1]);
                 // The card's output range clips it.
-                let want1 = (TORQUE_SIGN[1] * ((RESISTANCE * i1 + K_M * GEAR[1] * w) / AMP_GAIN[1]))
+                let want1 = (TORQUE_SIGN[1]
+                    * ((RESISTANCE * i1 + K_M * GEAR[1] * w) / AMP_GAIN[1]))
                     .clamp(-10.0, 10.0);
                 assert!(
                     (v[1] - want1).abs() <= 1e-12 * want1.abs().max(1.0),
