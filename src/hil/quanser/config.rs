@@ -861,6 +861,57 @@ mod tests {
     }
 
     #[test]
+    fn a_voltage_amplifier_with_negative_signs_reads_from_the_file_and_converts_exactly() {
+        // Joint 2 of the example on a voltage amplifier, its encoders and drive reversed, with
+        // numbers whose conversions are exact in binary.
+        let mut text = EXAMPLE.to_owned();
+        for (from, to) in [
+            ("gear_ratio = 50.0", "gear_ratio = 64.0"),
+            ("sign = 1.0 # motor encoder 2", "sign = -1.0"),
+            ("sign = 1.0 # link encoder 2", "sign = -1.0"),
+            (
+                "mode = \"current\" # joint 2",
+                "mode = \"voltage\"\nresistance = 2.0\nback_emf = 0.03125",
+            ),
+            ("sign = 1.0 # drive 2", "sign = -1.0"),
+            ("gain = 0.5 # joint 2", "gain = 4.0"),
+            (
+                "torque_constant = 0.01939 # joint 2",
+                "torque_constant = 0.0625",
+            ),
+            ("efficiency = 0.9 # joint 2", "efficiency = 0.5"),
+        ] {
+            assert_eq!(text.matches(from).count(), 1, "{from:?}");
+            text = text.replacen(from, to, 1);
+        }
+        let f = RobotFile::parse(&text, "voltage.toml").unwrap();
+        let j = &f.joint[1];
+        assert_eq!(j.drive.mode, Mode::Voltage);
+        // K_t·N·η = 0.0625·64·0.5 = 2: 0.5 N·m is 0.25 A, R·i = 0.5 V; K_b·N·θ̇_M = 2·θ̇_M V;
+        // the gain 4 V/V, the sign −1.
+        assert_eq!(j.drive.current(0.5, j.gear_ratio), 0.25);
+        assert_eq!(j.drive.command(0.5, 0.0, j.gear_ratio), -0.125);
+        assert_eq!(j.drive.command(0.5, 1.5, j.gear_ratio), -0.875);
+        assert_eq!(j.drive.command(-0.5, -1.5, j.gear_ratio), 0.875);
+        // The drive's 0.82 N·m limit first: 0.82/2 A, ·2 Ω, /4, negated.
+        assert_eq!(
+            j.drive.command(5.0, 0.0, j.gear_ratio),
+            -(2.0 * (0.82 / 2.0)) / 4.0
+        );
+        // Encoders: 4096 counts per motor revolution through 64:1, 4096 per link revolution,
+        // both reversed; the start-up counts of the calibration angle π/2.
+        assert_eq!(j.motor_angle(-4096 * 64), TAU);
+        assert_eq!(j.link_angle(1024), -TAU / 4.0);
+        assert_eq!(j.link_start_counts(), Some(-1024));
+        assert_eq!(j.motor_start_counts(), Some(-1024 * 64));
+        // Joint 1 is the file's current amplifier: K_t·N·η = 0.0993·100·0.9, gain 0.5 A/V.
+        let j1 = &f.joint[0];
+        let i = 1.0 / (0.0993 * 100.0 * 0.9);
+        assert_eq!(j1.drive.current(1.0, j1.gear_ratio), i);
+        assert_eq!(j1.drive.command(1.0, 9.0, j1.gear_ratio), i / 0.5);
+    }
+
+    #[test]
     fn bad_files_are_refused_with_the_field_named() {
         let cases: [(&str, &str, &str); 14] = [
             (
