@@ -337,6 +337,18 @@ pub fn run_driver_cli(mut args: DriverArgs) -> Result<(), Box<dyn std::error::Er
                  paper's robot; docs/robot-setup.md)",
             )?;
             let file = RobotFile::load(path)?;
+            for (i, j) in file.joint.iter().enumerate() {
+                if cfg.limits.u_max[i] > j.drive.torque_limit {
+                    eprintln!(
+                        "flexjoint driver: note: joint {} is limited to {} N·m by its drive \
+                         (torque_limit in {}), below --u-max {}: the backend clips there",
+                        i + 1,
+                        j.drive.torque_limit,
+                        path.display(),
+                        cfg.limits.u_max[i]
+                    );
+                }
+            }
             let robot = QuanserRobot::open(file, cfg.period)?;
             let what = format!(
                 "{} (HIL library {}, card watchdog {} ms)",
@@ -386,6 +398,13 @@ pub fn run_driver_cli(mut args: DriverArgs) -> Result<(), Box<dyn std::error::Er
     );
     for note in &s.host_notes {
         println!("flexjoint driver: {note}");
+    }
+    if kind == RobotKind::Quanser && !h.realtime {
+        eprintln!(
+            "flexjoint driver: WARNING: no SCHED_FIFO: a tick late by more than the card's \
+             watchdog timeout cuts the motors (fault Hardware); run the driver as root or with \
+             an rtprio limit (docs/robot-setup.md)"
+        );
     }
     println!(
         "flexjoint driver: operator commands on stdin: estop, release, close, status (none \

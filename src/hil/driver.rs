@@ -50,8 +50,8 @@ pub struct RobotError(pub String);
 /// What a hardware backend must provide:
 /// - `read` returns, within a small fraction of the period (the loop calls it once per tick, on
 ///   the loop's thread), the link angles and motor angles in the conventions of
-///   docs/control-law.md (q2 relative to link 1, motor angles after the gear, zero at the
-///   calibrated pose), velocities (a tachometer, or differences of encoder counts filtered by the
+///   docs/control-law.md (q2 relative to link 1, motor angles after the gear, the encoders set
+///   at start-up to the angles of the pose the arm is in), velocities (a tachometer, or differences of encoder counts filtered by the
 ///   backend: the law differentiates nothing), and the force sensor's reading transformed to the
 ///   workspace frame as the force acting on the robot (without a virtual push), with the
 ///   sensor's offset removed at start-up; `df` is 0, since nothing measures a force rate and the
@@ -60,10 +60,15 @@ pub struct RobotError(pub String);
 ///   current through the motor constants and gear ratios, and holds them until the next call.
 ///   The driver has already applied its limits; the backend applies the amplifier's own.
 /// - `disable` zeroes the torque by the most direct means the hardware has (amplifier enable
-///   line, brake); the driver calls it on every fault, and it must not fail silently.
+///   line, brake); the driver calls it on every fault, disarm, closed session and exit, and it
+///   must not fail silently.
 /// - `enable` undoes `disable` when a client arms, and fails if the hardware cannot.
 /// - `estop_engaged` reads the hardware e-stop chain, if there is one.
 /// - `info` gives the arm's geometry, used for the end-effector position the driver reports.
+/// - `heartbeat`, once per tick before `read`, reloads a hardware watchdog (an I/O card's), so
+///   that the hardware stops the motors by itself when the driver stops.
+///
+/// `src/hil/quanser/` is a backend for a physical arm, and docs/robot-setup.md its guide.
 ///
 /// The loop never calls a backend from more than one thread, and never blocks on the network
 /// while holding it.

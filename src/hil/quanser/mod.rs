@@ -247,9 +247,11 @@ impl QuanserRobot {
 
 impl QuanserRobot {
     /// The card's watchdog expired: the card has cut the outputs and refuses I/O until it is
-    /// cleared. Clear it, make sure of zero and disabled, and start it again, so that the driver
-    /// reports the fault and can re-arm later; the error says what happened.
+    /// cleared. Stop and clear it (stopped first, so that it cannot expire again before the
+    /// outputs are written), make sure of zero and disabled, and start it again, so that the
+    /// driver reports the fault and can re-arm later; the error says what happened.
     fn expired(&mut self, reload: Option<HilError>) -> RobotError {
+        let stopped = self.card.watchdog_stop();
         let cleared = self.card.watchdog_clear();
         let cut = self.cut();
         let restarted = self
@@ -265,7 +267,7 @@ impl QuanserRobot {
         if let Some(e) = reload {
             msg.push_str(&format!(" ({e})"));
         }
-        for r in [cleared, cut, restarted] {
+        for r in [stopped, cleared, cut, restarted] {
             if let Err(e) = r {
                 msg.push_str(&format!("; then {e}"));
             }
