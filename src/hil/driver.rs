@@ -40,7 +40,9 @@ pub use os::{MissPhase, MissTrace};
 /// One reading of the robot's sensors, in the conventions that [`RobotDriver::read`] states.
 pub type Sensors = crate::model::Signals;
 
-/// A failure of the robot's I/O; the driver latches [`Fault::Sensor`] on it.
+/// A failure of the robot's I/O, in the backend's words; the driver latches [`Fault::Sensor`]
+/// on one from `read` or `write_torque`, [`Fault::Hardware`] on one from `heartbeat`, and keeps
+/// the last message in its snapshot (`robot_error`) for its log.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("robot I/O: {0}")]
 pub struct RobotError(pub String);
@@ -50,8 +52,8 @@ pub struct RobotError(pub String);
 /// What a hardware backend must provide:
 /// - `read` returns, within a small fraction of the period (the loop calls it once per tick, on
 ///   the loop's thread), the link angles and motor angles in the conventions of
-///   docs/control-law.md (q2 relative to link 1, motor angles after the gear, zero at the
-///   calibrated pose), velocities (a tachometer, or differences of encoder counts filtered by the
+///   docs/control-law.md (q2 relative to link 1, motor angles after the gear, the encoders set
+///   at start-up to the angles of the pose the arm is in), velocities (a tachometer, or differences of encoder counts filtered by the
 ///   backend: the law differentiates nothing), and the force sensor's reading transformed to the
 ///   workspace frame as the force acting on the robot (without a virtual push), with the
 ///   sensor's offset removed at start-up; `df` is 0, since nothing measures a force rate and the
@@ -60,10 +62,15 @@ pub struct RobotError(pub String);
 ///   current through the motor constants and gear ratios, and holds them until the next call.
 ///   The driver has already applied its limits; the backend applies the amplifier's own.
 /// - `disable` zeroes the torque by the most direct means the hardware has (amplifier enable
-///   line, brake); the driver calls it on every fault, and it must not fail silently.
+///   line, brake); the driver calls it on every fault, disarm, closed session and exit, and it
+///   must not fail silently.
 /// - `enable` undoes `disable` when a client arms, and fails if the hardware cannot.
 /// - `estop_engaged` reads the hardware e-stop chain, if there is one.
 /// - `info` gives the arm's geometry, used for the end-effector position the driver reports.
+/// - `heartbeat`, once per tick before `read`, reloads a hardware watchdog (an I/O card's), so
+///   that the hardware stops the motors by itself when the driver stops.
+///
+/// `src/hil/quanser/` is a backend for a physical arm, and docs/robot-setup.md its guide.
 ///
 /// The loop never calls a backend from more than one thread, and never blocks on the network
 /// while holding it.
@@ -93,6 +100,12 @@ pub trait RobotDriver: Send + 'static {
     /// One period of wall-clock time has passed. A simulated robot integrates its physics over
     /// it with the torque last written; for hardware, time passes by itself.
     fn advance(&mut self, _h: f64) {}
+    /// Once per tick, before `read`: a backend with a hardware watchdog reloads it here (the
+    /// first call starts it). An error (the watchdog had expired, the card failed) latches
+    /// [`Fault::Hardware`].
+    fn heartbeat(&mut self) -> Result<(), RobotError> {
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -223,6 +236,9 @@ pub struct Snapshot {
     pub applied: Vec<Applied>,
     /// The loop ended with this error.
     pub error: Option<String>,
+    /// The robot's last I/O error, in its backend's words (the card's own message), and the
+    /// tick it came at.
+    pub robot_error: Option<(u64, String)>,
 }
 
 /// What the loop recorded since it last published, while capture is on.
@@ -409,6 +425,7 @@ struct DriverLoop<R: RobotDriver> {
     pending_applied: Vec<Applied>,
     fault_tick: u64,
     last_applied_tick: u64,
+    robot_error: Option<(u64, String)>,
 }
 
 fn invalid(msg: &str) -> io::Error {
@@ -496,6 +513,7 @@ impl<R: RobotDriver> DriverLoop<R> {
             pending_applied: Vec::new(),
             fault_tick: 0,
             last_applied_tick: 0,
+            robot_error: None,
         })
     }
 
@@ -596,6 +614,9 @@ impl<R: RobotDriver> DriverLoop<R> {
         s.tick = self.tick;
         s.fault_tick = self.fault_tick;
         s.last_applied_tick = self.last_applied_tick;
+        if s.robot_error != self.robot_error {
+            s.robot_error = self.robot_error.clone();
+        }
         s.torque = self.u_now;
         s.last = self.last;
         s.session = self.owner.as_ref().map(|o| (o.id, o.peer));
@@ -622,6 +643,11 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
     }
 
+    /// Keeps a robot I/O error's message for the snapshot.
+    fn robot_failed(&mut self, e: &RobotError) {
+        self.robot_error = Some((self.tick, e.0.clone()));
+    }
+
     fn latch(&mut self, fault: Fault) {
         if self.state != DriverState::Faulted {
             self.counters.faults += 1;
@@ -644,8 +670,9 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
     }
 
-    /// Ends the session that holds the robot: torque zero, the robot free for another client.
-    /// A latched fault and the e-stops stay as they are (the next session sees them).
+    /// Ends the session that holds the robot: torque zero and the power stage disabled, the
+    /// robot free for another client. A latched fault and the e-stops stay as they are (the
+    /// next session sees them).
     fn close_session(&mut self) {
         let Some(s) = self.owner.take() else {
             return;
@@ -660,6 +687,7 @@ impl<R: RobotDriver> DriverLoop<R> {
             self.estop = (self.estop & !estop::NETWORK) | estop::OPERATOR;
         }
         self.zero_torque();
+        self.robot.disable();
         self.closed = Some(s);
     }
 
@@ -708,7 +736,15 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.offers
             .retain(|o| now.saturating_sub(o.heard_ns) <= lease_ns);
 
+        // The hardware's watchdog first: a card whose watchdog expired has cut its outputs.
+        if let Err(e) = self.robot.heartbeat() {
+            self.robot_failed(&e);
+            self.latch(Fault::Hardware);
+        }
         let reading = self.robot.read();
+        if let Err(e) = &reading {
+            self.robot_failed(e);
+        }
         // The hardware e-stop is the hardware's: engaged while its input says so, released
         // only when the input clears.
         if self.robot.estop_engaged() {
