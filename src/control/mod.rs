@@ -10,10 +10,12 @@
 pub mod numerical;
 pub mod online;
 pub mod path;
+pub mod stability;
 
 pub use numerical::NumericalController;
 pub use online::{Estimator, EstimatorParams, GainFilter, DEFAULT_GAIN_TIME_CONSTANT};
 pub use path::{CosineLine, Path, PathFn};
+pub use stability::{Class, MotorLoop, Radius, StabilityReport, STABLE_RADIUS};
 
 use crate::model::{c, pairwise, positive, ArmParams, Mat2, ParamError, Scalar, Vec2};
 use num_dual::{Dual, Dual2};
@@ -328,6 +330,77 @@ impl Controller {
                     safe_k_theta: self.params.arm.i_m[i] / h,
                 })
             })
+            .collect()
+    }
+
+    /// The arm at rest where the path starts (elbow up, q2 in (0, π), the branch of the
+    /// default pose (0, π/2)): where the radius linearizes the law (docs/control-law.md (35)).
+    pub fn start_inputs(&self) -> Inputs {
+        let arm = &self.params.arm;
+        let p: Vec2<f64> = self.params.path.eval(0.0)[0];
+        let (l1, l2) = (arm.l[0], arm.l[1]);
+        let c2 =
+            ((p[0] * p[0] + p[1] * p[1] - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)).clamp(-1.0, 1.0);
+        let q2 = c2.acos();
+        let q1 = p[1].atan2(p[0]) - (l2 * q2.sin()).atan2(l1 + l2 * c2);
+        Inputs {
+            theta: [q1, q2],
+            theta_m: [q1, q2],
+            ..Inputs::default()
+        }
+    }
+
+    /// Each joint's sampled motor loop at period h (docs/control-law.md (34)–(38)): measured
+    /// rates, or the estimator's motor bandwidth `motor_cutoff`; `delay_steps` periods of delay
+    /// in the loop (sensor, master coupling, extra). The coefficients of (35) are the law's
+    /// exact derivatives at the start of the path, the arm at rest.
+    pub fn motor_loops(
+        &self,
+        h: f64,
+        motor_cutoff: Option<f64>,
+        delay_steps: usize,
+    ) -> [MotorLoop; 2] {
+        let (arm, g) = (&self.params.arm, &self.params.gains);
+        let base = self.start_inputs().to_array();
+        // The law's derivative along one input (in `Inputs` order).
+        let along = |input: usize| {
+            let x = InputsOf::from_array(std::array::from_fn(|j| {
+                Dual::new(base[j], f64::from(j == input))
+            }));
+            self.law(Dual::from(0.0), &x)
+        };
+        std::array::from_fn(|i| {
+            let by_angle = along(4 + i);
+            let by_rate = along(6 + i);
+            let k_theta = g.k_theta[i];
+            let c1 = -by_angle.dtheta_md[i].eps;
+            MotorLoop {
+                i_m: arm.i_m[i],
+                k: arm.k[i],
+                k_theta,
+                b0: -by_rate.u[i].eps - k_theta,
+                c1,
+                a0: -by_angle.u[i].eps - k_theta * c1,
+                h,
+                motor_cutoff,
+                delay_steps,
+            }
+        })
+    }
+
+    /// The spectral radius, class and proposals of each joint whose loop is not stable with
+    /// margin (docs/control-law.md (39), (40)).
+    pub fn stability_check(
+        &self,
+        h: f64,
+        motor_cutoff: Option<f64>,
+        delay_steps: usize,
+    ) -> Vec<StabilityReport> {
+        self.motor_loops(h, motor_cutoff, delay_steps)
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, l)| StabilityReport::of(i + 1, l))
+            .filter(|r| r.class != Class::Stable)
             .collect()
     }
 

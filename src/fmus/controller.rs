@@ -18,6 +18,7 @@
 //! communication point either way.
 
 use super::arm::{AXIS, JOINT};
+use crate::control::stability::{Class, StabilityReport, MAX_DELAY_STEPS};
 use crate::control::{
     Controller, ControllerParams, CosineLine, Estimator, EstimatorParams, GainFilter, Gains,
     Inputs, Path,
@@ -75,6 +76,11 @@ crate::vr_layout! {
     pub ESTIMATOR_CUTOFF_MOTOR: 1,
     pub ESTIMATOR_CUTOFF_DF: 1,
     pub GAIN_TIME_CONSTANT: 1,
+    pub STABILITY_RADIUS: 2,
+    pub COUPLING_DELAY_STEPS: 1,
+    pub SENSOR_DELAY_STEPS: 1,
+    pub LOOP_DELAY_STEPS: 1,
+    pub STRICT_STABILITY: 1,
 }
 
 /// The twelve inputs, `[THETA, U)`, in the order of [`Inputs::named`].
@@ -260,6 +266,7 @@ fn build_description() -> ModelDescription {
     });
 
     declare_online(&mut b);
+    declare_stability(&mut b);
 
     let mut d = super::arm::description(
         "ImpedanceController",
@@ -357,6 +364,63 @@ fn declare_online(b: &mut TableBuilder) {
     .bounds(Some(0.0), None);
 }
 
+/// The sampled motor loop's margin (docs/control-law.md (34)–(40)) and what it depends on that
+/// the FMU cannot see: the master's coupling, the sensor's delay, an extra loop delay.
+fn declare_stability(b: &mut TableBuilder) {
+    pair(b, STABILITY_RADIUS, "stability_radius", |b, n, i| {
+        let d = format!(
+            "spectral radius of the sampled motor loop of {} as configured: gains, step h (the \
+             last step's; before the first, the default experiment's), estimator, delays \
+             (docs/control-law.md (38)); <= {} stable, below 1 poorly damped, 1 or more \
+             unstable (39)",
+            JOINT[i],
+            crate::control::STABLE_RADIUS
+        );
+        b.real_output(n, Some("1"), Some(vec![]), &d)
+    });
+    fixed_parameter(
+        b,
+        COUPLING_DELAY_STEPS,
+        "coupling_delay_steps",
+        Value::Integer(1),
+        None,
+        "how the master feeds u to the plant: 0 in the same step (Gauss-Seidel, the declared \
+         feedthrough honoured), 1 one step later (Jacobi: libcosim, fmpy's simulate_ssp, \
+         OMSimulator's default); FMI gives the FMU no way to know, so the default is the safe 1 \
+         (docs/coupling.md)",
+    )
+    .bounds(Some(0.0), Some(1.0));
+    fixed_parameter(
+        b,
+        SENSOR_DELAY_STEPS,
+        "sensor_delay_steps",
+        Value::Integer(0),
+        None,
+        "periods by which the measurements arrive late (1 for the plant's sensor_delay = true), \
+         for stability_radius",
+    )
+    .bounds(Some(0.0), Some(MAX_DELAY_STEPS as f64));
+    fixed_parameter(
+        b,
+        LOOP_DELAY_STEPS,
+        "loop_delay_steps",
+        Value::Integer(0),
+        None,
+        "further delay of the loop in periods (an HIL session's agreed command delay), for \
+         stability_radius",
+    )
+    .bounds(Some(0.0), Some(MAX_DELAY_STEPS as f64));
+    fixed_parameter(
+        b,
+        STRICT_STABILITY,
+        "strict_stability",
+        Value::Boolean(false),
+        None,
+        "refuse (Error) to leave initialization, and any later step, while a joint's \
+         stability_radius is 1 or more; the log line says which gain or cutoff to change",
+    );
+}
+
 /// The equations, for `documentation/index.html` (docs/control-law.md (11)–(14)).
 const EQUATIONS_HTML: &str = r#"<h2>Equations</h2>
 <p>The corrected backstepping impedance law of Jiang &amp; Irie (2020). q = theta, P = f(q) the
@@ -409,6 +473,54 @@ pub struct ControllerFmu {
     logged_class: Option<[u8; 2]>,
     /// Whether a torque limit was active at the last output update (to log changes only).
     was_saturated: bool,
+    /// What the sampled motor loop's radius depends on besides gains and step: the estimator's
+    /// motor bandwidth when it estimates rates, the delay in periods, strictness.
+    loop_setup: LoopSetup,
+    /// The last radii and the loops they were computed for, so that an unchanged loop costs
+    /// nothing per step (docs/control-law.md (38)).
+    radii: Option<([crate::control::MotorLoop; 2], [f64; 2])>,
+}
+
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+struct LoopSetup {
+    motor_cutoff: Option<f64>,
+    delay_steps: usize,
+    strict: bool,
+}
+
+fn loop_setup_from(ctx: &Context<'_>) -> Result<LoopSetup, ModelError> {
+    let v = &*ctx.values;
+    let est = estimator_params_from(ctx);
+    let steps =
+        [COUPLING_DELAY_STEPS, SENSOR_DELAY_STEPS, LOOP_DELAY_STEPS].map(|vr| v.integer(vr));
+    let names = [
+        "coupling_delay_steps",
+        "sensor_delay_steps",
+        "loop_delay_steps",
+    ];
+    for (n, x) in names.iter().zip(steps) {
+        if x < 0 {
+            return Err(refused(format!("{n} = {x} must be 0 or more")));
+        }
+    }
+    if steps[0] > 1 {
+        return Err(refused(format!(
+            "coupling_delay_steps = {} must be 0 (same step) or 1 (one step later)",
+            steps[0]
+        )));
+    }
+    let delay_steps = steps.iter().map(|&x| x as usize).sum::<usize>();
+    if delay_steps > MAX_DELAY_STEPS {
+        return Err(refused(format!(
+            "coupling_delay_steps + sensor_delay_steps + loop_delay_steps = {delay_steps} is \
+             more than {MAX_DELAY_STEPS} periods"
+        )));
+    }
+    Ok(LoopSetup {
+        motor_cutoff: est.velocities.then_some(est.cutoff_motor),
+        delay_steps,
+        strict: v.boolean(STRICT_STABILITY),
+    })
 }
 
 fn estimator_params_from(ctx: &Context<'_>) -> EstimatorParams {
@@ -461,6 +573,24 @@ fn unchecked() -> ModelError {
 }
 
 impl ControllerFmu {
+    /// The spectral radius of each joint's sampled motor loop (docs/control-law.md (38)),
+    /// recomputed only when a gain, the step or the setup changed.
+    fn radii(&mut self, loops: [crate::control::MotorLoop; 2]) -> [f64; 2] {
+        match &self.radii {
+            Some((l, r)) if *l == loops => *r,
+            _ => {
+                let r = loops.map(|l| l.radius().map_or(f64::INFINITY, |r| r.radius));
+                self.radii = Some((loops, r));
+                r
+            }
+        }
+    }
+
+    /// The loops of the current controller at step h.
+    fn loops(c: &Controller, setup: &LoopSetup, h: f64) -> [crate::control::MotorLoop; 2] {
+        c.motor_loops(h, setup.motor_cutoff, setup.delay_steps)
+    }
+
     /// The controller with the gains of time t, and the inputs the law gets at t (estimated
     /// rates where the estimator is on).
     fn at(&mut self, ctx: &Context<'_>) -> Result<(&Controller, Inputs), ModelError> {
@@ -492,19 +622,40 @@ impl Model for ControllerFmu {
             Some(g) if g.time_constant() == tg => g,
             _ => GainFilter::new(tg).map_err(refused)?,
         };
+        self.loop_setup = loop_setup_from(ctx)?;
         self.controller = Some(c);
         self.estimator = Some(estimator);
         self.gain_filter = Some(gain_filter);
         Ok(())
     }
 
+    fn exit_initialization(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
+        if !self.loop_setup.strict {
+            return Ok(());
+        }
+        // Before the first step the step size is the default experiment's (FMI gives the FMU
+        // no other before doStep); a different step is checked again at every doStep.
+        let h = self.h.unwrap_or(super::arm::EXPERIMENT.step_size);
+        let setup = self.loop_setup;
+        let (c, _) = self.at(ctx)?;
+        let loops = Self::loops(c, &setup, h);
+        let radii = self.radii(loops);
+        match radii.iter().position(|&r| Class::of(r) == Class::Unstable) {
+            Some(i) => Err(strict_refusal(i, loops[i], "initialization")),
+            None => Ok(()),
+        }
+    }
+
     fn update_outputs(&mut self, ctx: &mut Context<'_>) -> Result<(), ModelError> {
         let h = self.h.unwrap_or(super::arm::EXPERIMENT.step_size);
+        let setup = self.loop_setup;
         let (c, x) = self.at(ctx)?;
         let out = c.evaluate(ctx.time, &x).map_err(|e| {
             ModelError::error(model::category::ERROR, format!("t = {}: {e}", ctx.time))
         })?;
         let ratios = c.sampling_ratios(h);
+        let loops = Self::loops(c, &setup, h);
+        let radii = self.radii(loops);
         let v = &mut *ctx.values;
         v.set_real2(U, out.u);
         v.set_real2(P, out.p);
@@ -514,6 +665,7 @@ impl Model for ControllerFmu {
         v.set_real(V, out.v);
         v.set_boolean(SATURATED, out.saturated);
         v.set_real2(SAMPLING_RATIO, ratios);
+        v.set_real2(STABILITY_RADIUS, radii);
         if out.saturated != self.was_saturated && ctx.log.enabled(LOG_SATURATION) {
             let msg = if out.saturated {
                 format!(
@@ -535,39 +687,46 @@ impl Model for ControllerFmu {
         let target = params_from(ctx).gains;
         let raw = inputs_from(ctx);
         let before = self.logged_class.unwrap_or([0; 2]);
+        let setup = self.loop_setup;
         let (c, _) = self.at(ctx)?;
-        // An expected condition of the gains and the master's step, not a failure of the step:
-        // logged when a joint's class changes (a new step size, or gains that moved, smoothed
-        // or not), shown in sampling_ratio, and the step is OK (docs/status-policy.md).
-        let class = c
-            .sampling_ratios(h)
-            .map(|r| u8::from(r > 1.0) + u8::from(r >= 2.0));
-        // The warnings (a Vec) only when a class changed: not on every cycle.
-        let warnings = if class != before {
-            c.sampling_check(h)
-        } else {
-            Vec::new()
-        };
+        // An expected condition of the gains, the master's step and the loop's setup, not a
+        // failure of the step: logged when a joint's class changes (a new step size, gains that
+        // moved, smoothed or not), shown in stability_radius, and the step is OK unless the user
+        // asked for strict_stability (docs/status-policy.md).
+        let loops = Self::loops(c, &setup, h);
+        let radii = self.radii(loops);
+        let class = radii.map(|r| Class::of(r).code());
         for (i, (&now, &was)) in class.iter().zip(&before).enumerate() {
             if now == was {
                 continue;
             }
-            match warnings.iter().find(|w| w.joint == i + 1) {
-                Some(w) => ctx.log.log(
-                    model::Status::Warning,
-                    LOG_SAMPLING,
-                    &format!("t = {}, step h = {h} s: {w}", ctx.time),
+            // The proposals (a bisection each) only when a class changed: not on every cycle.
+            let line = match StabilityReport::of(i + 1, loops[i]) {
+                Some(r) if r.class != Class::Stable => r.to_string(),
+                _ => format!(
+                    "the sampled motor loop of joint {} is stable again (spectral radius {:.4})",
+                    i + 1,
+                    radii[i]
                 ),
-                None => ctx.log.log(
-                    model::Status::Ok,
-                    LOG_SAMPLING,
-                    &format!(
-                        "t = {}, step h = {h} s: the sampled motor loop of joint {} is well \
-                         damped again",
-                        ctx.time,
-                        i + 1
-                    ),
-                ),
+            };
+            let status = if now == Class::Stable.code() {
+                model::Status::Ok
+            } else {
+                model::Status::Warning
+            };
+            ctx.log.log(
+                status,
+                LOG_SAMPLING,
+                &format!("t = {}, step h = {h} s: {line}", ctx.time),
+            );
+        }
+        if self.loop_setup.strict {
+            if let Some(i) = class.iter().position(|&c| c == Class::Unstable.code()) {
+                return Err(strict_refusal(
+                    i,
+                    loops[i],
+                    &format!("t = {}, step h = {h} s", ctx.time),
+                ));
             }
         }
         if let (Some(e), Some(g)) = (self.estimator.as_mut(), self.gain_filter.as_mut()) {
@@ -660,6 +819,7 @@ impl Model for ControllerFmu {
                 V => terms.v.eps,
                 // K_theta h / I_M: parameters and the step size only.
                 SAMPLING_RATIO | SAMPLING_RATIO2 => 0.0,
+                STABILITY_RADIUS | STABILITY_RADIUS2 => 0.0,
                 _ => {
                     return Err(ModelError::error(
                         model::category::ERROR,
@@ -754,3 +914,19 @@ const P_D2: Vr = P_D + 1;
 const TAU_D2: Vr = TAU_D + 1;
 const E_TAU2: Vr = E_TAU + 1;
 const SAMPLING_RATIO2: Vr = SAMPLING_RATIO + 1;
+const STABILITY_RADIUS2: Vr = STABILITY_RADIUS + 1;
+
+/// The refusal of strict_stability for joint `i` (0-based): what is unstable and what to change.
+fn strict_refusal(i: usize, l: crate::control::MotorLoop, when: &str) -> ModelError {
+    let what = StabilityReport::of(i + 1, l).map_or_else(
+        || format!("the sampled motor loop of joint {} is unstable", i + 1),
+        |r| r.to_string(),
+    );
+    ModelError::error(
+        model::category::ERROR,
+        format!(
+            "{when}: strict_stability is set and {what}; change that setting, the coupling \
+             (coupling_delay_steps) or the step, or set strict_stability = false"
+        ),
+    )
+}

@@ -96,6 +96,23 @@ pub fn online_parameters(e: &EstimatorParams, gain_time_constant: f64) -> Vec<(S
     out
 }
 
+/// What the controller FMU cannot know of this run's loop (docs/coupling.md): how this master
+/// couples (0 same step, 1 one step later) and the plant's sensor delay, for its
+/// stability_radius (docs/control-law.md (37)).
+pub fn loop_parameters(spec: &RunSpec) -> Vec<(String, Value)> {
+    let coupling = match spec.coupling {
+        Coupling::DirectFeedthrough => 0,
+        Coupling::OneStepDelay => 1,
+    };
+    vec![
+        ("coupling_delay_steps".into(), Value::Integer(coupling)),
+        (
+            "sensor_delay_steps".into(),
+            Value::Integer(i32::from(spec.sensor.delay)),
+        ),
+    ]
+}
+
 /// The plant FMU's sensor parameters, where the sensors are not ideal.
 pub fn sensor_parameters(s: &SensorParams) -> Vec<(String, Value)> {
     let mut out = Vec::new();
@@ -335,6 +352,7 @@ fn run_into(
     let mut plant = Slave::load(&fmu_dir.join("FlexibleJointArm.fmu"), "plant")?;
     let mut ctl_params = controller_parameters(&spec.controller);
     ctl_params.extend(online_parameters(&spec.estimator, spec.gain_time_constant));
+    ctl_params.extend(loop_parameters(spec));
     let mut plant_params = plant_parameters(&spec.plant);
     plant_params.extend(sensor_parameters(&spec.sensor));
     ctl.setup(&ctl_params, spec.duration)?;

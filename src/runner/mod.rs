@@ -115,23 +115,36 @@ pub fn run_and_report(
         1e3 * spec.step,
         coupling
     )?;
-    if let Some(w) = crate::control::Controller::new(spec.controller.clone())
-        .ok()
-        .map(|c| c.sampling_check(spec.step))
-    {
-        for w in w {
+    // The sampled motor loop's margin as the controller FMU computes it (docs/control-law.md
+    // (38)–(40)), for the scenario's gains and for each scheduled set.
+    let motor_cutoff = spec
+        .estimator
+        .velocities
+        .then_some(spec.estimator.cutoff_motor);
+    let delay = usize::from(spec.coupling == closed_loop::Coupling::OneStepDelay)
+        + usize::from(spec.sensor.delay);
+    if let Ok(c) = crate::control::Controller::new(spec.controller.clone()) {
+        let r = c
+            .motor_loops(spec.step, motor_cutoff, delay)
+            .map(|l| l.radius());
+        if let [Some(r1), Some(r2)] = r {
+            writeln!(
+                text,
+                "  stability radius of the sampled motor loops: {:.4}, {:.4}",
+                r1.radius, r2.radius
+            )?;
+        }
+        for w in c.stability_check(spec.step, motor_cutoff, delay) {
             writeln!(text, "  warning: {w}")?;
         }
     }
-    // The sampled-data check once more for each scheduled set of gains (the FMU logs it when
-    // the smoothed gains cross a class).
     for step in &spec.gain_schedule {
         let params = crate::control::ControllerParams {
             gains: step.gains,
             ..spec.controller.clone()
         };
         if let Ok(c) = crate::control::Controller::new(params) {
-            for w in c.sampling_check(spec.step) {
+            for w in c.stability_check(spec.step, motor_cutoff, delay) {
                 writeln!(text, "  warning from t = {} s (gain schedule): {w}", step.t)?;
             }
         }
