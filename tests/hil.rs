@@ -2378,3 +2378,74 @@ fn the_driver_cpu_is_any_cpu_online_whatever_the_callers_affinity() {
         "{err}"
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Chatter: the driver's last line of defence against a client whose loop is unstable.
+
+#[test]
+fn a_client_that_sends_bang_bang_torque_trips_the_chatter_fault() {
+    let d = sim_driver(DriverConfig {
+        watchdog: Duration::from_millis(500),
+        ..quiet()
+    });
+    let mut a = adapter_of(&d, 500);
+    a.arm(0.0).unwrap();
+    // Joint 2 from one limit to the other every 4 periods (a 125 Hz square wave; the driver's
+    // rate limit slews each reversal over about 4 ms), joint 1 quiet.
+    let mut ended = None;
+    for k in 0..1000 {
+        let side = if (k / 4) % 2 == 0 { 1.0 } else { -1.0 };
+        if let StepStatus::Error(msg) = a.do_step(k as f64 * H, H, [0.0, 0.82 * side]) {
+            ended = Some((k, msg));
+            break;
+        }
+    }
+    let (k, msg) = ended.expect("the driver never stopped the chatter");
+    assert!(msg.contains("chatter"), "{msg}");
+    let s = d.snapshot();
+    assert_eq!(
+        (s.state, s.fault, s.torque),
+        (DriverState::Faulted, Fault::Chatter, [0.0; 2])
+    );
+    // More than 10 counted reversals within 0.1 s at 250 a second: about 44 ms of driver time.
+    assert!(k < 150, "stopped only after {k} steps");
+    // Cleared by arming, as every fault.
+    a.arm(0.0).expect("re-arm");
+    assert_eq!(d.snapshot().state, DriverState::Armed);
+}
+
+#[test]
+fn the_paper_experiment_never_trips_the_chatter_fault_and_an_unstable_loop_does() {
+    use flexjoint::hil::driver::chatter::{ChatterDetector, ChatterLimits};
+    let realistic = flexjoint::runner::scenario::Scenario::from_file(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/realistic.toml"),
+    )
+    .unwrap();
+    let paper = LoopConfig {
+        push: Push::paper(),
+        ..LoopConfig::default()
+    };
+    let with_sensors = LoopConfig {
+        sensor: realistic.sensor,
+        estimator: realistic.estimator,
+        controller: realistic.controller.clone(),
+        ..paper.clone()
+    };
+    // The paper's K_θ2 = 4.5 on estimated rates: its motor loop is unstable (radius 1.022).
+    let mut unstable = with_sensors.clone();
+    unstable.controller.gains.k_theta[1] = 4.5;
+    let u_max = Limits::default().u_max;
+    let trips = |cfg: &LoopConfig| {
+        let mut det = ChatterDetector::new(ChatterLimits::default(), H).unwrap();
+        closed_loop::run(cfg).unwrap().iter().find_map(|s| {
+            // What the driver would apply: the command within its torque limits.
+            let u = [0, 1].map(|i| s.applied[i].clamp(-u_max[i], u_max[i]));
+            det.update(true, s.t, u, u_max).map(|j| (s.t, j))
+        })
+    };
+    assert_eq!(trips(&paper), None, "the paper's experiment");
+    assert_eq!(trips(&with_sensors), None, "the realistic scenario");
+    let (t, joint) = trips(&unstable).expect("the unstable loop chatters");
+    assert_eq!(joint, 1, "joint 2");
+    assert!(t < 1.0, "tripped only at {t} s");
+}

@@ -1,6 +1,7 @@
 //! `flexjoint driver`: the command line of the robot-side driver, its operator's commands on
 //! stdin, and `flexjoint keygen`.
 
+use crate::hil::driver::chatter::ChatterLimits;
 use super::auth::{Auth, Psk};
 use super::driver::{self, DriverConfig, DriverHandle, Operator, Snapshot};
 use super::os;
@@ -77,6 +78,15 @@ pub struct DriverArgs {
     /// Virtual-push limits per workspace axis (N): a command with a larger |f_ext| is rejected.
     #[arg(long, num_args = 2, value_names = ["FX", "FY"], default_values_t = Limits::default().f_ext_max)]
     pub f_ext_max: Vec<f64>,
+    /// Chatter fault: the fraction of u_max a torque half-swing must reach to count.
+    #[arg(long, default_value_t = ChatterLimits::default().near_limit)]
+    pub chatter_near_limit: f64,
+    /// Chatter fault: counted sign changes per second beyond which a joint chatters.
+    #[arg(long, default_value_t = ChatterLimits::default().rate)]
+    pub chatter_rate: f64,
+    /// Chatter fault: the window over which the sign changes are counted (s).
+    #[arg(long, default_value_t = ChatterLimits::default().window)]
+    pub chatter_window: f64,
     /// Put the default wall (x = 0.25 m, facing +x) in the simulated robot's workspace.
     #[arg(long)]
     pub wall: bool,
@@ -268,6 +278,11 @@ pub fn run_driver_cli(args: DriverArgs) -> Result<(), Box<dyn std::error::Error>
         cpu: args.cpu,
         lock_memory: !args.no_mlock,
         record_applied: 0,
+        chatter: ChatterLimits {
+            near_limit: args.chatter_near_limit,
+            rate: args.chatter_rate,
+            window: args.chatter_window,
+        },
     };
     let plant = PlantParams {
         wall: args.wall.then(Wall::default),

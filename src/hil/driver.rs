@@ -30,6 +30,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 mod bare;
+pub mod chatter;
 mod link;
 
 pub use bare::{bare_loop, BareLoop, BareLoopResult};
@@ -140,6 +141,8 @@ pub struct DriverConfig {
     pub lock_memory: bool,
     /// Keep every applied command in the snapshot's log (tests), up to this many.
     pub record_applied: usize,
+    /// When a joint's torque chatters at its limit: [`Fault::Chatter`] (`chatter.rs`).
+    pub chatter: chatter::ChatterLimits,
 }
 
 impl Default for DriverConfig {
@@ -157,6 +160,7 @@ impl Default for DriverConfig {
             cpu: None,
             lock_memory: true,
             record_applied: 0,
+            chatter: chatter::ChatterLimits::default(),
         }
     }
 }
@@ -368,6 +372,7 @@ enum Slot {
 
 struct DriverLoop<R: RobotDriver> {
     cfg: DriverConfig,
+    chatter: chatter::ChatterDetector,
     robot: R,
     info: RobotInfo,
     socket: UdpSocket,
@@ -456,9 +461,12 @@ impl<R: RobotDriver> DriverLoop<R> {
                 "an insecure link (no key) is only for a simulated robot: give the driver a key",
             ));
         }
+        let chatter = chatter::ChatterDetector::new(cfg.chatter, period_ns as f64 * 1e-9)
+            .map_err(|e| invalid(&e))?;
         let socket = UdpSocket::bind(cfg.bind)?;
         socket.set_nonblocking(true)?;
         Ok(DriverLoop {
+            chatter,
             h: period_ns as f64 * 1e-9,
             period_ns,
             watchdog_ns,
@@ -719,11 +727,16 @@ impl<R: RobotDriver> DriverLoop<R> {
         if self.estop != 0 && !(self.state == DriverState::Faulted && self.fault == Fault::EStop) {
             self.latch(Fault::EStop);
         }
-        if self.state == DriverState::Armed {
+        let armed = self.state == DriverState::Armed;
+        let t = self.tick as f64 * self.h;
+        let chatter = self.chatter.update(armed, t, applied_torque, self.cfg.limits.u_max);
+        if armed {
             if now.saturating_sub(self.last_valid_ns) > self.watchdog_ns {
                 self.latch(Fault::Watchdog);
             } else if self.deflection_exceeded(&sensors) {
                 self.latch(Fault::Deflection);
+            } else if chatter.is_some() {
+                self.latch(Fault::Chatter);
             }
         }
         if self.state != DriverState::Armed && self.u_now != [0.0; 2] {

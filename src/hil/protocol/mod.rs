@@ -138,6 +138,9 @@ pub enum Fault {
     /// The session named was closed (Bye, the lease ran out, or the operator closed it): open a
     /// new one.
     NoSession = 7,
+    /// A joint's applied torque changed sign near its limit faster than the chatter limits
+    /// allow (`driver::chatter`): the client's loop is unstable.
+    Chatter = 8,
 }
 }
 
@@ -156,6 +159,10 @@ impl Fault {
             Fault::BadState => "request not valid in the driver's current state",
             Fault::NoSession => {
                 "the session is closed (Bye, its lease ran out, or the operator closed it)"
+            }
+            Fault::Chatter => {
+                "a joint's torque chattered: sign changes near its limit faster than the \
+                 driver's chatter limits (an unstable client loop)"
             }
         }
     }
