@@ -207,9 +207,11 @@ mod tests {
         assert_eq!(run(&mut d, slow, 2.0), None);
         // Fast ripple of 0.3 N·m about zero (below half of 0.82) at 300 Hz.
         let ripple = |t: f64| [0.0, 0.3 * (std::f64::consts::TAU * 300.0 * t).sin()];
+        d.reset();
         assert_eq!(run(&mut d, ripple, 2.0), None);
         // Above the rate, just beyond half the limit: trips.
         let fast = |t: f64| [0.0, 0.42 * (std::f64::consts::TAU * 60.0 * t).sin()];
+        d.reset();
         assert!(run(&mut d, fast, 2.0).is_some());
     }
 
