@@ -314,3 +314,261 @@ fn the_radius_predicts_the_reference_loop() {
         );
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Through the FMUs: the controller FMU's output, strictness, and the class against what the
+// co-simulated loop does.
+
+use flexjoint::runner::cosim::{Slave, Value};
+use flexjoint::runner::scenario::{Backend, RunSpec, Scenario};
+use std::path::{Path, PathBuf};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The FMUs as `cargo run --release -- fmu` packages them, once per test binary.
+fn fmus() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir =
+            std::env::temp_dir().join(format!("flexjoint-stability-fmus-{}", std::process::id()));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+            .args(["fmu", "--fmu-dir"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        dir
+    })
+}
+
+fn controller_with(params: &[(&str, Value)]) -> (Slave, Result<(), String>) {
+    let mut c = Slave::load(&fmus().join("ImpedanceController.fmu"), "controller").unwrap();
+    let p: Vec<(String, Value)> = params.iter().map(|(n, v)| (n.to_string(), *v)).collect();
+    c.setup(&p, 1.0).unwrap();
+    let r = c.exit_init().map_err(|e| e.to_string());
+    (c, r)
+}
+
+#[test]
+fn the_controller_fmu_outputs_its_radius_and_strict_stability_refuses() {
+    let paper_estimated = [
+        ("K_theta[2]", Value::Real(4.5)),
+        ("estimate_velocities", Value::Boolean(true)),
+    ];
+    // The default coupling is the safe one, a period of delay: radius of (38) with n = 1.
+    for (coupling, delay) in [(None, 1), (Some(0), 0), (Some(1), 1)] {
+        let mut p = paper_estimated.to_vec();
+        if let Some(c) = coupling {
+            p.push(("coupling_delay_steps", Value::Integer(c)));
+        }
+        let (mut c, r) = controller_with(&p);
+        r.unwrap();
+        let vrs = c
+            .vrs(&["stability_radius[1]", "stability_radius[2]"])
+            .unwrap();
+        let mut got = [0.0; 2];
+        c.get(&vrs, &mut got, 0.0).unwrap();
+        let want = joint2(4.5, Some(150.0), delay).radius().unwrap().radius;
+        assert!(
+            (got[1] - want).abs() < 1e-12,
+            "{coupling:?}: {got:?} vs {want}"
+        );
+        assert!(got[0] < STABLE_RADIUS, "joint 1: {got:?}");
+        c.terminate();
+    }
+    // A sensor delay and an extra loop delay add up.
+    let mut p = paper_estimated.to_vec();
+    p.extend([
+        ("coupling_delay_steps", Value::Integer(0)),
+        ("sensor_delay_steps", Value::Integer(1)),
+        ("loop_delay_steps", Value::Integer(2)),
+    ]);
+    let (mut c, r) = controller_with(&p);
+    r.unwrap();
+    let vr = c.vrs(&["stability_radius[2]"]).unwrap();
+    let mut got = [0.0];
+    c.get(&vr, &mut got, 0.0).unwrap();
+    assert!((got[0] - joint2(4.5, Some(150.0), 3).radius().unwrap().radius).abs() < 1e-12);
+    c.terminate();
+    // Strict: unstable refuses initialization; the shipped gains with measured rates pass.
+    let mut p = paper_estimated.to_vec();
+    p.push(("strict_stability", Value::Boolean(true)));
+    let (_, r) = controller_with(&p);
+    assert!(
+        r.is_err(),
+        "strict initialization of an unstable loop succeeded"
+    );
+    let (_, r) = controller_with(&[("strict_stability", Value::Boolean(true))]);
+    r.unwrap();
+    // Out of range: refused with the parameter's name.
+    let (_, r) = controller_with(&[("coupling_delay_steps", Value::Integer(2))]);
+    assert!(r.is_err());
+}
+
+/// The per-step growth of the fast part of u2 in a run, without knowing the radius: over the
+/// whole run while it grows; while it decays, over the windows that still fall (until the link's
+/// slow motion, or rounding, is all that is left).
+fn observed_growth(u: &[f64]) -> f64 {
+    // The fourth difference: the slow modes (the link's, the motor stage's slow one at a few
+    // tens of rad/s) drop out to order (s h)⁴, the fast ones stay (×16 at the alternating pole).
+    let mut d = vec![0.0; u.len()];
+    for k in 2..u.len() - 2 {
+        d[k] = u[k + 2] - 4.0 * u[k + 1] + 6.0 * u[k] - 4.0 * u[k - 1] + u[k - 2];
+    }
+    let envelope = |w: usize| -> Vec<f64> {
+        d[5..u.len() - 1]
+            .chunks(w)
+            .filter(|c| c.len() == w)
+            .map(|c| c.iter().fold(0.0_f64, |m, v| m.max(v.abs())))
+            .collect()
+    };
+    let env = envelope(4);
+    if env[env.len() - 1] > env[1] {
+        // Growing: from the start's perturbation on (the first windows carry the faster modes
+        // too, which the fit outweighs over the rest).
+        return growth(&d, 10, u.len() - 2, 4, 0.0);
+    }
+    // Decaying: over six decades from the start's peak (the link's slow motion leaves about
+    // 1e-10 N·m in the fourth difference, ten decades down) and above ten times what is left in
+    // the run's second half, in windows of 4 periods, since a fast decay gets there within a few
+    // dozen.
+    let peak = env.iter().copied().fold(0.0_f64, f64::max);
+    let tail = env[env.len() / 2..].iter().copied().fold(0.0_f64, f64::max);
+    let floor = (1e-6 * peak).max(10.0 * tail);
+    growth(&d, 2, u.len() - 2, 4, floor)
+}
+
+/// One configuration through the FMUs: joint 2's predicted radius and its observed growth.
+fn through_the_fmus(
+    k2: f64,
+    cutoff: Option<f64>,
+    coupling: Coupling,
+    sensor_delay: bool,
+) -> (f64, f64) {
+    let mut spec: RunSpec = Scenario::from_file(&repo().join("scenarios/paper.toml")).unwrap();
+    spec.backend = Backend::Fmu;
+    spec.duration = 0.6;
+    spec.push = closed_loop::Push::none();
+    spec.coupling = coupling;
+    spec.controller.gains.k_theta[1] = k2;
+    spec.controller.u_max = [1e6; 2];
+    spec.sensor.delay = sensor_delay;
+    if let Some(f) = cutoff {
+        spec.estimator = EstimatorParams {
+            velocities: true,
+            cutoff_motor: f,
+            ..EstimatorParams::default()
+        };
+    }
+    let out = flexjoint::runner::simulate(&spec, fmus());
+    // Up to where the torque leaves any plausible range (a growing loop, before the limit).
+    let u: Vec<f64> = out
+        .records
+        .iter()
+        .map(|r| r.u[1])
+        .take_while(|u| u.abs() < 1e3)
+        .collect();
+    let delay = usize::from(coupling == Coupling::OneStepDelay) + usize::from(sensor_delay);
+    let l = Controller::new(spec.controller.clone())
+        .unwrap()
+        .motor_loops(spec.step, cutoff, delay)[1];
+    (l.radius().unwrap().radius, observed_growth(&u))
+}
+
+#[test]
+fn the_class_agrees_with_the_co_simulated_loop() {
+    for (k2, cutoff, coupling, delay) in [
+        (4.5, Some(150.0), Coupling::DirectFeedthrough, false),
+        (4.5, None, Coupling::DirectFeedthrough, false),
+        (4.5, None, Coupling::OneStepDelay, false),
+        (2.0, Some(150.0), Coupling::DirectFeedthrough, false),
+        (2.0, Some(150.0), Coupling::OneStepDelay, false),
+        (2.0, None, Coupling::DirectFeedthrough, true),
+    ] {
+        let (radius, seen) = through_the_fmus(k2, cutoff, coupling, delay);
+        eprintln!(
+            "K_θ2 {k2}, cutoff {cutoff:?}, {coupling:?}, sensor delay {delay}: radius {radius:.4} \
+             ({:?}), observed {seen:.4} ({:?})",
+            Class::of(radius),
+            Class::of(seen)
+        );
+        assert_eq!(
+            Class::of(radius),
+            Class::of(seen),
+            "K_θ2 {k2} {cutoff:?} {coupling:?} {delay}"
+        );
+        assert!(
+            (radius - seen).abs() < 0.02 * radius.max(0.5),
+            "{radius} vs {seen}"
+        );
+    }
+}
+
+/// The study of docs/control-law.md, "The margin of the sampled loop": 192 configurations
+/// through the FMUs (K_θ2, the motor rates, the coupling, a sensor delay), the class of the
+/// radius against the class of what the co-simulated loop did. About a minute on 2 cores:
+/// `cargo test --release --test stability -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn study_the_class_agrees_across_configurations() {
+    let mut rows = Vec::new();
+    for k2 in [0.5, 1.0, 2.0, 2.5, 3.0, 3.5, 4.5, 6.0] {
+        for cutoff in [
+            None,
+            Some(80.0),
+            Some(150.0),
+            Some(250.0),
+            Some(400.0),
+            Some(50.0),
+        ] {
+            for coupling in [Coupling::DirectFeedthrough, Coupling::OneStepDelay] {
+                for delay in [false, true] {
+                    let (radius, seen) = through_the_fmus(k2, cutoff, coupling, delay);
+                    rows.push((k2, cutoff, coupling, delay, radius, seen));
+                }
+            }
+        }
+    }
+    let mut agree = 0;
+    let mut clear = 0;
+    println!(
+        "| K_θ2 | motor rates | coupling | sensor delay | radius | class | observed | class |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for &(k2, cutoff, coupling, delay, radius, seen) in &rows {
+        let rates = cutoff.map_or("measured".to_string(), |f| format!("estimated, {f} Hz"));
+        let same = Class::of(radius) == Class::of(seen);
+        println!(
+            "| {k2} | {rates} | {} | {} | {radius:.4} | {} | {seen:.4} | {}{} |",
+            if coupling == Coupling::DirectFeedthrough {
+                "direct"
+            } else {
+                "delayed"
+            },
+            if delay { "1" } else { "0" },
+            Class::of(radius).name(),
+            Class::of(seen).name(),
+            if same { "" } else { " (differs)" }
+        );
+        agree += usize::from(same);
+        // Away from the class boundaries by more than the fit's resolution.
+        let near = |x: f64| (radius - x).abs() < 0.005;
+        if !near(1.0) && !near(STABLE_RADIUS) {
+            clear += 1;
+            assert!(
+                same,
+                "K_θ2 {k2} {cutoff:?} {coupling:?} {delay}: {radius} vs {seen}"
+            );
+        }
+    }
+    println!(
+        "{agree} of {} classes agree ({clear} away from a boundary)",
+        rows.len()
+    );
+}

@@ -1,12 +1,12 @@
 //! `flexjoint driver`: the command line of the robot-side driver, its operator's commands on
 //! stdin, and `flexjoint keygen`.
 
-use crate::hil::driver::chatter::ChatterLimits;
 use super::auth::{Auth, Psk};
 use super::driver::{self, DriverConfig, DriverHandle, Operator, Snapshot};
 use super::os;
 use super::protocol::Limits;
 use super::sim::SimRobot;
+use crate::hil::driver::chatter::ChatterLimits;
 use crate::plant::rapier::RapierPlant;
 use crate::plant::{PlantParams, ReferencePlant, Sensor, SensorParams, Wall};
 use std::path::{Path, PathBuf};

@@ -729,7 +729,9 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
         let armed = self.state == DriverState::Armed;
         let t = self.tick as f64 * self.h;
-        let chatter = self.chatter.update(armed, t, applied_torque, self.cfg.limits.u_max);
+        let chatter = self
+            .chatter
+            .update(armed, t, applied_torque, self.cfg.limits.u_max);
         if armed {
             if now.saturating_sub(self.last_valid_ns) > self.watchdog_ns {
                 self.latch(Fault::Watchdog);

@@ -226,7 +226,10 @@ mod tests {
         // Ten more after the reset: not yet eleven in the window.
         for k in 0..10 {
             let s = if k % 2 == 0 { 1.0 } else { -1.0 };
-            assert_eq!(d.update(true, 0.012 + k as f64 * H, [0.0, 0.82 * s], U_MAX), None);
+            assert_eq!(
+                d.update(true, 0.012 + k as f64 * H, [0.0, 0.82 * s], U_MAX),
+                None
+            );
         }
     }
 
@@ -234,11 +237,28 @@ mod tests {
     fn bad_limits_name_what_to_fix() {
         let bad = |l: ChatterLimits| ChatterDetector::new(l, H).unwrap_err();
         let d = ChatterLimits::default();
-        assert!(bad(ChatterLimits { near_limit: 0.0, ..d }).contains("near_limit"));
-        assert!(bad(ChatterLimits { near_limit: 1.5, ..d }).contains("near_limit"));
-        assert!(bad(ChatterLimits { rate: f64::NAN, ..d }).contains("rate"));
+        assert!(bad(ChatterLimits {
+            near_limit: 0.0,
+            ..d
+        })
+        .contains("near_limit"));
+        assert!(bad(ChatterLimits {
+            near_limit: 1.5,
+            ..d
+        })
+        .contains("near_limit"));
+        assert!(bad(ChatterLimits {
+            rate: f64::NAN,
+            ..d
+        })
+        .contains("rate"));
         assert!(bad(ChatterLimits { window: 1e-4, ..d }).contains("window"));
-        assert!(bad(ChatterLimits { rate: 10.0, window: 0.05, ..d }).contains("at least 2"));
+        assert!(bad(ChatterLimits {
+            rate: 10.0,
+            window: 0.05,
+            ..d
+        })
+        .contains("at least 2"));
         let parsed: ChatterLimits = toml::from_str("rate = 200.0").unwrap();
         assert_eq!(parsed, ChatterLimits { rate: 200.0, ..d });
         assert!(toml::from_str::<ChatterLimits>("rates = 200.0").is_err());
