@@ -2,7 +2,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="ImpedanceController"
-  guid="{438a709d-7265-7bb8-2d4f-6af97e74f684}"
+  guid="{5776edbe-dc1d-6f68-977a-34dc06828cb3}"
   description="Backstepping impedance controller for a 2-link flexible-joint arm (Jiang &amp; Irie 2020, corrected)"
   version="0.1.0"
   generationTool="flexjoint 0.1.0"
@@ -294,6 +294,30 @@
     <ScalarVariable name="gain_time_constant" valueReference="62" description="time constant T_g of the first-order filter through which a change of the tunable gains D_d, K_d, K_tau, K_theta reaches the law (docs/control-law.md (33)): the first period after a step carries about h/T_g of it; 0: at once, a bump" causality="parameter" variability="fixed">
       <Real unit="s" min="0.0" start="0.1"/>
     </ScalarVariable>
+    <!-- 63 -->
+    <ScalarVariable name="stability_radius[1]" valueReference="63" description="spectral radius of the sampled motor loop of joint 1 (shoulder) as configured: gains, step h (the last step&apos;s; before the first, the default experiment&apos;s), estimator, delays (docs/control-law.md (38)); &lt;= 0.95 stable, below 1 poorly damped, 1 or more unstable (39)" causality="output" variability="continuous">
+      <Real unit="1"/>
+    </ScalarVariable>
+    <!-- 64 -->
+    <ScalarVariable name="stability_radius[2]" valueReference="64" description="spectral radius of the sampled motor loop of joint 2 (elbow, relative to link 1) as configured: gains, step h (the last step&apos;s; before the first, the default experiment&apos;s), estimator, delays (docs/control-law.md (38)); &lt;= 0.95 stable, below 1 poorly damped, 1 or more unstable (39)" causality="output" variability="continuous">
+      <Real unit="1"/>
+    </ScalarVariable>
+    <!-- 65 -->
+    <ScalarVariable name="coupling_delay_steps" valueReference="65" description="how the master feeds u to the plant: 0 in the same step (Gauss-Seidel, the declared feedthrough honoured), 1 one step later (Jacobi: libcosim, fmpy&apos;s simulate_ssp, OMSimulator&apos;s default); FMI gives the FMU no way to know, so the default is the safe 1 (docs/coupling.md)" causality="parameter" variability="fixed">
+      <Integer min="0" max="1" start="1"/>
+    </ScalarVariable>
+    <!-- 66 -->
+    <ScalarVariable name="sensor_delay_steps" valueReference="66" description="periods by which the measurements arrive late (1 for the plant&apos;s sensor_delay = true), for stability_radius" causality="parameter" variability="fixed">
+      <Integer min="0" max="16" start="0"/>
+    </ScalarVariable>
+    <!-- 67 -->
+    <ScalarVariable name="loop_delay_steps" valueReference="67" description="further delay of the loop in periods (an HIL session&apos;s agreed command delay), for stability_radius" causality="parameter" variability="fixed">
+      <Integer min="0" max="16" start="0"/>
+    </ScalarVariable>
+    <!-- 68 -->
+    <ScalarVariable name="strict_stability" valueReference="68" description="refuse (Error) to leave initialization, and any later step, while a joint&apos;s stability_radius is 1 or more; the log line says which gain or cutoff to change" causality="parameter" variability="fixed">
+      <Boolean start="false"/>
+    </ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs>
@@ -311,22 +335,26 @@
       <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12"/>
       <Unknown index="55" dependencies=""/>
       <Unknown index="56" dependencies=""/>
+      <Unknown index="63" dependencies=""/>
+      <Unknown index="64" dependencies=""/>
     </Outputs>
     <InitialUnknowns>
-      <Unknown index="13" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="14" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="15" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="16" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="17" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="18" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="19" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="20" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="21" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="22" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 10 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="55" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
-      <Unknown index="56" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62"/>
+      <Unknown index="13" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="14" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="15" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="16" dependencies="1 2 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="17" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="18" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="19" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="20" dependencies="1 2 3 4 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="21" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="22" dependencies="1 2 3 4 5 6 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 10 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 10 11 12 25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="55" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="56" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="63" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
+      <Unknown index="64" dependencies="25 26 27 28 29 30 31 32 33 34 35 36 37 38 39 40 41 42 43 44 45 46 47 48 49 50 51 52 53 54 57 58 59 60 61 62 65 66 67 68"/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>

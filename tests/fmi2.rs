@@ -470,6 +470,8 @@ fn model_description_parses_and_matches_the_interface() {
         "saturated",
         "sampling_ratio[1]",
         "sampling_ratio[2]",
+        "stability_radius[1]",
+        "stability_radius[2]",
     ];
     let by_causality = |c: Causality| {
         d.variables
