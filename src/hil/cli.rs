@@ -8,6 +8,7 @@ use super::os;
 use super::protocol::Limits;
 use super::quanser::{config::RobotFile, QuanserRobot};
 use super::sim::SimRobot;
+use crate::hil::driver::chatter::ChatterLimits;
 use crate::plant::rapier::RapierPlant;
 use crate::plant::{PlantParams, ReferencePlant, Sensor, SensorParams, Wall};
 use std::path::{Path, PathBuf};
@@ -94,6 +95,15 @@ pub struct DriverArgs {
     /// Virtual-push limits per workspace axis (N): a command with a larger |f_ext| is rejected.
     #[arg(long, num_args = 2, value_names = ["FX", "FY"], default_values_t = Limits::default().f_ext_max)]
     pub f_ext_max: Vec<f64>,
+    /// Chatter fault: the fraction of u_max a torque half-swing must reach to count.
+    #[arg(long, default_value_t = ChatterLimits::default().near_limit)]
+    pub chatter_near_limit: f64,
+    /// Chatter fault: counted sign changes per second beyond which a joint chatters.
+    #[arg(long, default_value_t = ChatterLimits::default().rate)]
+    pub chatter_rate: f64,
+    /// Chatter fault: the window over which the sign changes are counted (s).
+    #[arg(long, default_value_t = ChatterLimits::default().window)]
+    pub chatter_window: f64,
     /// Put the default wall (x = 0.25 m, facing +x) in the simulated robot's workspace.
     #[arg(long)]
     pub wall: bool,
@@ -312,6 +322,11 @@ pub fn run_driver_cli(mut args: DriverArgs) -> Result<(), Box<dyn std::error::Er
         cpu: args.cpu,
         lock_memory: !args.no_mlock,
         record_applied: 0,
+        chatter: ChatterLimits {
+            near_limit: args.chatter_near_limit,
+            rate: args.chatter_rate,
+            window: args.chatter_window,
+        },
     };
     let (handle, robot) = match kind {
         RobotKind::Sim => {

@@ -139,6 +139,9 @@ pub enum Fault {
     /// The session named was closed (Bye, the lease ran out, or the operator closed it): open a
     /// new one.
     NoSession = 7,
+    /// A joint's applied torque changed sign near its limit faster than the chatter limits
+    /// allow (`driver::chatter`): the client's loop is unstable.
+    Chatter = 8,
     /// The robot's hardware cut its outputs by itself (its I/O card's watchdog expired) or its
     /// card failed: the driver's log has the card's message.
     Hardware = 9,
@@ -160,6 +163,10 @@ impl Fault {
             Fault::BadState => "request not valid in the driver's current state",
             Fault::NoSession => {
                 "the session is closed (Bye, its lease ran out, or the operator closed it)"
+            }
+            Fault::Chatter => {
+                "a joint's torque chattered: sign changes near its limit faster than the \
+                 driver's chatter limits (an unstable client loop)"
             }
             Fault::Hardware => {
                 "the robot's I/O card cut its outputs (its watchdog expired) or failed: see the \
