@@ -12,7 +12,7 @@ use std::process::ExitCode;
     about = "Backstepping impedance control of a flexible-joint arm (Jiang & Irie 2020), as FMUs",
     long_about = "Without a subcommand: the paper's experiment (section V), the controller FMU and \
                   the plant FMU co-simulated at 1 ms for 5 s with a push on the end effector; \
-                  writes out/paper/results.csv, the figures and summary.txt."
+                  writes out/paper/results.csv, the figures, summary.txt and arm.gif."
 )]
 struct Cli {
     /// Where the FMUs are (and are written when missing or stale).
@@ -33,6 +33,8 @@ enum Command {
         /// Output folder; default out/<scenario name>.
         #[arg(long)]
         out: Option<PathBuf>,
+        #[command(flatten)]
+        animation: runner::animate::AnimationArgs,
     },
     /// Run a sweep file: a grid or random samples of scenario fields, on all cores.
     Sweep {
@@ -54,7 +56,11 @@ fn main() -> ExitCode {
     let result = match cli.command {
         None => main_job(&cli.fmu_dir),
         Some(Command::Fmu) => package(&cli.fmu_dir),
-        Some(Command::Run { scenario, out }) => run_file(&cli.fmu_dir, &scenario, out),
+        Some(Command::Run {
+            scenario,
+            out,
+            animation,
+        }) => run_file(&cli.fmu_dir, &scenario, out, animation.options()),
         Some(Command::Sweep { sweep, out }) => sweep_file(&cli.fmu_dir, &sweep, out),
         Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(*args),
         Some(Command::Keygen { path }) => flexjoint::hil::run_keygen(&path),
@@ -94,7 +100,9 @@ fn main_job(fmu_dir: &std::path::Path) -> Result<()> {
     let start = std::time::Instant::now();
     runner::ensure_fmus(fmu_dir)?;
     let spec = RunSpec::default();
-    runner::run_and_report(&spec, fmu_dir, &PathBuf::from("out").join(&spec.name))?;
+    let dir = PathBuf::from("out").join(&spec.name);
+    let out = runner::run_and_report(&spec, fmu_dir, &dir)?;
+    runner::animate_run(&spec, &out, &dir, &Default::default())?;
     println!(
         "  total wall time:             {:.3} s",
         start.elapsed().as_secs_f64()
@@ -110,13 +118,24 @@ fn package(dir: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
-fn run_file(fmu_dir: &std::path::Path, file: &std::path::Path, out: Option<PathBuf>) -> Result<()> {
+fn run_file(
+    fmu_dir: &std::path::Path,
+    file: &std::path::Path,
+    out: Option<PathBuf>,
+    animation: Option<runner::animate::Options>,
+) -> Result<()> {
+    // A bad animation option is refused before the run, not after it.
+    animation.as_ref().map(|a| a.validate()).transpose()?;
     let spec = Scenario::from_file(file)?;
     if spec.backend == runner::scenario::Backend::Fmu {
         runner::ensure_fmus(fmu_dir)?;
     }
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(&spec.name));
     let result = runner::run_and_report(&spec, fmu_dir, &out)?;
+    // A run that stopped early is animated too: it shows how.
+    if let Some(opts) = &animation {
+        runner::animate_run(&spec, &result, &out, opts)?;
+    }
     match result.error {
         Some(e) => Err(format!("the run stopped early: {e}").into()),
         None => Ok(()),

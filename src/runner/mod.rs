@@ -1,7 +1,8 @@
 //! The runner: co-simulates the controller and the plant (through their FMUs, or the exact
-//! reference loop), writes the results CSV and the paper's figures, prints a summary; scenario
-//! files and sweeps.
+//! reference loop), writes the results CSV and the paper's figures, prints a summary, animates the
+//! arm; scenario files and sweeps.
 
+pub mod animate;
 pub mod cosim;
 pub mod figures;
 pub mod results;
@@ -161,6 +162,21 @@ pub fn run_and_report(
     std::fs::write(out_dir.join("summary.txt"), &text)?;
     std::io::stdout().write_all(&text)?;
     Ok(out)
+}
+
+/// Writes the run's animation ([`animate::FILE_NAME`]) into `out_dir` and prints what it cost,
+/// after the summary (the co-simulation wall time does not include it; the main job's total does).
+pub fn animate_run(
+    spec: &RunSpec,
+    out: &RunOutput,
+    out_dir: &Path,
+    opts: &animate::Options,
+) -> Result<animate::Written, Box<dyn std::error::Error>> {
+    let path = out_dir.join(animate::FILE_NAME);
+    let written = animate::write(&path, &animate::Scene::of(spec), &out.records, opts)
+        .map_err(|e| format!("cannot draw {}: {e}", path.display()))?;
+    println!("{}", written.line(opts));
+    Ok(written)
 }
 
 /// Packages every FMU of the project into `dir` that is missing or older than the shared
