@@ -393,6 +393,8 @@ fn a_run_an_fmu_stops_shows_the_fmus_log_line() {
         line < stopped,
         "the FMU's line comes before the error:\n{stderr}"
     );
+    // The stopped run is still drawn: its animation shows how it went.
+    assert!(dir.join("out").join(runner::animate::FILE_NAME).exists());
     // RUST_LOG=off is the way to silence them.
     let quiet = run(Some("off"));
     let quiet_err = String::from_utf8_lossy(&quiet.stderr);
@@ -468,6 +470,33 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
     ] {
         assert!(dir.join("out/paper").join(f).exists(), "{f}");
     }
+    // The animation, written after the summary: real time at 25 fps, so 5 s in 125 frames of
+    // 40 ms, small enough for the README (under 2 MB).
+    let gif_path = dir.join("out/paper").join(runner::animate::FILE_NAME);
+    let bytes = std::fs::metadata(&gif_path)
+        .unwrap_or_else(|e| panic!("{}: {e}", gif_path.display()))
+        .len();
+    assert!(bytes < 2_000_000, "arm.gif is {bytes} bytes");
+    let mut decoder = gif::DecodeOptions::new()
+        .read_info(std::fs::File::open(&gif_path).unwrap())
+        .unwrap();
+    assert_eq!(
+        (u32::from(decoder.width()), u32::from(decoder.height())),
+        runner::animate::SIZE
+    );
+    let mut frames = 0;
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        assert_eq!(frame.delay, 4, "frame {frames}");
+        frames += 1;
+    }
+    assert_eq!(frames, 125);
+    let line = stdout
+        .lines()
+        .find(|l| l.contains("animation:"))
+        .unwrap_or_else(|| panic!("no animation line in:\n{stdout}"));
+    assert!(line.contains("out/paper/arm.gif, 125 frames"), "{line}");
+    let total = stdout.find("total wall time").expect("the total is printed");
+    assert!(stdout.find("animation:").unwrap() < total, "{stdout}");
 }
 
 /// Issue 14's bar: with the paper robot's encoders and force sensor, and the controller
