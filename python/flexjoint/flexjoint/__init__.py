@@ -2,11 +2,12 @@
 flexible-joint arm, as FMI Co-Simulation FMUs, with the project's Rust runner and sweeps on Dask.
 
     import flexjoint, fmpy
-    fmpy.simulate_fmu(flexjoint.fmu("ImpedanceController"))   # the FMUs ship in the wheel
+    fmpy.simulate_fmu(flexjoint.fmu("ImpedanceController"), output_interval=1e-3)  # the FMUs ship in the wheel
 
     run = flexjoint.run("scenarios/wall.toml")                 # or a dict with the same fields
     run["p[1]"], run.summary["free_error"], run.to_pandas()
     run.figures("out/wall")                                    # the paper's figures 2 to 7, V
+    flexjoint.animate(run, "wall.gif")                         # the arm moving; inline in Jupyter
 
     result = flexjoint.sweep("scenarios/sweeps/stability_map.toml", client=dask_client)
     result.to_pandas()                                          # one row per run
@@ -17,6 +18,8 @@ fields, defaults and error messages are the runner's (docs/scenarios.md).
 
 from __future__ import annotations
 
+import base64
+import html
 import math
 import os
 import pathlib
@@ -36,6 +39,8 @@ __all__ = [
     "run",
     "main_job",
     "Run",
+    "animate",
+    "Animation",
     "sweep",
     "sweep_points",
     "run_point",
@@ -130,6 +135,8 @@ class Run:
         self.step: float = raw["step"]
         self.duration: float = raw["duration"]
         self.out_dir: Optional[str] = out_dir
+        # What the animation needs of the scenario (link lengths, the wall, the sensor's bias).
+        self.scene: dict = dict(raw["scene"])
 
     @property
     def signals(self) -> dict:
@@ -175,6 +182,11 @@ class Run:
         returns their paths."""
         return [str(p) for p in _native.figures(self.data.tobytes(), os.fspath(out_dir))]
 
+    def animate(self, path: Union[str, os.PathLike], *, fps: float = 25.0, speed: float = 1.0) -> "Animation":
+        """Writes the run's animation to ``path`` (a GIF, as ``flexjoint run`` writes arm.gif); see
+        :func:`animate`."""
+        return animate(self, path, fps=fps, speed=speed)
+
     def to_csv(self, path: Union[str, os.PathLike]) -> None:
         """Writes the signals as the runner's results.csv (exact shortest round-trip text)."""
         _native.write_csv(self.data.tobytes(), os.fspath(path))
@@ -182,6 +194,50 @@ class Run:
     def __repr__(self) -> str:
         state = "completed" if self.completed else f"stopped: {self.error or 'diverged'}"
         return f"<flexjoint.Run {self.name!r}: {len(self)} steps of {self.step} s, {state}>"
+
+
+class Animation:
+    """An animation :func:`animate` wrote: its ``path``, ``frames``, ``bytes``, the ``seconds`` it
+    took, its ``fps`` and ``speed``. In a Jupyter notebook (or anything that renders
+    ``_repr_html_``) it shows inline, the GIF embedded; it needs no IPython."""
+
+    def __init__(self, raw: Mapping[str, Any]):
+        self.path: str = os.fspath(raw["path"])
+        self.frames: int = raw["frames"]
+        self.bytes: int = raw["bytes"]
+        self.seconds: float = raw["seconds"]
+        self.fps: float = raw["fps"]
+        self.speed: float = raw["speed"]
+
+    def data(self) -> bytes:
+        """The GIF file's bytes."""
+        return pathlib.Path(self.path).read_bytes()
+
+    def _repr_html_(self) -> str:
+        encoded = base64.b64encode(self.data()).decode("ascii")
+        alt = html.escape(f"flexjoint animation, {self.frames} frames: {self.path}", quote=True)
+        return f'<img src="data:image/gif;base64,{encoded}" alt="{alt}"/>'
+
+    def __repr__(self) -> str:
+        return f"<flexjoint.Animation {self.path!r}: {self.frames} frames at {self.fps:g} fps, {self.bytes} bytes>"
+
+
+def animate(
+    result: Run, path: Union[str, os.PathLike], *, fps: float = 25.0, speed: float = 1.0
+) -> Animation:
+    """Writes the animation of a run to ``path`` (a GIF) and returns it; in a notebook the returned
+    :class:`Animation` shows inline.
+
+    It is the runner's arm.gif (``flexjoint run`` writes one beside its results), drawn from the
+    run's recorded signals: the links at θ, the motors at θ_M as ghost links coloured by the
+    spring deflection, the planned path and P_d, the tip's trace, the push as an arrow on a newton
+    scale, the wall where the scenario has one, and the time. ``speed`` is simulated seconds per
+    second (1 real time, 0.25 four times slower); ``fps`` frames per second (at most 50).
+    """
+    if not isinstance(result, Run):
+        raise TypeError(f"animate needs a flexjoint.Run (from flexjoint.run), not a {type(result).__name__}")
+    raw = _native.animate(result.data.tobytes(), result.scene, os.fspath(path), float(fps), float(speed))
+    return Animation(raw)
 
 
 def _scenario_arg(scenario: Optional[Source]):

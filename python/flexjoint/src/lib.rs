@@ -10,6 +10,8 @@
 //! Long calls (a run, a sweep) release the GIL; errors are raised as Python exceptions carrying
 //! the runner's message.
 
+use flexjoint::plant::Wall;
+use flexjoint::runner::animate::{self as animation, Scene};
 use flexjoint::runner::results::{self, Record, Summary};
 use flexjoint::runner::scenario::{
     Backend, RunSpec, Scenario, ScenarioError as RunnerScenarioError,
@@ -244,6 +246,98 @@ fn run_dict<'py>(py: Python<'py>, spec: &RunSpec, out: &RunOutput) -> PyResult<B
     d.set_item("setup_time", out.setup_time)?;
     d.set_item("step", spec.step)?;
     d.set_item("duration", spec.duration)?;
+    d.set_item("scene", scene_dict(py, &Scene::of(spec))?)?;
+    Ok(d)
+}
+
+/// What the animation needs of a run's scenario besides its signals (`animate::Scene`), kept
+/// with the run's signals so that `animate` draws any run Python holds.
+fn scene_dict<'py>(py: Python<'py>, scene: &Scene) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("name", &scene.name)?;
+    d.set_item("l", pair(py, scene.l)?)?;
+    match &scene.wall {
+        None => d.set_item("wall", py.None())?,
+        Some(w) => {
+            let wall = PyDict::new(py);
+            wall.set_item("p", pair(py, w.point)?)?;
+            wall.set_item("n", pair(py, w.normal)?)?;
+            wall.set_item("k", w.k)?;
+            wall.set_item("c", w.c)?;
+            d.set_item("wall", wall)?;
+        }
+    }
+    d.set_item("force_bias", pair(py, scene.force_bias)?)?;
+    d.set_item("force_threshold", scene.force_threshold)?;
+    Ok(d)
+}
+
+fn scene_item<'py, T>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<T>
+where
+    T: for<'a> FromPyObject<'a, 'py, Error = PyErr>,
+{
+    d.get_item(key)?
+        .ok_or_else(|| PyValueError::new_err(format!("a run's scene has no `{key}`")))?
+        .extract()
+}
+
+/// The inverse of [`scene_dict`].
+fn scene_from(d: &Bound<'_, PyDict>) -> PyResult<Scene> {
+    let wall: Option<Bound<'_, PyAny>> = d.get_item("wall")?.filter(|w| !w.is_none());
+    let wall = wall
+        .map(|w| w.cast_into::<PyDict>().map_err(PyErr::from))
+        .transpose()?;
+    Ok(Scene {
+        name: scene_item(d, "name")?,
+        l: scene_item(d, "l")?,
+        wall: wall
+            .map(|w| -> PyResult<Wall> {
+                Ok(Wall {
+                    point: scene_item(&w, "p")?,
+                    normal: scene_item(&w, "n")?,
+                    k: scene_item(&w, "k")?,
+                    c: scene_item(&w, "c")?,
+                })
+            })
+            .transpose()?,
+        force_bias: scene_item(d, "force_bias")?,
+        force_threshold: scene_item(d, "force_threshold")?,
+    })
+}
+
+/// Writes the animation of the signals in `data` (rows of `Record::COLUMNS`) to `path`, a GIF
+/// (`flexjoint run`'s arm.gif); `scene` is the run's (as `run` returns it). Returns the file,
+/// its frames, bytes and the seconds it took.
+#[pyfunction]
+#[pyo3(signature = (data, scene, path, fps=25.0, speed=1.0))]
+fn animate<'py>(
+    py: Python<'py>,
+    data: &[u8],
+    scene: &Bound<'py, PyDict>,
+    path: PathBuf,
+    fps: f64,
+    speed: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let records = records_from_bytes(data)?;
+    let scene = scene_from(scene)?;
+    let opts = animation::Options { fps, speed };
+    opts.validate().map_err(PyValueError::new_err)?;
+    if records.is_empty() {
+        return Err(RunError::new_err("no samples to animate"));
+    }
+    let written = py
+        .detach(|| {
+            animation::write(&path, &scene, &records, &opts)
+                .map_err(|e| format!("cannot write {}: {e}", path.display()))
+        })
+        .map_err(RunError::new_err)?;
+    let d = PyDict::new(py);
+    d.set_item("path", &written.path)?;
+    d.set_item("frames", written.frames)?;
+    d.set_item("bytes", written.bytes)?;
+    d.set_item("seconds", written.seconds)?;
+    d.set_item("fps", 100.0 / f64::from(opts.delay_cs()))?;
+    d.set_item("speed", speed)?;
     Ok(d)
 }
 
@@ -534,6 +628,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(check_scenario, m)?)?;
     m.add_function(wrap_pyfunction!(dict_to_toml, m)?)?;
     m.add_function(wrap_pyfunction!(figures, m)?)?;
+    m.add_function(wrap_pyfunction!(animate, m)?)?;
     m.add_function(wrap_pyfunction!(write_csv, m)?)?;
     m.add_function(wrap_pyfunction!(sweep_plan, m)?)?;
     m.add_function(wrap_pyfunction!(sweep_local, m)?)?;
