@@ -495,7 +495,9 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
         .find(|l| l.contains("animation:"))
         .unwrap_or_else(|| panic!("no animation line in:\n{stdout}"));
     assert!(line.contains("out/paper/arm.gif, 125 frames"), "{line}");
-    let total = stdout.find("total wall time").expect("the total is printed");
+    let total = stdout
+        .find("total wall time")
+        .expect("the total is printed");
     assert!(stdout.find("animation:").unwrap() < total, "{stdout}");
 }
 

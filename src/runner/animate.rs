@@ -461,18 +461,18 @@ impl Palette {
     }
 }
 
-/// The smallest rectangle (left, top, width, height) holding every pixel that differs.
+/// The smallest rectangle (left, top, width, height, in pixels) holding every pixel of two RGB
+/// images `width` pixels wide that differs.
 fn changed(before: &[u8], after: &[u8], width: usize) -> Option<(usize, usize, usize, usize)> {
-    fn row(img: &[u8], width: usize, y: usize) -> &[u8] {
-        &img[y * width..(y + 1) * width]
-    }
-    let rows: Vec<usize> = (0..before.len() / width)
-        .filter(|&y| row(before, width, y) != row(after, width, y))
+    let stride = 3 * width;
+    let row = |y: usize| y * stride..(y + 1) * stride;
+    let rows: Vec<usize> = (0..before.len() / stride)
+        .filter(|&y| before[row(y)] != after[row(y)])
         .collect();
     let (&first, &last) = (rows.first()?, rows.last()?);
-    let (mut left, mut right) = (width - 1, 0);
+    let (mut left, mut right) = (stride - 1, 0);
     for &y in &rows {
-        let pairs = || row(before, width, y).iter().zip(row(after, width, y));
+        let pairs = || before[row(y)].iter().zip(&after[row(y)]);
         if let Some(l) = pairs().position(|(p, q)| p != q) {
             left = left.min(l);
         }
@@ -480,6 +480,7 @@ fn changed(before: &[u8], after: &[u8], width: usize) -> Option<(usize, usize, u
             right = right.max(r);
         }
     }
+    let (left, right) = (left / 3, right / 3);
     Some((left, first, right + 1 - left, last + 1 - first))
 }
 
@@ -522,21 +523,18 @@ pub fn write(
             draw_frame(&root, scene, &view, top, &plan, records, k, opts)?;
             root.present()?;
         }
-        let now: Vec<u8> = rgb
-            .chunks_exact(3)
-            .map(|p| palette.index([p[0], p[1], p[2]]))
-            .collect();
         let (left, top_row, width, height) = match &before {
             None => (0, 0, w, h),
             // An unchanged frame still takes its time: one pixel, as it was.
-            Some(b) => changed(b, &now, w).unwrap_or((0, 0, 1, 1)),
+            Some(b) => changed(b, &rgb, w).unwrap_or((0, 0, 1, 1)),
         };
-        let part: Vec<u8> = now
-            .chunks_exact(w)
+        // Only the changed part is looked up in the palette and encoded.
+        let part: Vec<u8> = rgb
+            .chunks_exact(3 * w)
             .skip(top_row)
             .take(height)
-            .flat_map(|row| &row[left..left + width])
-            .copied()
+            .flat_map(|row| row[3 * left..3 * (left + width)].chunks_exact(3))
+            .map(|p| palette.index([p[0], p[1], p[2]]))
             .collect();
         gif.write_frame(&gif::Frame {
             delay: opts.delay_cs() as u16,
@@ -548,7 +546,10 @@ pub fn write(
             buffer: std::borrow::Cow::Owned(part),
             ..gif::Frame::default()
         })?;
-        before = Some(now);
+        match &mut before {
+            Some(b) => b.copy_from_slice(&rgb),
+            None => before = Some(rgb.clone()),
+        }
     }
     let mut out = gif.into_inner()?;
     std::io::Write::flush(&mut out)?;
