@@ -284,6 +284,18 @@ fn slow_motion_shows_more_frames_and_bad_options_are_refused() {
         let e = opts.validate().unwrap_err();
         assert!(e.contains(word), "{e}");
     }
+    // A speed so slow the frames would not end is refused before any is drawn.
+    let path = tempdir("slow").join("arm.gif");
+    let crawl = Options {
+        fps: 25.0,
+        speed: 1e-6,
+    };
+    let scene = Scene::of(&RunSpec::default());
+    let e = animate::write(&path, &scene, &records, &crawl)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("raise the speed"), "{e}");
+    assert!(!path.exists());
 }
 
 /// `flexjoint run FILE` writes arm.gif beside the results unless `--no-animation`; a bad

@@ -181,12 +181,11 @@ impl Written {
 /// The record shown in each frame: the first record, then one every [`Options::frame_step`]
 /// of simulated time (the nearest record), to the last.
 pub fn frames(records: &[Record], opts: &Options) -> Vec<usize> {
-    let (Some(first), Some(last)) = (records.first(), records.last()) else {
+    let Some(first) = records.first() else {
         return Vec::new();
     };
     let dt = opts.frame_step();
-    // A hair of tolerance so that a frame time on a record (5 s / 40 ms) is not lost to rounding.
-    let n = ((last.t - first.t) / dt + 1e-9).floor() as usize + 1;
+    let n = frame_count(records, opts);
     let mut k = 0;
     (0..n)
         .map(|i| {
@@ -199,6 +198,23 @@ pub fn frames(records: &[Record], opts: &Options) -> Vec<usize> {
         })
         .collect()
 }
+
+/// How many frames [`frames`] gives.
+pub fn frame_count(records: &[Record], opts: &Options) -> usize {
+    let (Some(first), Some(last)) = (records.first(), records.last()) else {
+        return 0;
+    };
+    // A hair of tolerance so that a frame time on a record (5 s / 40 ms) is not lost to rounding.
+    let n = ((last.t - first.t) / opts.frame_step() + 1e-9).floor();
+    if n.is_finite() && n >= 0.0 {
+        n as usize + 1
+    } else {
+        1
+    }
+}
+
+/// The most frames an animation may have: 20 minutes at 25 fps.
+pub const MAX_FRAMES: usize = 30_000;
 
 /// The workspace's map to pixels: the same metres per pixel on both axes, every position the
 /// run reaches inside.
@@ -264,7 +280,7 @@ struct Pose {
 }
 
 impl Pose {
-    /// docs/control-law.md (3): P = (l1 c1 + l2 c12, l1 s1 + l2 s12).
+    /// docs/control-law.md (3), P = f(q) = (l1 c1 + l2 c12, l1 s1 + l2 s12), link by link.
     fn of(scene: &Scene, r: &Record) -> Self {
         let [l1, l2] = scene.l;
         let th = r.signals.theta;
@@ -498,6 +514,15 @@ pub fn write(
     opts.validate()?;
     if records.is_empty() {
         return Err("no samples to animate".into());
+    }
+    let count = frame_count(records, opts);
+    if count > MAX_FRAMES {
+        return Err(format!(
+            "{count} frames at animation speed {} and {} fps: more than {MAX_FRAMES}; \
+             raise the speed or lower the fps",
+            opts.speed, opts.fps
+        )
+        .into());
     }
     let start = Instant::now();
     let shown = frames(records, opts);
