@@ -227,11 +227,11 @@
       <Real unit="1/s" start="3.8"/>
     </ScalarVariable>
     <!-- 46 -->
-    <ScalarVariable name="K_theta[1]" valueReference="46" description="motor-velocity error gain of joint 1 (shoulder) (third law); keep K_theta*h/I_M below 1 (sampling_ratio); the paper&apos;s 4.5 for joint 2 needs direct feedthrough at 1 ms" causality="parameter" variability="tunable">
+    <ScalarVariable name="K_theta[1]" valueReference="46" description="motor-velocity error gain of joint 1 (shoulder) (third law); its sampled loop&apos;s margin is stability_radius, and the caution names the largest stable K_theta" causality="parameter" variability="tunable">
       <Real unit="N.m.s/rad" start="4.5"/>
     </ScalarVariable>
     <!-- 47 -->
-    <ScalarVariable name="K_theta[2]" valueReference="47" description="motor-velocity error gain of joint 2 (elbow, relative to link 1) (third law); keep K_theta*h/I_M below 1 (sampling_ratio); the paper&apos;s 4.5 for joint 2 needs direct feedthrough at 1 ms" causality="parameter" variability="tunable">
+    <ScalarVariable name="K_theta[2]" valueReference="47" description="motor-velocity error gain of joint 2 (elbow, relative to link 1) (third law); its sampled loop&apos;s margin is stability_radius, and the caution names the largest stable K_theta" causality="parameter" variability="tunable">
       <Real unit="N.m.s/rad" start="2.0"/>
     </ScalarVariable>
     <!-- 48 -->
@@ -263,11 +263,11 @@
       <Real unit="N.m" start="0.82"/>
     </ScalarVariable>
     <!-- 55 -->
-    <ScalarVariable name="sampling_ratio[1]" valueReference="55" description="K_theta*h/I_M of joint 1 (shoulder) at the last step size h (before the first step: the default experiment&apos;s): below 1 well damped, 1 to 2 stable only with direct feedthrough, 2 or more unstable (docs/control-law.md (24))" causality="output" variability="continuous">
+    <ScalarVariable name="sampling_ratio[1]" valueReference="55" description="K_theta*h/I_M of joint 1 (shoulder) at the last step size h (before the first step: the default experiment&apos;s), the rotor-only measure of docs/control-law.md (24); the loop&apos;s margin, estimator and delays included, is stability_radius (38)" causality="output" variability="continuous">
       <Real unit="1"/>
     </ScalarVariable>
     <!-- 56 -->
-    <ScalarVariable name="sampling_ratio[2]" valueReference="56" description="K_theta*h/I_M of joint 2 (elbow, relative to link 1) at the last step size h (before the first step: the default experiment&apos;s): below 1 well damped, 1 to 2 stable only with direct feedthrough, 2 or more unstable (docs/control-law.md (24))" causality="output" variability="continuous">
+    <ScalarVariable name="sampling_ratio[2]" valueReference="56" description="K_theta*h/I_M of joint 2 (elbow, relative to link 1) at the last step size h (before the first step: the default experiment&apos;s), the rotor-only measure of docs/control-law.md (24); the loop&apos;s margin, estimator and delays included, is stability_radius (38)" causality="output" variability="continuous">
       <Real unit="1"/>
     </ScalarVariable>
     <!-- 57 -->

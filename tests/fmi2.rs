@@ -430,8 +430,8 @@ fn model_description_parses_and_matches_the_interface() {
     let d = ctl::description();
     assert_eq!(md.guid, d.guid);
     assert_eq!(md.model_variables.variables.len(), d.variables.len());
-    assert_eq!(md.model_structure.outputs.unknowns.len(), 14);
-    assert_eq!(md.model_structure.initial_unknowns.unknowns.len(), 14);
+    assert_eq!(md.model_structure.outputs.unknowns.len(), 16);
+    assert_eq!(md.model_structure.initial_unknowns.unknowns.len(), 16);
     assert_eq!(
         md.default_experiment.as_ref().unwrap().step_size,
         Some(0.001)
@@ -1127,26 +1127,33 @@ fn debug_logging_categories() {
     assert_eq!(logs_of(&f.name).len(), before, "logging off");
 }
 
+/// The sampled-data caution's Warning lines of joint 2 (docs/status-policy.md): one each time
+/// its class changes.
+fn cautions_of(name: &str) -> Vec<String> {
+    logs_of(name)
+        .into_iter()
+        .filter(|(l, m)| *l == log::Level::Warn && m.contains("sampled motor loop of joint 2 is"))
+        .map(|(_, m)| m)
+        .collect()
+}
+
 /// Through the gain filter (docs/control-law.md (33)) a new K_theta[2] reaches the law over
-/// T_g, and the check (24) runs on the smoothed gain: one line when it crosses r = 1, and the
-/// ratio output follows the smoothed gain to the target.
+/// T_g, and the margin (38) is computed on the smoothed gain: one line as the loop becomes poorly
+/// damped, one as it becomes unstable, and the ratio output follows the smoothed gain to the
+/// target.
 #[test]
 fn smoothed_gains_are_checked_as_they_move() {
     let f = Fmu::ready("smoothed", 0.0);
-    let cautions = |f: &Fmu| {
-        logs_of(&f.name)
-            .iter()
-            .filter(|(l, m)| *l == log::Level::Warn && m.contains("K_theta[2]*h/I_M[2]"))
-            .count()
-    };
     assert_eq!(f.step(0.0, 0.001), OK);
     assert_eq!(f.set(&[ctl::K_THETA + 1], &[4.5]), OK);
     let mut t = 0.001;
     let mut ratios = Vec::new();
+    let mut radii = Vec::new();
     for _ in 0..1500 {
         assert_eq!(f.step(t, 0.001), OK);
         t += 0.001;
         ratios.push(f.get_ok(&[ctl::SAMPLING_RATIO + 1])[0]);
+        radii.push(f.get_ok(&[ctl::STABILITY_RADIUS + 1])[0]);
     }
     // T_g = 0.1 s: e^{-1} of the way left after 0.1 s, nothing visible after 1.5 s.
     let tg = flexjoint::control::DEFAULT_GAIN_TIME_CONSTANT;
@@ -1157,30 +1164,29 @@ fn smoothed_gains_are_checked_as_they_move() {
     );
     assert!((ratios[99] - want(0.101)).abs() < 0.02, "{}", ratios[99]);
     assert!((ratios[1499] - 1.5).abs() < 1e-4, "{}", ratios[1499]);
-    assert_eq!(cautions(&f), 1, "{:?}", logs_of(&f.name));
+    assert!(radii[0] < 0.95 && radii[1499] > 1.0, "{} {}", radii[0], radii[1499]);
+    let lines = cautions_of(&f.name);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    assert!(lines[0].contains("is poorly damped"), "{}", lines[0]);
+    assert!(lines[1].contains("is unstable"), "{}", lines[1]);
 }
 
 #[test]
 fn sampled_data_caution_is_logged_once_per_change_and_the_steps_stay_ok() {
-    // docs/control-law.md (24), docs/status-policy.md. The shipped K_theta[2] = 2 gives
-    // 2 * 0.001 / 0.003 = 0.667 at 1 ms: nothing to say. Gains that change at once here; the
-    // smoothed ones are checked below.
+    // docs/control-law.md (38), (39), docs/status-policy.md. The shipped K_theta[2] = 2 at 1 ms
+    // behind the default coupling's one-step delay is stable with margin: nothing to say. Gains
+    // that change at once here; the smoothed ones are checked above.
     let f = Fmu::new("sampling");
     assert_eq!(f.setup(0.0), OK);
     assert_eq!(f.enter_init(), OK);
     assert_eq!(f.set(&[ctl::GAIN_TIME_CONSTANT], &[0.0]), OK);
     assert_eq!(f.exit_init(), OK, "{:?}", logs_of(&f.name));
-    let cautions = |f: &Fmu| {
-        logs_of(&f.name)
-            .iter()
-            .filter(|(l, m)| *l == log::Level::Warn && m.contains("K_theta[2]*h/I_M[2]"))
-            .count()
-    };
     assert_eq!(f.step(0.0, 0.001), OK);
-    assert_eq!(cautions(&f), 0);
+    assert_eq!(cautions_of(&f.name).len(), 0);
     assert_eq!(f.get_ok(&[ctl::SAMPLING_RATIO + 1]), [2.0 * 0.001 / 0.003]);
-    // The paper's K_theta[2] = 4.5: 1.5, stable with direct feedthrough only. Logged at the next
-    // step, once, however the step size varies in its last bits.
+    assert!(f.get_ok(&[ctl::STABILITY_RADIUS + 1])[0] <= 0.95);
+    // The paper's K_theta[2] = 4.5: unstable behind the delay. Logged at the next step, once,
+    // however the step size varies in its last bits, with the setting that would be stable.
     assert_eq!(f.set(&[ctl::K_THETA + 1], &[4.5]), OK);
     let mut t = 0.001;
     for k in 0..200 {
@@ -1192,15 +1198,22 @@ fn sampled_data_caution_is_logged_once_per_change_and_the_steps_stay_ok() {
         assert_eq!(f.step(t, h), OK, "{:?}", logs_of(&f.name));
         t += h;
     }
-    assert_eq!(cautions(&f), 1, "{:?}", logs_of(&f.name));
-    assert!(logs_of(&f.name)
-        .iter()
-        .any(|(_, m)| m.contains("K_theta[2]*h/I_M[2] = 1.500")));
+    let lines = cautions_of(&f.name);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(
+        lines[0].contains("is unstable (spectral radius 1.24") && lines[0].contains("K_theta[2] <="),
+        "{}",
+        lines[0]
+    );
+    assert!(f.get_ok(&[ctl::STABILITY_RADIUS + 1])[0] > 1.0);
     assert!((f.get_ok(&[ctl::SAMPLING_RATIO + 1])[0] - 1.5).abs() < 1e-9);
-    // A 2 ms step crosses into instability (3.0): a new line; back to 1 ms (1.5): another.
+    // A 2 ms step: still unstable, nothing new. Back to the shipped gain: stable, with no
+    // Warning (its "stable again" line is at OK, for a logger that asks for it).
     assert_eq!(f.step(t, 0.002), OK);
+    assert_eq!(f.set(&[ctl::K_THETA + 1], &[2.0]), OK);
     assert_eq!(f.step(t + 0.002, 0.001), OK);
-    assert_eq!(cautions(&f), 3, "{:?}", logs_of(&f.name));
+    assert_eq!(cautions_of(&f.name).len(), 1, "{:?}", logs_of(&f.name));
+    assert!(f.get_ok(&[ctl::STABILITY_RADIUS + 1])[0] <= 0.95);
 }
 
 // ---------------------------------------------------------------------------------------------

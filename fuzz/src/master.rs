@@ -65,15 +65,22 @@ unsafe extern "C" fn fmi3_log(_: *mut c_void, _: fmi3Status, _: *const c_char, m
     let _ = unsafe { CStr::from_ptr(m) }.to_bytes().len();
 }
 
-fn callbacks2() -> &'static fmi2CallbackFunctions {
-    static CB: fmi2CallbackFunctions = fmi2CallbackFunctions {
-        logger: Some(fmi_sys::fmi2::logger::callback_logger_handler),
-        allocateMemory: None,
-        freeMemory: None,
-        stepFinished: None,
-        componentEnvironment: null_mut(),
-    };
-    &CB
+/// The FMI 2.0 callbacks, one set per thread (a thread-local needs no `Sync`, which a struct of
+/// raw pointers is not); the fuzzer runs its inputs on one thread, so the set outlives every
+/// instance that holds its address.
+fn callbacks2() -> *const fmi2CallbackFunctions {
+    thread_local! {
+        static CB: fmi2CallbackFunctions = const {
+            fmi2CallbackFunctions {
+                logger: Some(fmi_sys::fmi2::logger::callback_logger_handler),
+                allocateMemory: None,
+                freeMemory: None,
+                stepFinished: None,
+                componentEnvironment: null_mut(),
+            }
+        };
+    }
+    CB.with(|cb| cb as *const fmi2CallbackFunctions)
 }
 
 pub struct Fmi2(fmi2Component);

@@ -152,7 +152,7 @@ def test_the_fmus_log_lines_reach_pythons_logging(caplog):
     assert any(r.levelname == "ERROR" and "the law produced a non-finite" in r.getMessage() for r in fmu), [
         (r.name, r.levelname, r.getMessage()) for r in caplog.records
     ]
-    assert any(r.levelname == "WARNING" and "K_theta[2]*h/I_M[2]" in r.getMessage() for r in fmu)
+    assert any(r.levelname == "WARNING" and "sampled motor loop of joint" in r.getMessage() for r in fmu)
 
 
 def test_the_summary_says_what_it_did_not_measure():

@@ -230,8 +230,8 @@ fn build_description() -> ModelDescription {
         tunable,
         |i| {
             format!(
-                "motor-velocity error gain of {} (third law); keep K_theta*h/I_M below 1 \
-                 (sampling_ratio); the paper's 4.5 for joint 2 needs direct feedthrough at 1 ms",
+                "motor-velocity error gain of {} (third law); its sampled loop's margin is \
+                 stability_radius, and the caution names the largest stable K_theta",
                 joint[i]
             )
         },
@@ -258,8 +258,8 @@ fn build_description() -> ModelDescription {
     pair(&mut b, SAMPLING_RATIO, "sampling_ratio", |b, n, i| {
         let d = format!(
             "K_theta*h/I_M of {} at the last step size h (before the first step: the default \
-             experiment's): below 1 well damped, 1 to 2 stable only with direct feedthrough, \
-             2 or more unstable (docs/control-law.md (24))",
+             experiment's), the rotor-only measure of docs/control-law.md (24); the loop's \
+             margin, estimator and delays included, is stability_radius (38)",
             joint[i]
         );
         b.real_output(n, Some("1"), Some(vec![]), &d)

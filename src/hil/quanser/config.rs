@@ -301,15 +301,31 @@ impl Checker<'_> {
     }
 }
 
+/// The largest robot file read (a real one is a few kilobytes).
+const MAX_FILE_LEN: u64 = 1 << 20;
+
 impl RobotFile {
     /// Reads and validates a robot file; the error names the file and the field.
     pub fn load(path: &Path) -> Result<RobotFile, ConfigError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+        let fail = |why: String| ConfigError {
             path: shown.clone(),
             field: "(file)".into(),
-            why: format!("cannot read it: {e}"),
-        })?;
+            why,
+        };
+        // A device or a FIFO named by mistake would block the driver's start, and a huge file
+        // is not a robot file: both are refused before anything is read.
+        let meta = std::fs::metadata(path).map_err(|e| fail(format!("cannot read it: {e}")))?;
+        if !meta.is_file() {
+            return Err(fail("not a regular file: name the robot's .toml file".into()));
+        }
+        if meta.len() > MAX_FILE_LEN {
+            return Err(fail(format!(
+                "{} bytes, more than a robot file's {MAX_FILE_LEN}: is this the right file?",
+                meta.len()
+            )));
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read it: {e}")))?;
         Self::parse(&text, &shown)
     }
 
