@@ -1164,7 +1164,12 @@ fn smoothed_gains_are_checked_as_they_move() {
     );
     assert!((ratios[99] - want(0.101)).abs() < 0.02, "{}", ratios[99]);
     assert!((ratios[1499] - 1.5).abs() < 1e-4, "{}", ratios[1499]);
-    assert!(radii[0] < 0.95 && radii[1499] > 1.0, "{} {}", radii[0], radii[1499]);
+    assert!(
+        radii[0] < 0.95 && radii[1499] > 1.0,
+        "{} {}",
+        radii[0],
+        radii[1499]
+    );
     let lines = cautions_of(&f.name);
     assert_eq!(lines.len(), 2, "{lines:?}");
     assert!(lines[0].contains("is poorly damped"), "{}", lines[0]);
@@ -1201,7 +1206,8 @@ fn sampled_data_caution_is_logged_once_per_change_and_the_steps_stay_ok() {
     let lines = cautions_of(&f.name);
     assert_eq!(lines.len(), 1, "{lines:?}");
     assert!(
-        lines[0].contains("is unstable (spectral radius 1.24") && lines[0].contains("K_theta[2] <="),
+        lines[0].contains("is unstable (spectral radius 1.24")
+            && lines[0].contains("K_theta[2] <="),
         "{}",
         lines[0]
     );

@@ -868,7 +868,8 @@ fn unknown_references_other_types_and_time_are_handled() {
         "the sampled-data caution of a 0.25 s step is logged, and the step is OK"
     );
     assert!(
-        f.last_log().contains("sampled motor loop of joint 2 is unstable"),
+        f.last_log()
+            .contains("sampled motor loop of joint 2 is unstable"),
         "{}",
         f.last_log()
     );

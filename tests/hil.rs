@@ -2731,7 +2731,11 @@ fn a_client_that_sends_bang_bang_torque_trips_the_chatter_fault() {
     assert!(k < 150, "stopped only after {k} steps");
     // Cleared by arming, as every fault.
     a.arm(0.0).expect("re-arm");
-    assert_eq!(d.snapshot().state, DriverState::Armed);
+    // The snapshot is published once a tick: wait for the tick after the Arm.
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.state == DriverState::Armed
+    });
+    assert_eq!((s.state, s.fault), (DriverState::Armed, Fault::None));
 }
 
 #[test]

@@ -1092,6 +1092,22 @@ fn adapter(addr: std::net::SocketAddr, key: &Path) -> flexjoint::hil::HilAdapter
 }
 
 /// Steps the adapter `n` times with torque `u` (a step's error ends it and is returned).
+/// Arms as a client that knows the driver reads its e-stop input once a tick: a Refused(EStop)
+/// within the first ticks of a driver, or of an input just released, is asked again until the
+/// driver has read the line (at most 2 s), and anything else is the answer.
+fn arm(a: &mut flexjoint::hil::HilAdapter, t: f64) -> Result<(), flexjoint::hil::HilError> {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    loop {
+        match a.arm(t) {
+            Err(flexjoint::hil::HilError::Refused {
+                reason: flexjoint::hil::protocol::Fault::EStop,
+                ..
+            }) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(5)),
+            other => return other,
+        }
+    }
+}
+
 fn hold(a: &mut flexjoint::hil::HilAdapter, t0: f64, n: usize, u: [f64; 2]) -> Result<f64, String> {
     let mut t = t0;
     for _ in 0..n {
@@ -1154,7 +1170,7 @@ fn kill_9_of_the_driver_leaves_the_card_watchdog_to_zero_and_disable() {
     assert!(banner.contains("card watchdog 30 ms"), "{banner}");
     assert!(banner.contains("libhil_standin.so"), "{banner}");
     let mut a = adapter(driver.addr, &rig.key);
-    a.arm(0.0).unwrap();
+    arm(&mut a, 0.0).unwrap();
     hold(&mut a, 0.0, 300, [0.3, -0.1]).unwrap();
     let st = rig.board.state();
     assert_eq!(st["amplifier_enabled"], true, "{st}");
@@ -1211,7 +1227,7 @@ fn every_fault_path_zeroes_the_outputs_and_disables_the_amplifier() {
     // Each path on a session of its own, as a master's reset would open (a new adapter).
     let check = |addr, what: &str, fault: Fault, clear: &dyn Fn()| {
         let mut a = adapter(addr, &rig.key);
-        a.arm(0.0).unwrap_or_else(|e| panic!("{what}: arming: {e}"));
+        arm(&mut a, 0.0).unwrap_or_else(|e| panic!("{what}: arming: {e}"));
         hold(&mut a, 0.0, 100, [0.3, -0.1]).unwrap_or_else(|e| panic!("{what}: {e}"));
         let st = board.state();
         assert!(
@@ -1273,7 +1289,7 @@ fn every_fault_path_zeroes_the_outputs_and_disables_the_amplifier() {
     let mut a = adapter(driver.addr, &rig.key);
     let t = 0.0;
     // Exit: SIGTERM, the driver's normal end.
-    a.arm(t).unwrap();
+    arm(&mut a, t).unwrap();
     hold(&mut a, t, 100, [0.3, -0.1]).unwrap();
     let from = board.log().len();
     // SAFETY-free: the child's pid, a signal the driver handles.
@@ -1591,7 +1607,7 @@ fn conversions_are_exact_against_the_robot_file_in_the_recorded_calls() {
     let mut a = adapter(driver.addr, &rig.key);
     // The backend reads the e-stop input before it lets the driver arm.
     std::thread::sleep(Duration::from_millis(300));
-    a.arm(0.0).unwrap();
+    arm(&mut a, 0.0).unwrap();
     let hand = [1.5, -0.75];
     rig.board.ctl(&format!("hand {} {}", hand[0], hand[1]));
     let u = [0.4, -0.15];

@@ -352,8 +352,8 @@ fn runs_write_results_and_figures() {
     let summary = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
     assert!(summary.contains("tracking error while free"));
     assert!(
-        summary.contains("K_theta[2]"),
-        "the sampling warning is in the summary"
+        summary.contains("stability radius of the sampled motor loops: "),
+        "the loop's margin is in the summary: {summary}"
     );
 }
 
@@ -431,12 +431,15 @@ fn the_main_job_through_the_fmus_agrees_with_the_reference_loop() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("controller and plant FMUs"), "{stdout}");
-    // The FMUs' own log lines reach the terminal: the controller's sampling warning.
+    // The paper's gains at 1 ms with direct feedthrough are stable with margin in both motor
+    // loops (docs/control-law.md (38)): the summary gives the radii, and the controller FMU has
+    // no caution to log.
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("controller FMU, warn: t = 0, step h = 0.001 s: K_theta[2]"),
-        "{stderr}"
+        stdout.contains("stability radius of the sampled motor loops: 0.93"),
+        "{stdout}"
     );
+    assert!(!stderr.contains("sampled motor loop"), "{stderr}");
     for f in [
         "ImpedanceController.fmu",
         "FlexibleJointArm.fmu",

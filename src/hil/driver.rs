@@ -35,8 +35,8 @@ mod link;
 mod stepper;
 
 pub use bare::{bare_loop, BareLoop, BareLoopResult};
-pub use stepper::DriverStepper;
 pub use os::{MissPhase, MissTrace};
+pub use stepper::DriverStepper;
 
 /// One reading of the robot's sensors, in the conventions that [`RobotDriver::read`] states.
 pub type Sensors = crate::model::Signals;

@@ -331,9 +331,7 @@ pub(super) fn read_file(path: &std::path::Path) -> Result<String, ScenarioError>
         ))));
     }
     let mut text = String::new();
-    f.take(MAX_FILE_LEN)
-        .read_to_string(&mut text)
-        .map_err(io)?;
+    f.take(MAX_FILE_LEN).read_to_string(&mut text).map_err(io)?;
     Ok(text)
 }
 

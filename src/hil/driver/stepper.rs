@@ -52,7 +52,10 @@ impl<R: RobotDriver> DriverStepper<R> {
     /// What the loop would publish now.
     pub fn snapshot(&mut self) -> Snapshot {
         self.inner.publish(&self.shared, &mut self.captured);
-        self.shared.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.shared
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 
     /// Ends as the loop ends: torque zero, the power stage disabled.

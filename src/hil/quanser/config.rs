@@ -317,7 +317,9 @@ impl RobotFile {
         // is not a robot file: both are refused before anything is read.
         let meta = std::fs::metadata(path).map_err(|e| fail(format!("cannot read it: {e}")))?;
         if !meta.is_file() {
-            return Err(fail("not a regular file: name the robot's .toml file".into()));
+            return Err(fail(
+                "not a regular file: name the robot's .toml file".into(),
+            ));
         }
         if meta.len() > MAX_FILE_LEN {
             return Err(fail(format!(
@@ -325,7 +327,8 @@ impl RobotFile {
                 meta.len()
             )));
         }
-        let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read it: {e}")))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read it: {e}")))?;
         Self::parse(&text, &shown)
     }
 
