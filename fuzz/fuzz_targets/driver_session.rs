@@ -29,6 +29,9 @@ enum Tick {
 
 #[derive(Arbitrary, Debug)]
 enum Op {
+    /// The whole handshake as a key holder makes it (Hello, the Challenge's cookie back, the
+    /// Welcome, a first datagram in the session), so that the fuzzer starts from a session.
+    Connect,
     /// A Hello: a fresh nonce or the last one; no cookie, the Challenge's, or a damaged one.
     Hello { fresh: bool, cookie: u8 },
     /// A request of kind `kind` (any kind the protocol has) in the session offered or held.
@@ -85,6 +88,15 @@ fuzz_target!(|ops: Vec<Op>| {
     for op in ops.iter().take(96) {
         let mut from_other = false;
         let bytes = match op {
+            Op::Connect => {
+                let hello = cl.hello(true, [0; 16]);
+                d.receive(&hello, me.addr());
+                cl.hear(&me.take());
+                let again = cl.hello(false, cl.cookie);
+                d.receive(&again, me.addr());
+                cl.hear(&me.take());
+                cl.request(Body::StatusRequest, None)
+            }
             Op::Hello { fresh, cookie } => {
                 let c = match cookie % 3 {
                     0 => [0; 16],

@@ -21,7 +21,7 @@ pub fn key() -> Auth {
 pub fn driver_config() -> DriverConfig {
     DriverConfig {
         bind: SocketAddr::from(([127, 0, 0, 1], 0)),
-        watchdog: Duration::from_secs(30),
+        watchdog: Duration::from_secs(4),
         lease: Duration::from_secs(60),
         auth: key(),
         realtime: false,
