@@ -295,11 +295,11 @@
       <Real unit="s" min="0.0" start="0.1"/>
     </ScalarVariable>
     <!-- 63 -->
-    <ScalarVariable name="stability_radius[1]" valueReference="63" description="spectral radius of the sampled motor loop of joint 1 (shoulder) as configured: gains, step h (the last step&apos;s; before the first, the default experiment&apos;s), estimator, delays (docs/control-law.md (38)); &lt;= 0.95 stable, below 1 poorly damped, 1 or more unstable (39)" causality="output" variability="continuous">
+    <ScalarVariable name="stability_radius[1]" valueReference="63" description="spectral radius of the sampled motor loop of joint 1 (shoulder) as configured: gains, step h (the last step&apos;s; before the first, the default experiment&apos;s), estimator, delays (docs/control-law.md (38)); &lt;= 0.95 stable, below 1 poorly damped, 1 or more unstable (39); the largest finite number where it cannot be computed" causality="output" variability="continuous">
       <Real unit="1"/>
     </ScalarVariable>
     <!-- 64 -->
-    <ScalarVariable name="stability_radius[2]" valueReference="64" description="spectral radius of the sampled motor loop of joint 2 (elbow, relative to link 1) as configured: gains, step h (the last step&apos;s; before the first, the default experiment&apos;s), estimator, delays (docs/control-law.md (38)); &lt;= 0.95 stable, below 1 poorly damped, 1 or more unstable (39)" causality="output" variability="continuous">
+    <ScalarVariable name="stability_radius[2]" valueReference="64" description="spectral radius of the sampled motor loop of joint 2 (elbow, relative to link 1) as configured: gains, step h (the last step&apos;s; before the first, the default experiment&apos;s), estimator, delays (docs/control-law.md (38)); &lt;= 0.95 stable, below 1 poorly damped, 1 or more unstable (39); the largest finite number where it cannot be computed" causality="output" variability="continuous">
       <Real unit="1"/>
     </ScalarVariable>
     <!-- 65 -->

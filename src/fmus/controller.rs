@@ -372,7 +372,7 @@ fn declare_stability(b: &mut TableBuilder) {
             "spectral radius of the sampled motor loop of {} as configured: gains, step h (the \
              last step's; before the first, the default experiment's), estimator, delays \
              (docs/control-law.md (38)); <= {} stable, below 1 poorly damped, 1 or more \
-             unstable (39)",
+             unstable (39); the largest finite number where it cannot be computed",
             JOINT[i],
             crate::control::STABLE_RADIUS
         );
@@ -579,7 +579,11 @@ impl ControllerFmu {
         match &self.radii {
             Some((l, r)) if *l == loops => *r,
             _ => {
-                let r = loops.map(|l| l.radius().map_or(f64::INFINITY, |r| r.radius));
+                // No radius: the loop's eigenvalues cannot be computed (a gain, a rotor or a
+                // step so far from any physical value that its matrix overflows or degenerates;
+                // found by the fuzz target fmi_calls). Reported as unstable, the largest finite
+                // number, since no output is ever non-finite (docs/status-policy.md).
+                let r = loops.map(|l| l.radius().map_or(f64::MAX, |r| r.radius));
                 self.radii = Some((loops, r));
                 r
             }
@@ -860,7 +864,10 @@ impl Model for ControllerFmu {
                 s.iter().all(|x| x.is_finite())
             }
         };
-        if !valid(&est) || !valid(&filt) {
+        // The smoothed gains are gains: positive, as the parameters' own check wants them
+        // (a negative one would make the law's stability and its margin meaningless).
+        let gains_ok = filt[0].is_nan() || filt[1..].iter().all(|g| *g > 0.0);
+        if !valid(&est) || !valid(&filt) || !gains_ok {
             return Err(corrupt());
         }
         self.parameters_changed(ctx)?;
