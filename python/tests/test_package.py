@@ -142,8 +142,15 @@ def test_a_run_that_cannot_load_its_fmus_raises_the_runners_message(tmp_path):
 
 def test_the_fmus_log_lines_reach_pythons_logging(caplog):
     # A 1e9 N push throws the plant far outside the model's range; the controller FMU refuses to
-    # give the non-finite torque its law computes, and its log line says so.
-    absurd = {"duration": 0.1, "push": [{"start": 0.0, "end": 0.1, "force": [1e9, 0.0]}]}
+    # give the non-finite torque its law computes, and its log line says so. Behind a one-step
+    # delay the paper's K_theta[2] = 4.5 is unstable (docs/control-law.md (39)): its warning
+    # comes first.
+    absurd = {
+        "duration": 0.1,
+        "coupling": "delayed",
+        "gains": {"K_theta": [4.5, 4.5]},
+        "push": [{"start": 0.0, "end": 0.1, "force": [1e9, 0.0]}],
+    }
     with caplog.at_level("WARNING"):
         with pytest.raises(flexjoint.RunError, match="see the FMU's log above") as e:
             flexjoint.run(absurd)

@@ -82,7 +82,7 @@ def test_the_check_fails_on_the_readmes_old_example(newcomer):
     old = re.sub(r",\s*output_interval=[^)]*\)", ")", line)
     assert old != line, f"the README's fmpy line has no output_interval: {line}"
     done = run_python("import flexjoint, fmpy\n" + old + "\n", newcomer)
-    assert "unstable at this step size" in done.stdout + done.stderr
+    assert "sampled motor loop of joint 2 is unstable" in done.stdout + done.stderr
 
 
 def shell_lines():
