@@ -2723,7 +2723,9 @@ fn a_client_that_sends_bang_bang_torque_trips_the_chatter_fault() {
     let (k, msg) = ended.expect("the driver never stopped the chatter");
     assert!(msg.contains("chatter"), "{msg}");
     // The snapshot is published after the tick's measurement is sent: wait for it.
-    let s = wait_for(&d, Duration::from_secs(2), |s| s.state == DriverState::Faulted);
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.state == DriverState::Faulted
+    });
     assert_eq!(
         (s.state, s.fault, s.torque),
         (DriverState::Faulted, Fault::Chatter, [0.0; 2])

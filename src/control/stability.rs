@@ -61,8 +61,9 @@ pub enum Class {
 }
 
 impl Class {
+    /// The class of a radius; NaN (no radius) is unstable.
     pub fn of(radius: f64) -> Class {
-        if !(radius < 1.0) {
+        if radius.is_nan() || radius >= 1.0 {
             Class::Unstable
         } else if radius > STABLE_RADIUS {
             Class::PoorlyDamped
