@@ -130,7 +130,10 @@ fuzz_target!(|ops: Vec<Op>| {
                 let b = body(*kind, t, *u, *f_ext, &cl);
                 cl.request(b, s)
             }
-            Op::Replay { index, from_other: o } => {
+            Op::Replay {
+                index,
+                from_other: o,
+            } => {
                 from_other = *o;
                 (!sent.is_empty()).then(|| sent[usize::from(*index) % sent.len()].clone())
             }
@@ -149,7 +152,10 @@ fuzz_target!(|ops: Vec<Op>| {
                 d.tick(&[c]);
                 None
             }
-            Op::Raw { from_other: o, bytes } => {
+            Op::Raw {
+                from_other: o,
+                bytes,
+            } => {
                 from_other = *o;
                 Some(bytes.clone())
             }
@@ -176,7 +182,11 @@ fuzz_target!(|ops: Vec<Op>| {
         let s = d.snapshot();
         for i in 0..2 {
             assert!(s.torque[i].is_finite(), "torque {:?}", s.torque);
-            assert!(s.torque[i].abs() <= limits.u_max[i], "torque {:?}", s.torque);
+            assert!(
+                s.torque[i].abs() <= limits.u_max[i],
+                "torque {:?}",
+                s.torque
+            );
         }
         if s.state != DriverState::Armed {
             assert_eq!(s.torque, [0.0; 2], "torque while {:?}", s.state);

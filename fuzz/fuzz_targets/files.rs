@@ -38,7 +38,9 @@ fuzz_target!(|data: &[u8]| {
             // A robot file is valid or refused with its path and the field to fix.
             match RobotFile::parse(text, "robot.toml") {
                 Ok(file) => file.validate("robot.toml").expect("a parsed file is valid"),
-                Err(e) => assert!(e.path == "robot.toml" && !e.field.is_empty() && !e.why.is_empty()),
+                Err(e) => {
+                    assert!(e.path == "robot.toml" && !e.field.is_empty() && !e.why.is_empty())
+                }
             }
         }
         _ => {

@@ -23,27 +23,62 @@ enum Vrs {
 
 #[derive(Arbitrary, Debug)]
 enum Call {
-    EnterInit { start: f64, stop: Option<f64> },
+    EnterInit {
+        start: f64,
+        stop: Option<f64>,
+    },
     ExitInit,
-    Step { at_current: bool, t: f64, h: f64 },
+    Step {
+        at_current: bool,
+        t: f64,
+        h: f64,
+    },
     Terminate,
     Reset,
-    SetReal { vrs: Vrs, vals: Vec<f64>, n_values: u8 },
-    GetReal { vrs: Vrs, n_values: u8 },
-    SetInt { vrs: Vrs, vals: Vec<i32> },
-    GetInt { vrs: Vrs },
-    SetBool { vrs: Vrs, vals: Vec<bool> },
-    GetBool { vrs: Vrs },
-    SetString { vrs: Vrs, vals: Vec<String> },
-    GetString { vrs: Vrs },
-    Logging { on: bool, categories: Vec<String> },
+    SetReal {
+        vrs: Vrs,
+        vals: Vec<f64>,
+        n_values: u8,
+    },
+    GetReal {
+        vrs: Vrs,
+        n_values: u8,
+    },
+    SetInt {
+        vrs: Vrs,
+        vals: Vec<i32>,
+    },
+    GetInt {
+        vrs: Vrs,
+    },
+    SetBool {
+        vrs: Vrs,
+        vals: Vec<bool>,
+    },
+    GetBool {
+        vrs: Vrs,
+    },
+    SetString {
+        vrs: Vrs,
+        vals: Vec<String>,
+    },
+    GetString {
+        vrs: Vrs,
+    },
+    Logging {
+        on: bool,
+        categories: Vec<String>,
+    },
     GetState,
     SetState(u8),
     FreeState(u8),
     SerializeThenDeserialize(u8),
     Deserialize(Vec<u8>),
     /// A new instance in place of the current one.
-    Renew { token_ok: bool, logging: bool },
+    Renew {
+        token_ok: bool,
+        logging: bool,
+    },
 }
 
 #[derive(Arbitrary, Debug)]
@@ -101,10 +136,18 @@ fn run<M: Master>(d: &ModelDescription, calls: &[Call]) {
                 (s, false)
             }
             Call::ExitInit => (m.exit_init(), false),
-            Call::Step { at_current, t: at, h } => {
+            Call::Step {
+                at_current,
+                t: at,
+                h,
+            } => {
                 // Long steps are legitimate and cost their length: kept short, so that the
                 // fuzzer's time goes to the calls.
-                let h = if h.is_finite() && *h > 0.05 { 0.05 * (h.fract().abs()) } else { *h };
+                let h = if h.is_finite() && *h > 0.05 {
+                    0.05 * (h.fract().abs())
+                } else {
+                    *h
+                };
                 let at = if *at_current { t } else { *at };
                 let s = m.step(at, h);
                 if s == OK {
@@ -114,14 +157,26 @@ fn run<M: Master>(d: &ModelDescription, calls: &[Call]) {
             }
             Call::Terminate => (m.terminate(), false),
             Call::Reset => (m.reset(), false),
-            Call::SetReal { vrs, vals, n_values } => {
+            Call::SetReal {
+                vrs,
+                vals,
+                n_values,
+            } => {
                 let v = pick(d, vrs);
-                let n = if *n_values == 0 { vals.len() } else { usize::from(*n_values) };
+                let n = if *n_values == 0 {
+                    vals.len()
+                } else {
+                    usize::from(*n_values)
+                };
                 (m.set_real(&v, vals, n), true)
             }
             Call::GetReal { vrs, n_values } => {
                 let v = pick(d, vrs);
-                let n = if *n_values == 0 { v.len() } else { usize::from(*n_values) };
+                let n = if *n_values == 0 {
+                    v.len()
+                } else {
+                    usize::from(*n_values)
+                };
                 let mut out = vec![0.0; n.min(64)];
                 let s = m.get_real(&v, &mut out, n);
                 if s == OK {
@@ -202,7 +257,11 @@ fn run<M: Master>(d: &ModelDescription, calls: &[Call]) {
             fatal = true;
         }
         if status == ERROR && changes_nothing_if_refused && !fatal {
-            assert_eq!(snapshot(&mut m, &all), before, "{c:?} was refused and changed values");
+            assert_eq!(
+                snapshot(&mut m, &all),
+                before,
+                "{c:?} was refused and changed values"
+            );
         }
     }
     for mut s in states {

@@ -5,8 +5,8 @@
 #![no_main]
 
 use arbitrary::Arbitrary;
-use flexjoint_fuzz::master::{models, reals, Fmi2, Fmi3, Master, OK, WARNING};
 use flexjoint::fmi::table::ModelDescription;
+use flexjoint_fuzz::master::{models, reals, Fmi2, Fmi3, Master, OK, WARNING};
 use libfuzzer_sys::fuzz_target;
 
 #[derive(Arbitrary, Debug)]

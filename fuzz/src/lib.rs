@@ -154,15 +154,17 @@ impl Client {
             } else {
                 // A Welcome: keyed from its own nonces.
                 match protocol::decode(b) {
-                    Ok(d @ Datagram {
-                        body:
-                            Body::Welcome {
-                                client_nonce,
-                                driver_nonce,
-                                ..
-                            },
-                        ..
-                    }) if client_nonce == self.nonce => {
+                    Ok(
+                        d @ Datagram {
+                            body:
+                                Body::Welcome {
+                                    client_nonce,
+                                    driver_nonce,
+                                    ..
+                                },
+                            ..
+                        },
+                    ) if client_nonce == self.nonce => {
                         let keys = self.auth.session_keys(&client_nonce, &driver_nonce, id);
                         protocol::verify(b, &keys.d2c).then(|| {
                             self.session = id;

@@ -89,7 +89,12 @@ pub struct Fmi3(fmi3Instance);
 impl Master for Fmi2 {
     fn instantiate(d: &ModelDescription, token_ok: bool, logging: bool) -> Option<Self> {
         let name = CString::new("fuzz").unwrap();
-        let guid = CString::new(if token_ok { d.guid.as_str() } else { "{not-its-guid}" }).unwrap();
+        let guid = CString::new(if token_ok {
+            d.guid.as_str()
+        } else {
+            "{not-its-guid}"
+        })
+        .unwrap();
         let c = f2::fmi2Instantiate(
             name.as_ptr(),
             fmi2Type_fmi2CoSimulation,
@@ -205,7 +210,12 @@ impl Master for Fmi2 {
 impl Master for Fmi3 {
     fn instantiate(d: &ModelDescription, token_ok: bool, logging: bool) -> Option<Self> {
         let name = CString::new("fuzz").unwrap();
-        let token = CString::new(if token_ok { d.guid.as_str() } else { "{not-its-token}" }).unwrap();
+        let token = CString::new(if token_ok {
+            d.guid.as_str()
+        } else {
+            "{not-its-token}"
+        })
+        .unwrap();
         let c = f3::fmi3InstantiateCoSimulation(
             name.as_ptr(),
             token.as_ptr(),
@@ -237,7 +247,9 @@ impl Master for Fmi3 {
     }
     fn step(&mut self, t: f64, h: f64) -> u32 {
         let (mut ev, mut term, mut early, mut last) = (false, false, false, 0.0);
-        f3::fmi3DoStep(self.0, t, h, true, &mut ev, &mut term, &mut early, &mut last)
+        f3::fmi3DoStep(
+            self.0, t, h, true, &mut ev, &mut term, &mut early, &mut last,
+        )
     }
     fn terminate(&mut self) -> u32 {
         f3::fmi3Terminate(self.0)
