@@ -22,6 +22,7 @@ fi
 
 echo "== cargo fmt --check, clippy (the root package and the Python extension)"
 cargo fmt --all -- --check
+(cd fuzz && cargo fmt -- --check)  # its own workspace
 cargo clippy --release --workspace --all-targets -- -D warnings
 
 echo "== Rust tests"
