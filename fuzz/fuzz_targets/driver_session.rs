@@ -1,16 +1,17 @@
 //! The driver's session state machine, reached by a fuzzer that holds the key and signs what it
 //! sends: handshakes with right, stale and wrong cookies, every request kind with any sequence
-//! number, tick and values, replays from the client's and another address, operator commands and
-//! ticks between them. After every step the driver's safety rules hold (docs/hil-protocol.md):
+//! number, tick and values, replays from the client's and another address, operator commands,
+//! ticks, and silences that outlast the watchdog and the lease. After every step the driver's safety rules hold (docs/hil-protocol.md):
 //! the torque is finite and within its limit, zero unless armed; armed only with a session and no
 //! e-stop; a stranger's address is never answered but with a Challenge.
 #![no_main]
 
 use arbitrary::Arbitrary;
-use flexjoint::hil::driver::{DriverStepper, Operator};
+use flexjoint::hil::driver::{DriverConfig, DriverStepper, Operator};
 use flexjoint::hil::protocol::{Body, DriverState, Kind, Limits};
 use flexjoint_fuzz::{driver_config, key, sim_robot, Client, Peer};
 use libfuzzer_sys::fuzz_target;
+use std::time::Duration;
 
 #[derive(Arbitrary, Debug)]
 enum Seq {
@@ -48,6 +49,9 @@ enum Op {
     Tick(u8),
     /// The operator at the driver.
     Operator(u8),
+    /// Silence past the watchdog and the lease ([`LAPSE`]), then a tick: the armed robot's
+    /// watchdog fault, and the silent session's end.
+    Lapse,
     /// Any bytes, from the client's or the other address.
     Raw { from_other: bool, bytes: Vec<u8> },
 }
@@ -79,8 +83,19 @@ fn body(kind: u8, tick: u64, u: [f64; 2], f_ext: [f64; 2], cl: &Client) -> Body 
     }
 }
 
+/// The watchdog and the lease of this target's driver, short enough for an input to outlast
+/// them ([`Op::Lapse`]) and long enough that an input's own steps (about a millisecond) do not.
+const WATCHDOG: Duration = Duration::from_millis(10);
+const LEASE: Duration = Duration::from_millis(20);
+const LAPSE: Duration = Duration::from_millis(25);
+
 fuzz_target!(|ops: Vec<Op>| {
-    let mut d = DriverStepper::new(driver_config(), sim_robot()).expect("a driver");
+    let cfg = DriverConfig {
+        watchdog: WATCHDOG,
+        lease: LEASE,
+        ..driver_config()
+    };
+    let mut d = DriverStepper::new(cfg, sim_robot()).expect("a driver");
     let (me, other) = (Peer::new(), Peer::new());
     let mut cl = Client::new(key());
     let mut sent: Vec<Vec<u8>> = Vec::new();
@@ -141,6 +156,11 @@ fuzz_target!(|ops: Vec<Op>| {
                 for _ in 0..(n % 8) + 1 {
                     d.tick(&[]);
                 }
+                None
+            }
+            Op::Lapse => {
+                std::thread::sleep(LAPSE);
+                d.tick(&[]);
                 None
             }
             Op::Operator(c) => {
