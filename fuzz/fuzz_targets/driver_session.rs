@@ -100,6 +100,7 @@ fuzz_target!(|ops: Vec<Op>| {
     let mut cl = Client::new(key());
     let mut sent: Vec<Vec<u8>> = Vec::new();
     let limits = Limits::default();
+    let mut lapses = 0;
     for op in ops.iter().take(96) {
         let mut from_other = false;
         let bytes = match op {
@@ -159,7 +160,12 @@ fuzz_target!(|ops: Vec<Op>| {
                 None
             }
             Op::Lapse => {
-                std::thread::sleep(LAPSE);
+                // Two at most: a silence costs its length, and the fuzzer's time is better
+                // spent on the datagrams around it.
+                if lapses < 2 {
+                    lapses += 1;
+                    std::thread::sleep(LAPSE);
+                }
                 d.tick(&[]);
                 None
             }
