@@ -49,9 +49,9 @@ enum Op {
     Tick(u8),
     /// The operator at the driver.
     Operator(u8),
-    /// Silence past the watchdog and the lease ([`LAPSE`]), then a tick: the armed robot's
-    /// watchdog fault, and the silent session's end.
-    Lapse,
+    /// Silence, then a tick: past the watchdog only ([`SHORT_LAPSE`], the armed robot's
+    /// watchdog fault) or past the lease too ([`LAPSE`], the silent session's end).
+    Lapse { past_lease: bool },
     /// Any bytes, from the client's or the other address.
     Raw { from_other: bool, bytes: Vec<u8> },
 }
@@ -87,6 +87,7 @@ fn body(kind: u8, tick: u64, u: [f64; 2], f_ext: [f64; 2], cl: &Client) -> Body 
 /// them ([`Op::Lapse`]) and long enough that an input's own steps (about a millisecond) do not.
 const WATCHDOG: Duration = Duration::from_millis(10);
 const LEASE: Duration = Duration::from_millis(20);
+const SHORT_LAPSE: Duration = Duration::from_millis(14);
 const LAPSE: Duration = Duration::from_millis(25);
 
 fuzz_target!(|ops: Vec<Op>| {
@@ -159,12 +160,12 @@ fuzz_target!(|ops: Vec<Op>| {
                 }
                 None
             }
-            Op::Lapse => {
+            Op::Lapse { past_lease } => {
                 // Two at most: a silence costs its length, and the fuzzer's time is better
                 // spent on the datagrams around it.
                 if lapses < 2 {
                     lapses += 1;
-                    std::thread::sleep(LAPSE);
+                    std::thread::sleep(if *past_lease { LAPSE } else { SHORT_LAPSE });
                 }
                 d.tick(&[]);
                 None
