@@ -216,6 +216,9 @@ pub struct Amplifier {
     pub estop_level: Option<Level>,
 }
 
+/// The most analog inputs a force sensor has (a six-axis sensor's six gauges).
+pub const MAX_FORCE_CHANNELS: usize = 6;
+
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ForceSensor {
@@ -491,10 +494,13 @@ impl RobotFile {
             _ => {}
         }
         if let Some(fs) = &self.force {
-            if fs.channels.is_empty() || fs.channels.len() > 6 {
+            if fs.channels.is_empty() || fs.channels.len() > MAX_FORCE_CHANNELS {
                 return Err(c.fail(
                     "force.channels",
-                    format!("must list 1 to 6 analog inputs (got {})", fs.channels.len()),
+                    format!(
+                        "must list 1 to {MAX_FORCE_CHANNELS} analog inputs (got {})",
+                        fs.channels.len()
+                    ),
                 ));
             }
             let named: Vec<(String, u32)> = fs

@@ -16,7 +16,7 @@ pub mod config;
 pub mod ffi;
 
 use super::driver::{RobotDriver, RobotError, RobotInfo, Sensors};
-use config::{Expiration, RobotFile, VelocityFilter};
+use config::{Expiration, RobotFile, VelocityFilter, MAX_FORCE_CHANNELS};
 use ffi::{Api, Card, DigitalState, HilError};
 use std::collections::VecDeque;
 use std::path::Path;
@@ -201,10 +201,16 @@ impl QuanserRobot {
         if n == 0 {
             return;
         }
-        if self.recent.len() == n {
-            self.recent.pop_front();
-        }
-        self.recent.push_back(v.to_vec());
+        // Once the window is full, the oldest reading's buffer takes the newest: no
+        // allocation per tick.
+        let mut slot = if self.recent.len() == n {
+            self.recent.pop_front().unwrap_or_default()
+        } else {
+            Vec::with_capacity(v.len())
+        };
+        slot.clear();
+        slot.extend_from_slice(v);
+        self.recent.push_back(slot);
     }
 
     fn mean_recent(&self) -> Vec<f64> {
@@ -309,15 +315,15 @@ impl RobotDriver for QuanserRobot {
         ];
         self.dtheta_m = dtheta_m;
         let mut f = [0.0; 2];
-        if let Some(sensor) = self.file.force.clone() {
-            let mut v = vec![0.0; self.force_channels.len()];
-            self.card
-                .read_analog(&self.force_channels, &mut v)
-                .map_err(io)?;
-            f = sensor.base_force(&v, &self.tare, theta);
-            if !self.enabled {
-                self.remember(&v);
-            }
+        // On the stack, not cloned or allocated: this is the 1 kHz path.
+        let mut buf = [0.0; MAX_FORCE_CHANNELS];
+        let v = &mut buf[..self.force_channels.len()];
+        if let Some(sensor) = &self.file.force {
+            self.card.read_analog(&self.force_channels, v).map_err(io)?;
+            f = sensor.base_force(v, &self.tare, theta);
+        }
+        if self.file.force.is_some() && !self.enabled {
+            self.remember(v);
         }
         if let (Some(line), Some(level)) = (
             self.file.amplifier.estop_line,
