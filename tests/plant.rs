@@ -170,7 +170,7 @@ fn rapiers_accelerations_are_the_models_equations() {
     }
     println!("200 states ({in_contact} in contact): max |Δẋ| {worst:.3e}, max |ẋ| {largest:.3e}");
     assert!(in_contact >= 50, "only {in_contact} states in contact");
-    // Measured 2e-12 at accelerations up to 1e3; the bias of the evaluation step is 1e-12 of it.
+    // Rapier's kinematics, mass matrix and forces without a physics step: round-off.
     assert!(
         worst <= 1e-10 * largest.max(1.0),
         "max |Δẋ| = {worst:e} (max |ẋ| = {largest:e})"

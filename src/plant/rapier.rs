@@ -14,22 +14,27 @@
 //!   biased by O(dt): `Multibody::update_mass_matrix` adds dt times the linearised
 //!   Coriolis/centrifugal matrix to the mass matrix it solves with. Every scheme built on that
 //!   step (substeps, splittings, torque placement, Richardson) stays first order in the link
-//!   angles. Rapier is kept as the engine of the bodies, the multibody joint, its mass matrix
-//!   and Coriolis terms, the colliders and the narrow phase, but as the evaluator of the
-//!   dynamics only: each stage of a classical RK4 step (src/plant/rk4.rs) puts its state into
-//!   the bodies, applies the torques, takes one physics step of [`EVALUATION_STEP`] and reads
-//!   `Multibody::generalized_acceleration`, which matches eq. 1–2 to 2e-12 of the largest
-//!   acceleration (tests/plant.rs). The stage state is then put back: what that tiny step
-//!   integrated is discarded, and the velocities are those of the communication point, with no
-//!   leapfrog bookkeeping. A physics step costs the same whatever its length, so the cost is
-//!   four of them per RK4 step.
+//!   angles. Rapier is kept as the engine of the bodies, the multibody joint, its kinematics,
+//!   the colliders and the narrow phase, but as the evaluator of the dynamics only, and without
+//!   its pipeline: each stage of a classical RK4 step (src/plant/rk4.rs) puts its state into the
+//!   multibody, runs Rapier's forward kinematics, and takes from Rapier's body Jacobians, link
+//!   poses and body mass properties the multibody's mass matrix M = Σ Jᵢᵀ Mᵢ Jᵢ and the
+//!   generalized forces Σ Jᵢᵀ (Fᵢ − mᵢ J̇ᵢq̇) (gravity, the tip force, the velocity-product
+//!   terms), with the springs and motors as joint forces, and solves M q̈ = f ([`Dynamics`]).
+//!   That is the computation of Rapier's own `update_mass_matrix` and `update_acceleration` at
+//!   dt = 0, which rapier2d 0.36 keeps crate-private; a whole physics step (broad and narrow
+//!   phase, islands, solver) per stage cost four times as much (issue 28). The accelerations
+//!   match eq. 1–2 to round-off (tests/plant.rs). The stage state is then put back, and the
+//!   velocities are those of the communication point, with no leapfrog bookkeeping.
 //! - The contact is a penalty spring-damper ([`super::Wall::force_at_depth`]) on the penetration
 //!   depth that Rapier's narrow phase reports for the tip ball against the wall block, not
 //!   Rapier's rigid contact (the tip collider is in no solver group): the wall then has a
 //!   physical stiffness and the sensor force is smooth. The narrow phase detects at the poses
 //!   where the last physics step left the colliders, not where the bodies have since been put;
 //!   its depth is therefore brought to the current pose along the contact normal by the tip's
-//!   motion since (exact for a flat wall and a ball). The force jumps at touch-down, so the
+//!   motion since (exact for a flat wall and a ball). The narrow phase runs alone
+//!   (`PhysicsWorld::detect_collisions`) once per RK4 step, at its start: the manifold is the
+//!   only thing of the contact that a stage does not recompute. The force jumps at touch-down, so the
 //!   contact mode is held over each step and the step is split where it switches
 //!   (src/plant/rk4.rs).
 
@@ -38,12 +43,6 @@ use super::{ArmState, PlantParams, StepError};
 use crate::model::ParamError;
 use rapier2d_f64::prelude::*;
 use serde::{Deserialize, Serialize};
-
-/// Length of the physics step that evaluates the dynamics (s). Rapier's accelerations are biased
-/// by O(dt) (the augmented mass matrix), so it is tiny: at 1e-12 s the bias is at the round-off
-/// of the RK4 state; 1e-9 s already costs 1e-8 rad on the paper's replay (measured). It must be
-/// positive: a zero-length step skips the dynamics.
-pub const EVALUATION_STEP: f64 = 1e-12;
 
 /// The most RK4 steps one communication step may take (about 20 min of computing): a step
 /// asking for more is refused, not run for hours.
@@ -59,7 +58,6 @@ const WALL_HALF_LENGTH: f64 = 10.0;
 /// Handles into the Rapier world; they stay valid across a snapshot restore (same arenas).
 #[derive(Debug, Clone, Copy)]
 struct Handles {
-    links: [RigidBodyHandle; 2],
     rotors: [RigidBodyHandle; 2],
     tip: ColliderHandle,
     wall: Option<ColliderHandle>,
@@ -97,6 +95,62 @@ pub struct RapierPlant {
     world: PhysicsWorld,
     h: Handles,
     own: Own,
+    dynamics: Dynamics,
+}
+
+/// Up to this many multibody links: the ground, the two links and, on the complete model, rotor 2.
+const MAX_LINKS: usize = 4;
+
+/// What a stage reads of Rapier's bodies that no stage changes: each multibody link's effective
+/// mass and angular inertia, its centre of mass and the joint's anchor in its own frame, and the
+/// inverse inertias of the grounded rotors. Read once, from Rapier, when the plant is made (the
+/// parameters fix them); the stages then read only the multibody's kinematics.
+#[derive(Debug, Clone, Copy)]
+struct Dynamics {
+    links: usize,
+    mass: [Vector; MAX_LINKS],
+    inertia: [f64; MAX_LINKS],
+    local_com: [Vector; MAX_LINKS],
+    local_anchor: [Vector; MAX_LINKS],
+    parent: [Option<usize>; MAX_LINKS],
+    /// Rapier's inverse inertia of a grounded rotor (0 for a carried one).
+    rotor_inv_inertia: [f64; 2],
+}
+
+impl Dynamics {
+    fn of(world: &PhysicsWorld, h: &Handles) -> Dynamics {
+        let mb = world
+            .multibody_joints
+            .get_multibody(h.multibody)
+            .expect("the arm's multibody");
+        assert!(mb.num_links() <= MAX_LINKS, "the arm has at most 4 links");
+        let mut d = Dynamics {
+            links: mb.num_links(),
+            mass: [Vector::ZERO; MAX_LINKS],
+            inertia: [0.0; MAX_LINKS],
+            local_com: [Vector::ZERO; MAX_LINKS],
+            local_anchor: [Vector::ZERO; MAX_LINKS],
+            parent: [None; MAX_LINKS],
+            rotor_inv_inertia: [0.0; 2],
+        };
+        for (i, link) in mb.links().enumerate() {
+            let mp = world.bodies[link.rigid_body_handle()].mass_properties();
+            d.mass[i] = mp.effective_mass();
+            d.inertia[i] = mp.effective_angular_inertia();
+            d.local_com[i] = mp.local_mprops.local_com;
+            d.local_anchor[i] = link.joint().data.local_frame2.translation;
+            d.parent[i] = link.parent_id();
+        }
+        for i in 0..2 {
+            if h.dofs[2 + i].is_none() {
+                d.rotor_inv_inertia[i] = world.bodies[h.rotors[i]]
+                    .mass_properties()
+                    .local_mprops
+                    .inv_principal_inertia;
+            }
+        }
+        d
+    }
 }
 
 impl std::fmt::Debug for RapierPlant {
@@ -130,19 +184,10 @@ impl RapierPlant {
         params.validate()?;
         let arm = &params.arm;
         let mut world = PhysicsWorld::new();
-        let ip = &mut world.integration_parameters;
-        // One solver pass: the accelerations are read at the step's start (docs of
-        // `generalized_acceleration`), and more passes would only cost.
-        ip.num_solver_iterations = 1;
-        // The penalty contact needs the depth of the current pose, never recycled points.
-        ip.contact_recycling = false;
-        // Nothing moves in an evaluation step; CCD would only cost.
-        ip.max_ccd_substeps = 0;
-        // No constraint is solved (the arm's joints are the multibody's coordinates, the contact
-        // is a penalty force): the solver's inner passes only cost (1.4 % of the instructions of
-        // a step, measured; no result changes).
-        ip.num_internal_pgs_iterations = 0;
-        ip.num_internal_stabilization_iterations = 0;
+        // The penalty contact needs the depth of the current pose, never recycled points. No
+        // physics step integrates anything (only the one of zero length below, which takes in
+        // the bodies as built), so the solver's and CCD's settings do not matter.
+        world.integration_parameters.contact_recycling = false;
 
         let body = |b: RigidBodyBuilder| b.can_sleep(false).build();
         let ground = world.bodies.insert(body(RigidBodyBuilder::fixed()));
@@ -250,15 +295,22 @@ impl RapierPlant {
             rotor2_id.and_then(dof),
         ];
 
+        world.gravity = Vector::new(0.0, -arm.g);
+        let h = Handles {
+            rotors: [rotor1, rotor2],
+            tip,
+            wall,
+            multibody,
+            dofs,
+        };
+        // A zero-length step takes in the bodies as built (their mass properties with them)
+        // before the dynamics reads them.
+        world.integration_parameters.dt = 0.0;
+        world.step();
+        let dynamics = Dynamics::of(&world, &h);
         let mut plant = RapierPlant {
-            h: Handles {
-                links: [link1, link2],
-                rotors: [rotor1, rotor2],
-                tip,
-                wall,
-                multibody,
-                dofs,
-            },
+            h,
+            dynamics,
             world,
             own: Own {
                 time: 0.0,
@@ -269,8 +321,8 @@ impl RapierPlant {
             params,
         };
         // A grounded rotor's acceleration is its torque times its inverse inertia, which its body
-        // holds: the evaluation steps need not carry it (4.6 % of the instructions of a step,
-        // measured), so its body is disabled and only holds the rotor's state.
+        // holds ([`Dynamics`]): no collision or step needs it, so its body is disabled and only
+        // holds the rotor's state.
         for i in 2..4 {
             if plant.h.dofs[i].is_none() {
                 plant.world.bodies[plant.h.rotors[i - 2]].set_enabled(false);
@@ -342,11 +394,10 @@ impl RapierPlant {
         self.put(x, false)
     }
 
-    /// [`Self::put_state`], or for an RK4 stage (`stage`) only what an evaluation step and the
-    /// plant's forces read: the multibody's coordinates, velocities and forward kinematics. The
-    /// bodies then follow in the evaluation step's own forward kinematics, and the grounded
-    /// rotors, which take no part in it, keep their state for the end of the step (3.4 % of the
-    /// instructions of a step, measured).
+    /// [`Self::put_state`], or for an RK4 stage (`stage`) only what the stage's dynamics and the
+    /// plant's forces read: the multibody's coordinates, velocities and forward kinematics (link
+    /// poses and body Jacobians). The bodies and the grounded rotors keep the state of the
+    /// step's start until it ends.
     fn put(&mut self, x: &State, stage: bool) {
         let target = [x[0], x[1], x[4], x[5]];
         let v = [x[2], x[3], x[6], x[7]];
@@ -384,18 +435,17 @@ impl RapierPlant {
         }
     }
 
-    /// Makes the narrow phase detect at the current pose: the tip collider is put on its body
-    /// (a user change, which the narrow phase follows) and a zero-length step runs the
-    /// detection only.
+    /// Makes the narrow phase detect at the multibody's pose: the tip collider is put where link
+    /// 2's forward kinematics has it (a user change, which the narrow phase follows) and the
+    /// collision pipeline runs alone, without a physics step.
     fn detect_here(&mut self) {
         let co = &self.world.colliders[self.h.tip];
-        let on_body = *self.world.bodies[self.h.links[1]].position()
+        let on_link = self.link2_pose()
             * *co
                 .position_wrt_parent()
                 .expect("the tip collider rides on link 2");
-        self.world.colliders[self.h.tip].set_position(on_body);
-        self.world.integration_parameters.dt = 0.0;
-        self.world.step();
+        self.world.colliders[self.h.tip].set_position(on_link);
+        self.world.detect_collisions(&(), &());
         self.own.tip_at_detection = self.tip_collider();
     }
 
@@ -501,72 +551,93 @@ impl RapierPlant {
         }
     }
 
-    /// Applies the generalized forces of paper eq. 1–2 (docs/control-law.md, "Plant model") at
-    /// the state x, which the multibody holds: the springs K (θ_M − q) on both sides, u and the
-    /// motor friction b_m θ̇_M on the rotors, and J(q)ᵀ F as the force `fc + f_ext` at the tip.
-    fn apply_forces(&mut self, x: &State, u: [f64; 2], f_ext: [f64; 2], fc: [f64; 2]) {
-        let arm = self.params.arm;
-        let tau = [arm.k[0] * (x[4] - x[0]), arm.k[1] * (x[5] - x[1])];
-        let motor = |i: usize| u[i] - tau[i] - self.params.b_m[i] * x[6 + i];
-        // Generalized forces on q1, q2, θ_M1, θ_M2.
-        let q = [tau[0], tau[1], motor(0), motor(1)];
-        // A generalized force on a revolute joint is a torque on its child and the opposite on
-        // its parent (nothing on the ground).
-        let [link1, link2] = self.h.links;
-        let [rotor1, rotor2] = self.h.rotors;
-        let mut torque = [
-            (link1, q[0] - q[1]),
-            (link2, q[1]),
-            (rotor1, q[2]),
-            (rotor2, q[3]),
-        ];
-        if self.params.rotor2_on_link1 {
-            torque[0].1 -= q[3];
-        }
-        for (h, t) in torque {
-            let rb = &mut self.world.bodies[h];
-            rb.reset_forces(false);
-            rb.reset_torques(false);
-            rb.add_torque(t, true);
-        }
-        let f = Vector::new(fc[0] + f_ext[0], fc[1] + f_ext[1]);
-        let pose = self.link2_pose();
-        let tip = pose.transform_point(Vector::new(arm.l[1], 0.0));
-        let rb = &mut self.world.bodies[link2];
-        // J(q)ᵀ F as a force at the centre of mass and its moment about it, at the pose of the
-        // forward kinematics (the body's own pose follows in the evaluation step).
-        let com = pose.transform_point(rb.mass_properties().local_mprops.local_com);
-        rb.add_force(f, true);
-        rb.add_torque((tip - com).perp_dot(f), true);
-        self.world.gravity = Vector::new(0.0, -arm.g);
-    }
-
-    /// ẋ at `x` as Rapier computes it, u and f_ext held and the contact mode `contact` held:
-    /// one physics step of [`EVALUATION_STEP`] from x, whose step-start accelerations are read.
-    /// The bodies are left at x plus that step's tiny motion, which the caller puts over.
+    /// ẋ at `x` with u and f_ext held and the contact mode `contact` held: paper eq. 1–2
+    /// (docs/control-law.md, "Plant model") as Rapier's multibody gives them. The state goes into
+    /// the multibody and its forward kinematics runs; then, over the links from the root, each
+    /// link's centre-of-mass acceleration at q̈ = 0 (J̇ᵢq̇: the recursion of Rapier's own
+    /// `update_acceleration`, ω × (ω × r) = −ω² r in the plane) and
+    ///
+    /// - the mass matrix M = Σ Jᵢᵀ diag(mᵢ, mᵢ, Iᵢ) Jᵢ, from Rapier's body Jacobians;
+    /// - the generalized force f = Σ Jᵢᵀ (Fᵢ − mᵢ J̇ᵢq̇, τᵢ), Fᵢ gravity and, on link 2, the tip
+    ///   force `fc + f_ext` (J(q)ᵀ F with its moment about the centre of mass);
+    /// - plus the joint forces: the springs K (θ_M − q) on the links' joints and, on the complete
+    ///   model, rotor 2's motor torque on its joint;
+    ///
+    /// and q̈ = M⁻¹ f (Cholesky: M is symmetric positive definite). A grounded rotor turns about
+    /// its centre: I_M θ̈_M = u − K (θ_M − q) − b_m θ̇_M (paper eq. 2), in Rapier's inverse inertia.
+    /// The bodies themselves are not touched: the caller puts the step's end over.
     fn rate(&mut self, x: &State, u: [f64; 2], f_ext: [f64; 2], contact: bool) -> State {
+        use nalgebra::{Matrix3, Vector3};
         self.put(x, true);
         let fc = match (&self.params.wall, contact) {
-            // The narrow phase's depth of the last detection, brought to x: read it before this
-            // step's detection moves it.
+            // The narrow phase's depth of the step's detection, brought to x.
             (Some(wall), true) => self
                 .contact_depth()
                 .map_or([0.0; 2], |d| wall.force_in_contact(d, self.tip_velocity())),
             _ => [0.0; 2],
         };
-        self.apply_forces(x, u, f_ext, fc);
-        self.own.tip_at_detection = self.tip_collider();
-        self.world.integration_parameters.dt = EVALUATION_STEP;
-        self.world.step();
-        let a = self.multibody().generalized_acceleration();
-        let acc: [f64; 4] = std::array::from_fn(|i| match self.h.dofs[i] {
-            Some((_, k)) => a[k],
-            None => {
-                // A grounded rotor is a free body turning about its centre: I_M θ̈_M = torque
-                // (paper eq. 2), in Rapier's own inverse inertia.
-                let rb = &self.world.bodies[self.h.rotors[i - 2]];
-                rb.user_torque() * rb.mass_properties().effective_world_inv_inertia
+        let arm = self.params.arm;
+        let tau = [arm.k[0] * (x[4] - x[0]), arm.k[1] * (x[5] - x[1])];
+        let motor = |i: usize| u[i] - tau[i] - self.params.b_m[i] * x[6 + i];
+        let d = &self.dynamics;
+        let mb = self.multibody();
+        let n = mb.ndofs();
+        let qd = mb.generalized_velocity();
+        let mut mass = Matrix3::<f64>::zeros();
+        let mut f = Vector3::<f64>::zeros();
+        // The joint forces (a generalized force on a revolute joint: a torque on its child and the
+        // opposite on its parent).
+        let joint = [tau[0], tau[1], 0.0, motor(1)];
+        for (i, dof) in self.h.dofs.iter().enumerate() {
+            if let Some((_, k)) = *dof {
+                f[k] += joint[i];
             }
+        }
+        let gravity = self.world.gravity;
+        let tip_force = Vector::new(fc[0] + f_ext[0], fc[1] + f_ext[1]);
+        let link2 = self.h.dofs[1].expect("link 2 is a multibody link").0;
+        let mut omega = [0.0; MAX_LINKS];
+        let mut com = [Vector::ZERO; MAX_LINKS];
+        let mut bias = [Vector::ZERO; MAX_LINKS];
+        for (i, link) in mb.links().enumerate().take(d.links) {
+            let j = mb.body_jacobian(i);
+            let pose = link.local_to_world();
+            com[i] = pose.transform_point(d.local_com[i]);
+            omega[i] = (0..n).map(|c| j[(2, c)] * qd[c]).sum();
+            if let Some(p) = d.parent[i] {
+                let anchor = pose.transform_point(d.local_anchor[i]);
+                bias[i] = bias[p]
+                    - (anchor - com[p]) * (omega[p] * omega[p])
+                    - (com[i] - anchor) * (omega[i] * omega[i]);
+            }
+            let m = d.mass[i];
+            let mut force =
+                Vector::new(m.x * (gravity.x - bias[i].x), m.y * (gravity.y - bias[i].y));
+            let mut torque = 0.0;
+            if i == link2 {
+                let tip = pose.transform_point(Vector::new(arm.l[1], 0.0));
+                force += tip_force;
+                torque += (tip - com[i]).perp_dot(tip_force);
+            }
+            for a in 0..n {
+                f[a] += j[(0, a)] * force.x + j[(1, a)] * force.y + j[(2, a)] * torque;
+                for b in 0..n {
+                    mass[(a, b)] += m.x * j[(0, a)] * j[(0, b)]
+                        + m.y * j[(1, a)] * j[(1, b)]
+                        + d.inertia[i] * j[(2, a)] * j[(2, b)];
+                }
+            }
+        }
+        // The unused dofs of the 3 × 3 system (the reduced model has 2) decouple.
+        for a in n..3 {
+            mass[(a, a)] = 1.0;
+        }
+        let qdd = mass
+            .cholesky()
+            .map_or(Vector3::repeat(f64::NAN), |c| c.solve(&f));
+        let acc: [f64; 4] = std::array::from_fn(|i| match self.h.dofs[i] {
+            Some((_, k)) => qdd[k],
+            None => motor(i - 2) * d.rotor_inv_inertia[i - 2],
         });
         [x[2], x[3], acc[0], acc[1], x[6], x[7], acc[2], acc[3]]
     }
@@ -622,6 +693,12 @@ impl RapierPlant {
         let mut k = 0.0;
         let mut done = true;
         while k < n {
+            if k > 0.0 {
+                // The narrow phase at the start of each RK4 step (the first's ran at the end of
+                // the last step, or when the state was set).
+                flow.plant.put(&x, true);
+                flow.plant.detect_here();
+            }
             if rk4::step(&mut flow, &mut x, &mut contact, dt).is_none() {
                 done = false;
                 break;
@@ -642,6 +719,7 @@ impl RapierPlant {
             });
         }
         self.put_state(&x);
+        self.detect_here();
         self.own.contact = contact;
         self.own.time += h;
         Ok(())
