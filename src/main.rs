@@ -49,6 +49,10 @@ enum Command {
         /// Output folder; default out/sweep-<name>.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Also write each run's results.csv, into runs/<run>/ of the output folder (the
+        /// summary alone is kept otherwise).
+        #[arg(long)]
+        save_runs: bool,
     },
     /// Run the robot-side driver of an HIL session (`--sim`: the simulated robot).
     // Boxed: with the simulated robot's sensor options it is many times the other variants.
@@ -80,7 +84,11 @@ fn main() -> ExitCode {
             ),
             _ => run_file(&cli.fmu_dir, &scenario, out, animation.options()),
         },
-        Some(Command::Sweep { sweep, out }) => sweep_file(&cli.fmu_dir, &sweep, out),
+        Some(Command::Sweep {
+            sweep,
+            out,
+            save_runs,
+        }) => sweep_file(&cli.fmu_dir, &sweep, out, save_runs),
         Some(Command::Driver(args)) => flexjoint::hil::run_driver_cli(*args),
         Some(Command::Keygen { path }) => flexjoint::hil::run_keygen(&path),
     };
@@ -100,16 +108,21 @@ fn main() -> ExitCode {
 /// none).
 fn init_log() {
     use std::io::Write;
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn"))
-        .format(|out, r| {
-            let level = r.level().as_str().to_lowercase();
-            if r.module_path() == Some("logger") {
-                writeln!(out, "  {} FMU, {level}: {}", r.target(), r.args())
-            } else {
-                writeln!(out, "  {level}: {}", r.args())
-            }
-        })
-        .init();
+    let logger =
+        env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn"))
+            .format(|out, r| {
+                let level = r.level().as_str().to_lowercase();
+                if r.module_path() == Some("logger") {
+                    writeln!(out, "  {} FMU, {level}: {}", r.target(), r.args())
+                } else {
+                    writeln!(out, "  {level}: {}", r.args())
+                }
+            })
+            .build();
+    // A sweep's runs take their FMUs' warnings into their rows (runner::logs).
+    log::set_max_level(logger.filter());
+    log::set_boxed_logger(Box::new(runner::logs::Capturing(logger)))
+        .expect("the logger is set once, first thing");
 }
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -197,6 +210,7 @@ fn sweep_file(
     fmu_dir: &std::path::Path,
     file: &std::path::Path,
     out: Option<PathBuf>,
+    save_runs: bool,
 ) -> Result<()> {
     let sweep = Sweep::from_file(file)?;
     if sweep
@@ -207,6 +221,9 @@ fn sweep_file(
         runner::ensure_fmus(fmu_dir)?;
     }
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("sweep-{}", sweep.name)));
-    runner::sweep::run(&sweep, fmu_dir, &out)?;
+    let keep = runner::sweep::Keep {
+        runs: save_runs.then(|| out.clone()),
+    };
+    runner::sweep::run(&sweep, fmu_dir, &out, &keep)?;
     Ok(())
 }

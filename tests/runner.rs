@@ -289,7 +289,13 @@ fn a_sweep_runs_every_point_and_maps_stability() {
     let sweep = Sweep::from_file(&file).unwrap();
     assert_eq!(sweep.points.len(), 4);
     assert_eq!(sweep.points[0].spec.controller.gains.k_theta, [4.5, 2.0]);
-    let rows = sweep::run(&sweep, Path::new("unused"), &dir.join("out")).unwrap();
+    let rows = sweep::run(
+        &sweep,
+        Path::new("unused"),
+        &dir.join("out"),
+        &sweep::Keep::default(),
+    )
+    .unwrap();
     let stable = |k: f64, c: &str| {
         rows.iter()
             .find(|r| r.point.values[0] == k && r.point.coupling == c)
@@ -357,9 +363,75 @@ fn runs_write_results_and_figures() {
     );
 }
 
+/// A sweep worker loads the FMUs once and renews them for each run: a run that fails between
+/// two good ones changes neither, to the bit, against each run on FMUs loaded for it alone
+/// (issue 28). The failing run is a push of 1e9 N, whose second step the plant FMU refuses.
+#[test]
+fn a_worker_loads_once_and_a_failed_run_leaves_the_next_unchanged() {
+    let good = |k: f64| {
+        let mut s = RunSpec {
+            duration: 0.3,
+            ..RunSpec::default()
+        };
+        s.controller.gains.k_theta[1] = k;
+        s
+    };
+    let bad = Scenario::parse(
+        "name = \"absurd\"\nduration = 0.1\n\n[[push]]\nstart = 0.0\nend = 0.1\nforce = [1e9, 0.0]\n",
+        "absurd",
+        None,
+    )
+    .unwrap();
+    let mut worker = runner::Worker::new(fmus());
+    let first = worker.simulate(&good(2.0));
+    let failed = worker.simulate(&bad);
+    let second = worker.simulate(&good(6.0));
+    let failed_again = worker.simulate(&bad);
+    let third = worker.simulate(&good(2.0));
+    assert_eq!(worker.loads(), 1, "the FMUs were loaded once");
+    assert!(failed.error.is_some() && failed_again.error.is_some());
+    assert_eq!(failed.records, failed_again.records);
+    let bits = |o: &runner::RunOutput| -> Vec<[u64; 27]> {
+        o.records
+            .iter()
+            .map(|r| r.row().map(f64::to_bits))
+            .collect()
+    };
+    for (run, k) in [(&first, 2.0), (&second, 6.0), (&third, 2.0)] {
+        assert!(run.error.is_none(), "{:?}", run.error);
+        let alone = simulate(&good(k), fmus());
+        assert_eq!(bits(run), bits(&alone), "K_theta[2] = {k}");
+        assert_eq!(run.summary, alone.summary);
+    }
+    // The rows of a sweep's points: the same through one worker as each alone, warnings too
+    // (K_theta[2] = 6 with the paper's others is unstable at 1 ms: the controller warns).
+    let points: Vec<sweep::Point> = [good(2.0), bad.clone(), good(6.0)]
+        .into_iter()
+        .map(|spec| sweep::Point {
+            values: vec![],
+            coupling: "direct".into(),
+            spec,
+            scenario: String::new(),
+        })
+        .collect();
+    let mut worker = runner::Worker::new(fmus());
+    for p in &points {
+        let shared = sweep::run_point_with(p, &mut worker, None);
+        let alone = sweep::run_point(p, fmus());
+        assert_eq!(format!("{shared:?}"), format!("{alone:?}"));
+    }
+    let unstable = sweep::run_point_with(&points[2], &mut worker, None);
+    assert_eq!(unstable.warnings.len(), 1, "{:?}", unstable.warnings);
+    assert_eq!(
+        unstable.warnings[0].kind,
+        "controller FMU: the sampled motor loop of joint 2 is unstable"
+    );
+    assert_eq!(worker.loads(), 1);
+}
+
 /// A run an FMU stops says so, and the FMU's own line that says why is printed before it (the
-/// error points to it). A push of 1e9 N throws the plant far outside the model's range within
-/// two steps; the controller then refuses to give the torque its law computes (non-finite).
+/// error points to it). A push of 1e9 N throws the plant far outside the model's range in one
+/// step; the plant then refuses the next, whose state would not stay finite (Discard).
 #[test]
 fn a_run_an_fmu_stops_shows_the_fmus_log_line() {
     let dir = tempdir().join("stopped");
@@ -389,15 +461,16 @@ fn a_run_an_fmu_stops_shows_the_fmus_log_line() {
     let out = run(None);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
+    // The plant refuses the step that would leave its state no longer finite, and says so.
     let line = stderr
-        .find("controller FMU, error: fmi2GetReal: t = 0.")
-        .unwrap_or_else(|| panic!("no error line of the controller FMU in:\n{stderr}"));
+        .find("plant FMU, warn: fmi2DoStep: the step from t = 0.001 s was not taken")
+        .unwrap_or_else(|| panic!("no line of the plant FMU in:\n{stderr}"));
     assert!(
-        stderr[line..].contains("the law produced a non-finite"),
+        stderr[line..].contains("the inputs are beyond what the model can integrate"),
         "{stderr}"
     );
     let stopped = stderr
-        .find("error: the run stopped early: ImpedanceController: fmi2GetReal failed")
+        .find("error: the run stopped early: FlexibleJointArm: fmi2DoStep failed at t = 0.0010 s: Discard")
         .unwrap_or_else(|| panic!("{stderr}"));
     assert!(
         line < stopped,

@@ -168,31 +168,24 @@ pub enum CosimError {
     },
 }
 
-/// One imported, instantiated FMU with its variables by name.
-pub struct Slave {
+/// An FMU unpacked and its library loaded, with its variables by name: what does not change
+/// from one run to the next, made once ([`Pair`] keeps one of each FMU for a worker's runs).
+pub struct Fmu {
     name: String,
-    // The instance borrows the unpacked FMU's directory: keep the import alive after it.
-    instance: InstanceCS,
-    _import: Fmi2Import,
+    shown: String,
+    import: Fmi2Import,
     vars: HashMap<String, (u32, Kind)>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Kind {
-    Real,
-    Integer,
-    Boolean,
-    Other,
-}
-
-impl Slave {
-    pub fn load(path: &FsPath, instance_name: &str) -> Result<Self, CosimError> {
+impl Fmu {
+    /// Unpacks the FMU at `path` and reads its model description.
+    pub fn open(path: &FsPath) -> Result<Self, CosimError> {
         let shown = path.display().to_string();
-        let load_err = |source| CosimError::Load {
-            path: shown.clone(),
-            source,
-        };
-        let import: Fmi2Import = fmi::import::from_path(path).map_err(load_err)?;
+        let import: Fmi2Import =
+            fmi::import::from_path(path).map_err(|source| CosimError::Load {
+                path: shown.clone(),
+                source,
+            })?;
         let vars = import
             .model_description()
             .get_model_variables()
@@ -206,19 +199,81 @@ impl Slave {
                 (v.name.clone(), (v.value_reference, kind))
             })
             .collect();
+        Ok(Fmu {
+            name: import.model_description().model_name.clone(),
+            shown,
+            import,
+            vars,
+        })
+    }
+
+    fn instantiate(&self, instance_name: &str) -> Result<InstanceCS, CosimError> {
         // The FMUs log every call they answer when logging is on; ask for that only when this
         // process keeps info lines (RUST_LOG=info), since formatting 40,000 lines a run that a
         // filter drops costs time. Warnings and errors come either way.
         let logging_on = log::max_level() >= log::LevelFilter::Info;
-        let instance = import
+        self.import
             .instantiate_cs(instance_name, false, logging_on)
-            .map_err(load_err)?;
+            .map_err(|source| CosimError::Load {
+                path: self.shown.clone(),
+                source,
+            })
+    }
+}
+
+/// One instantiated FMU with its variables by name.
+pub struct Slave {
+    name: String,
+    instance_name: String,
+    // Declared before `fmu`: the instance is freed before the import's directory goes.
+    instance: InstanceCS,
+    fmu: std::sync::Arc<Fmu>,
+    /// Whether a run has used the instance since it was made or reset.
+    used: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Real,
+    Integer,
+    Boolean,
+    Other,
+}
+
+impl Slave {
+    /// Unpacks, loads and instantiates the FMU at `path`.
+    pub fn load(path: &FsPath, instance_name: &str) -> Result<Self, CosimError> {
+        Self::of(std::sync::Arc::new(Fmu::open(path)?), instance_name)
+    }
+
+    /// A new instance of an FMU already loaded.
+    pub fn of(fmu: std::sync::Arc<Fmu>, instance_name: &str) -> Result<Self, CosimError> {
         Ok(Slave {
-            name: import.model_description().model_name.clone(),
-            instance,
-            _import: import,
-            vars,
+            name: fmu.name.clone(),
+            instance_name: instance_name.to_owned(),
+            instance: fmu.instantiate(instance_name)?,
+            fmu,
+            used: false,
         })
+    }
+
+    /// Makes the instance as new for the next run: `fmi2Reset` (every variable back to its
+    /// start value), or, where the FMU refuses the reset (after an error it may), a new instance
+    /// from the library already loaded. Nothing is unpacked or loaded again.
+    pub fn renew(&mut self) -> Result<(), CosimError> {
+        if !std::mem::take(&mut self.used) {
+            return Ok(());
+        }
+        if self.instance.reset().is_err() {
+            log::info!(
+                "{}: fmi2Reset refused, instantiating anew from the loaded library",
+                self.name
+            );
+            // The new instance is made before the old one is freed, so the library stays loaded.
+            let fresh = self.fmu.instantiate(&self.instance_name)?;
+            self.instance = fresh;
+        }
+        Ok(())
     }
 
     fn fail<E: std::fmt::Debug>(&self, call: &'static str, t: f64, e: E) -> CosimError {
@@ -235,7 +290,8 @@ impl Slave {
         names
             .iter()
             .map(|n| {
-                self.vars
+                self.fmu
+                    .vars
                     .get(*n)
                     .map(|v| v.0)
                     .ok_or_else(|| CosimError::UnknownVariable {
@@ -248,6 +304,7 @@ impl Slave {
 
     pub fn set(&mut self, name: &str, value: Value) -> Result<(), CosimError> {
         let &(vr, kind) = self
+            .fmu
             .vars
             .get(name)
             .ok_or_else(|| CosimError::UnknownVariable {
@@ -266,6 +323,7 @@ impl Slave {
     }
 
     pub fn setup(&mut self, params: &[(String, Value)], stop: f64) -> Result<(), CosimError> {
+        self.used = true;
         self.instance
             .setup_experiment(None, 0.0, Some(stop))
             .map_err(|e| self.fail("fmi2SetupExperiment", 0.0, e))?;
@@ -349,38 +407,75 @@ const CONTROLLER_OUT: [&str; 11] = [
     "p[1]", "p[2]",
 ];
 
-/// Runs the scenario through the two FMUs in `fmu_dir`. On a failed call the records so far are
-/// returned with the error. The last value is the time spent loading and initializing (s).
-pub fn run(spec: &RunSpec, fmu_dir: &FsPath) -> (Vec<Record>, Option<CosimError>, f64) {
-    let mut records = Vec::new();
-    let mut setup = 0.0;
-    let err = run_into(spec, fmu_dir, &mut records, &mut setup).err();
-    (records, err, setup)
+/// The controller and plant FMUs of one folder, each unpacked and loaded once, with one instance
+/// of each that every run renews ([`Slave::renew`]): what a sweep worker keeps for all its runs.
+pub struct Pair {
+    ctl: Slave,
+    plant: Slave,
+    /// Wall time of unpacking, loading and instantiating both (s).
+    pub load_time: f64,
 }
 
-fn run_into(
-    spec: &RunSpec,
-    fmu_dir: &FsPath,
-    records: &mut Vec<Record>,
-    setup: &mut f64,
-) -> Result<(), CosimError> {
-    let start = std::time::Instant::now();
-    let mut ctl = Slave::load(&fmu_dir.join("ImpedanceController.fmu"), "controller")?;
-    let mut plant = Slave::load(&fmu_dir.join("FlexibleJointArm.fmu"), "plant")?;
-    let mut ctl_params = controller_parameters(&spec.controller);
-    ctl_params.extend(online_parameters(&spec.estimator, spec.gain_time_constant));
-    ctl_params.extend(loop_parameters(spec));
-    let mut plant_params = plant_parameters(&spec.plant);
-    plant_params.extend(sensor_parameters(&spec.sensor));
-    ctl.setup(&ctl_params, spec.duration)?;
-    plant.setup(&plant_params, spec.duration)?;
-    ctl.exit_init()?;
-    plant.exit_init()?;
-    *setup = start.elapsed().as_secs_f64();
-    co_simulate(spec, &mut ctl, &mut plant, records)?;
-    ctl.terminate();
-    plant.terminate();
-    Ok(())
+impl Pair {
+    pub fn load(fmu_dir: &FsPath) -> Result<Self, CosimError> {
+        let start = std::time::Instant::now();
+        let ctl = Slave::load(&fmu_dir.join("ImpedanceController.fmu"), "controller")?;
+        let plant = Slave::load(&fmu_dir.join("FlexibleJointArm.fmu"), "plant")?;
+        Ok(Pair {
+            ctl,
+            plant,
+            load_time: start.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Runs the scenario on the renewed instances. On a failed call the records so far are
+    /// returned with the error. The last value is the time spent renewing, setting up and
+    /// initializing the instances (s).
+    pub fn run(&mut self, spec: &RunSpec) -> (Vec<Record>, Option<CosimError>, f64) {
+        let mut records = Vec::new();
+        let mut setup = 0.0;
+        let err = self.run_into(spec, &mut records, &mut setup).err();
+        (records, err, setup)
+    }
+
+    fn run_into(
+        &mut self,
+        spec: &RunSpec,
+        records: &mut Vec<Record>,
+        setup: &mut f64,
+    ) -> Result<(), CosimError> {
+        let start = std::time::Instant::now();
+        let (ctl, plant) = (&mut self.ctl, &mut self.plant);
+        ctl.renew()?;
+        plant.renew()?;
+        let mut ctl_params = controller_parameters(&spec.controller);
+        ctl_params.extend(online_parameters(&spec.estimator, spec.gain_time_constant));
+        ctl_params.extend(loop_parameters(spec));
+        let mut plant_params = plant_parameters(&spec.plant);
+        plant_params.extend(sensor_parameters(&spec.sensor));
+        ctl.setup(&ctl_params, spec.duration)?;
+        plant.setup(&plant_params, spec.duration)?;
+        ctl.exit_init()?;
+        plant.exit_init()?;
+        *setup = start.elapsed().as_secs_f64();
+        co_simulate(spec, ctl, plant, records)?;
+        ctl.terminate();
+        plant.terminate();
+        Ok(())
+    }
+}
+
+/// Runs the scenario through the two FMUs in `fmu_dir`, loaded for this run alone. On a failed
+/// call the records so far are returned with the error. The last value is the time spent
+/// loading and initializing (s).
+pub fn run(spec: &RunSpec, fmu_dir: &FsPath) -> (Vec<Record>, Option<CosimError>, f64) {
+    match Pair::load(fmu_dir) {
+        Ok(mut pair) => {
+            let (records, err, setup) = pair.run(spec);
+            (records, err, pair.load_time + setup)
+        }
+        Err(e) => (Vec::new(), Some(e), 0.0),
+    }
 }
 
 /// Steps the initialized controller and plant-like FMU (the plant, or FlexibleJointArmHIL) over

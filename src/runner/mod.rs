@@ -6,6 +6,7 @@ pub mod animate;
 pub mod cosim;
 pub mod figures;
 pub mod hil;
+pub mod logs;
 pub mod results;
 pub mod scenario;
 pub mod ssp;
@@ -39,45 +40,102 @@ impl RunOutput {
     }
 }
 
-/// Runs the scenario with its backend; `fmu_dir` holds the FMUs for [`Backend::Fmu`].
+/// Runs the scenario with its backend; `fmu_dir` holds the FMUs for [`Backend::Fmu`], loaded
+/// for this run alone (a sweep's workers keep theirs: [`Worker`]).
 pub fn simulate(spec: &RunSpec, fmu_dir: &Path) -> RunOutput {
-    let start = Instant::now();
-    let (records, error, setup_time) = match spec.backend {
-        Backend::Reference => {
-            let cfg = LoopConfig {
-                controller: spec.controller.clone(),
-                plant: spec.plant,
-                push: spec.push.clone(),
-                coupling: spec.coupling,
-                h: spec.step,
-                duration: spec.duration,
-                force_rate: false,
-                sensor: spec.sensor,
-                estimator: spec.estimator,
-                gain_time_constant: spec.gain_time_constant,
-                gain_schedule: spec.gain_schedule.clone(),
-            };
-            let (samples, err) = closed_loop::run_partial(&cfg);
-            (
-                samples.iter().map(Record::from_sample).collect(),
-                err.map(|e| e.to_string()),
-                0.0,
-            )
+    Worker::new(fmu_dir).simulate(spec)
+}
+
+/// What runs one after the other keep: the FMUs of one folder, unpacked and loaded at the first
+/// run that needs them and renewed for each next run ([`cosim::Pair`]), never loaded again.
+pub struct Worker {
+    fmu_dir: std::path::PathBuf,
+    pair: Option<cosim::Pair>,
+    loads: usize,
+}
+
+impl Worker {
+    pub fn new(fmu_dir: &Path) -> Self {
+        Worker {
+            fmu_dir: fmu_dir.to_path_buf(),
+            pair: None,
+            loads: 0,
         }
-        Backend::Fmu => {
-            let (records, err, setup) = cosim::run(spec, fmu_dir);
-            (records, err.map(|e| e.to_string()), setup)
+    }
+
+    /// The folder whose FMUs this worker runs.
+    pub fn fmu_dir(&self) -> &Path {
+        &self.fmu_dir
+    }
+
+    /// How many times this worker has unpacked and loaded the FMUs: 1 after any number of runs
+    /// that found them.
+    pub fn loads(&self) -> usize {
+        self.loads
+    }
+
+    /// Wall time of loading the FMUs (s), once they are loaded.
+    pub fn load_time(&self) -> Option<f64> {
+        self.pair.as_ref().map(|p| p.load_time)
+    }
+
+    /// Runs the scenario with its backend. A run that fails leaves the FMUs to the next run,
+    /// renewed; FMUs that cannot be loaded are tried again at the next run.
+    pub fn simulate(&mut self, spec: &RunSpec) -> RunOutput {
+        let start = Instant::now();
+        let (records, error, setup_time) = match spec.backend {
+            Backend::Reference => {
+                let cfg = LoopConfig {
+                    controller: spec.controller.clone(),
+                    plant: spec.plant,
+                    push: spec.push.clone(),
+                    coupling: spec.coupling,
+                    h: spec.step,
+                    duration: spec.duration,
+                    force_rate: false,
+                    sensor: spec.sensor,
+                    estimator: spec.estimator,
+                    gain_time_constant: spec.gain_time_constant,
+                    gain_schedule: spec.gain_schedule.clone(),
+                };
+                let (samples, err) = closed_loop::run_partial(&cfg);
+                (
+                    samples.iter().map(Record::from_sample).collect(),
+                    err.map(|e| e.to_string()),
+                    0.0,
+                )
+            }
+            Backend::Fmu => {
+                let loaded = match self.pair.take() {
+                    Some(p) => Ok((p, 0.0)),
+                    None => {
+                        self.loads += 1;
+                        cosim::Pair::load(&self.fmu_dir).map(|p| {
+                            let t = p.load_time;
+                            (p, t)
+                        })
+                    }
+                };
+                match loaded {
+                    Ok((mut pair, load)) => {
+                        let (records, err, setup) = pair.run(spec);
+                        self.pair = Some(pair);
+                        (records, err.map(|e| e.to_string()), load + setup)
+                    }
+                    Err(e) => (Vec::new(), Some(e.to_string()), 0.0),
+                }
+            }
+        };
+        let wall_time = start.elapsed().as_secs_f64() - setup_time;
+        let summary = Summary::of(spec, &records);
+        RunOutput {
+            records,
+            summary,
+            wall_time,
+            setup_time,
+            error,
+            hil: None,
         }
-    };
-    let wall_time = start.elapsed().as_secs_f64() - setup_time;
-    let summary = Summary::of(spec, &records);
-    RunOutput {
-        records,
-        summary,
-        wall_time,
-        setup_time,
-        error,
-        hil: None,
     }
 }
 

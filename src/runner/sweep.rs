@@ -20,8 +20,9 @@
 //! A field is named by its path in the scenario file; `[i]` picks the i-th (from 1) element of a
 //! pair: `gains.K_theta[2]` is the second element of `K_theta` in `[gains]`.
 
+use super::logs::{self, Warning};
 use super::scenario::{read_file, RunSpec, Scenario, ScenarioError};
-use super::{simulate, RunOutput};
+use super::{RunOutput, Worker};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -376,6 +377,8 @@ pub struct Row {
     pub stable: bool,
     /// Why the run ended early, as the runner says it (not in `summary.csv`).
     pub error: Option<String>,
+    /// What the FMUs warned of during the run, by kind ([`logs`]).
+    pub warnings: Vec<Warning>,
 }
 
 impl Row {
@@ -400,14 +403,39 @@ impl Row {
             completed,
             stable,
             error: out.error.clone(),
+            warnings: Vec::new(),
             point,
         }
     }
 }
 
-/// Runs one point of a sweep: what each worker thread, or a Dask task, does.
+/// Runs one point of a sweep on a worker's FMUs, the FMUs' warnings taken into the row: what
+/// each worker thread, or a Dask task, does. With `keep`, the run's results.csv is written into
+/// that folder.
+pub fn run_point_with(point: &Point, worker: &mut Worker, keep: Option<&Path>) -> Row {
+    let (out, warnings) = logs::capture(|| worker.simulate(&point.spec));
+    let mut row = Row::of(point.clone(), &out);
+    row.warnings = warnings;
+    if let Some(dir) = keep {
+        let written = std::fs::create_dir_all(dir)
+            .and_then(|_| super::results::write_csv(&dir.join("results.csv"), &out.records));
+        if let Err(e) = written {
+            log::error!("cannot write {}: {e}", dir.display());
+        }
+    }
+    row
+}
+
+/// [`run_point_with`] on FMUs loaded for this point alone.
 pub fn run_point(point: &Point, fmu_dir: &Path) -> Row {
-    Row::of(point.clone(), &simulate(&point.spec, fmu_dir))
+    run_point_with(point, &mut Worker::new(fmu_dir), None)
+}
+
+/// What a sweep writes besides its summary.
+#[derive(Debug, Clone, Default)]
+pub struct Keep {
+    /// Each run's results.csv, in `runs/<run>/` of this folder (`sweep --save-runs`).
+    pub runs: Option<PathBuf>,
 }
 
 /// Runs every point on all cores and writes `summary.csv`, `map.png` and `metrics.png` into
@@ -416,9 +444,10 @@ pub fn run(
     sweep: &Sweep,
     fmu_dir: &Path,
     out_dir: &Path,
+    keep: &Keep,
 ) -> Result<Vec<Row>, Box<dyn std::error::Error>> {
     std::fs::create_dir_all(out_dir)?;
-    let rows = run_all(sweep, fmu_dir);
+    let rows = run_all_keeping(sweep, fmu_dir, keep);
     let summary = write_outputs(sweep, &rows, out_dir)?;
     let stable = rows.iter().filter(|r| r.stable).count();
     println!(
@@ -433,6 +462,13 @@ pub fn run(
 
 /// Runs every point on all cores with a progress bar; the rows in the sweep's point order.
 pub fn run_all(sweep: &Sweep, fmu_dir: &Path) -> Vec<Row> {
+    run_all_keeping(sweep, fmu_dir, &Keep::default())
+}
+
+/// [`run_all`], writing what `keep` asks. Each worker thread loads the FMUs once and renews
+/// them for each of its runs; under the progress bar, one line per kind of warning the FMUs
+/// gave, with the runs it concerns.
+pub fn run_all_keeping(sweep: &Sweep, fmu_dir: &Path, keep: &Keep) -> Vec<Row> {
     let n = sweep.points.len();
     let bar = ProgressBar::new(n as u64);
     bar.set_style(
@@ -448,24 +484,46 @@ pub fn run_all(sweep: &Sweep, fmu_dir: &Path) -> Vec<Row> {
         .min(n.max(1));
     std::thread::scope(|s| {
         for _ in 0..workers {
-            s.spawn(|| loop {
-                let k = next.fetch_add(1, Ordering::Relaxed);
-                let Some(point) = sweep.points.get(k) else {
-                    break;
-                };
-                let row = run_point(point, fmu_dir);
-                rows.lock()
-                    .expect("no worker panics while holding the lock")[k] = Some(row);
-                bar.inc(1);
+            s.spawn(|| {
+                let mut worker = Worker::new(fmu_dir);
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(point) = sweep.points.get(k) else {
+                        break;
+                    };
+                    let dir = keep
+                        .runs
+                        .as_ref()
+                        .map(|d| d.join("runs").join(k.to_string()));
+                    let row = run_point_with(point, &mut worker, dir.as_deref());
+                    rows.lock()
+                        .expect("no worker panics while holding the lock")[k] = Some(row);
+                    bar.inc(1);
+                }
             });
         }
     });
     bar.finish();
-    rows.into_inner()
+    let rows: Vec<Row> = rows
+        .into_inner()
         .expect("no worker panics while holding the lock")
         .into_iter()
         .map(|r| r.expect("every point ran"))
-        .collect()
+        .collect();
+    for line in warning_lines(&rows) {
+        eprintln!("  warning: {line}");
+    }
+    rows
+}
+
+/// One line per kind of warning in `rows`, with the runs it concerns ([`logs::lines`]).
+pub fn warning_lines(rows: &[Row]) -> Vec<String> {
+    logs::lines(
+        rows.iter()
+            .enumerate()
+            .map(|(k, r)| (k, r.warnings.as_slice())),
+        rows.len(),
+    )
 }
 
 /// Writes `summary.csv`, `map.png` (a sweep over two fields) and `metrics.png` (one or two
@@ -487,7 +545,7 @@ pub fn write_outputs(
 }
 
 /// The result columns of a `summary.csv` row, after `run`, `coupling` and the swept fields.
-pub const RESULT_COLUMNS: [&str; 12] = [
+pub const RESULT_COLUMNS: [&str; 13] = [
     "free_error_m",
     "compliance_ratio",
     "peak_u1",
@@ -500,6 +558,7 @@ pub const RESULT_COLUMNS: [&str; 12] = [
     "compliance2_ratio",
     "completed",
     "stable",
+    "warnings",
 ];
 
 fn write_csv(
@@ -531,6 +590,7 @@ fn write_csv(
         );
         rec.push(r.completed.to_string());
         rec.push(r.stable.to_string());
+        rec.push(logs::to_field(&r.warnings));
         w.write_record(&rec)?;
     }
     w.flush()?;

@@ -23,6 +23,7 @@ import html
 import math
 import os
 import pathlib
+import sys
 import uuid
 from dataclasses import dataclass
 from typing import Any, Iterator, Mapping, Optional, Sequence, Union
@@ -353,8 +354,8 @@ def _row(point: Point, results: Mapping[str, Any]) -> dict:
 
 def _failed_row(point: Point, why: str) -> dict:
     nan = math.nan
-    results = dict.fromkeys(RESULT_COLUMNS[:-3], nan)
-    results.update(completed=False, stable=False, error=why)
+    results = dict.fromkeys(RESULT_COLUMNS, nan)
+    results.update(completed=False, stable=False, warnings="", error=why)
     return _row(point, results)
 
 
@@ -439,7 +440,7 @@ def sweep(
     out: Optional[Union[str, os.PathLike]] = None,
     fmu_dir: Optional[Union[str, os.PathLike]] = None,
     progress: bool = True,
-    batch: int = 1,
+    batch: Optional[int] = None,
 ) -> SweepResult:
     """Runs a sweep (a TOML file or a dict with the same fields) and returns its summary table.
 
@@ -452,10 +453,16 @@ def sweep(
 
     ``out``: also write summary.csv and map.png there, as the command line does.
     ``fmu_dir``: FMUs other than the package's (on a cluster: a path valid on every worker).
-    ``batch``: runs per Dask task (default 1). Short runs on many workers spend a larger share
-    in Dask's per-task cost; a few runs per task amortize it (the rows are the same).
+    ``batch``: runs per Dask task. By default, enough that each worker gets about
+    :data:`TASKS_PER_WORKER` tasks: a task is then many runs, far above Dask's own cost per task
+    (several milliseconds, against a few for a short run), and the load stays balanced. The rows
+    are the same whatever the batch. Each worker thread loads the FMUs once, at its first task,
+    and renews them for every later run.
+
+    What the FMUs warn of goes into each row's ``warnings`` (kind and count) and, after the
+    sweep, one line per kind with the runs it concerns on stderr, not one line per run.
     """
-    if batch < 1:
+    if batch is not None and batch < 1:
         raise ValueError(f"batch must be at least 1, not {batch!r}")
     name, fields, points = _plan(sweep)
     arg = _sweep_arg(sweep)
@@ -466,10 +473,20 @@ def sweep(
         results = _native.sweep_local(arg, folder, out_dir)
         rows = [_row(p, r) for p, r in zip(points, results)]
     else:
+        if batch is None:
+            workers = max(1, len(client.scheduler_info().get("workers", {})))
+            batch = max(1, math.ceil(len(points) / (TASKS_PER_WORKER * workers)))
         rows = _dask_rows(client, name, points, fmu_dir, progress, batch)
         if out_dir is not None:
             _native.write_sweep_outputs(arg, rows, out_dir)
+        for line in _native.warning_lines([(r["run"], r["warnings"] or "") for r in rows], len(rows)):
+            print(f"  warning: {line}", file=sys.stderr)
     return SweepResult(name, fields, rows, out_dir)
+
+
+#: Tasks per Dask worker of a sweep whose ``batch`` is not given: enough to balance the load
+#: when runs differ in cost, few enough that Dask's cost per task is small against a task's.
+TASKS_PER_WORKER = 8
 
 
 def run_points(points: Sequence[Point], fmu_dir: Optional[Union[str, os.PathLike]] = None) -> list:

@@ -460,6 +460,7 @@ fn result_dict<'py>(py: Python<'py>, r: &Row) -> PyResult<Bound<'py, PyDict>> {
     d.set_item("completed", r.completed)?;
     d.set_item("stable", r.stable)?;
     d.set_item("error", r.error.as_deref())?;
+    d.set_item("warnings", rs::logs::to_field(&r.warnings))?;
     Ok(d)
 }
 
@@ -490,6 +491,34 @@ fn sweep_local<'py>(
     rows.iter().map(|r| result_dict(py, r)).collect()
 }
 
+thread_local! {
+    /// Each thread's FMUs, one worker per folder: a Dask worker's thread loads them at its first
+    /// task and every later run renews them (src/runner/mod.rs, `Worker`).
+    static WORKERS: std::cell::RefCell<Vec<rs::Worker>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The wall time this thread spent loading the FMUs of `fmu_dir` (s), or None where it has not.
+#[pyfunction]
+fn load_time(fmu_dir: PathBuf) -> Option<f64> {
+    WORKERS.with(|w| {
+        w.borrow()
+            .iter()
+            .find(|w| w.fmu_dir() == fmu_dir)
+            .and_then(|w| w.load_time())
+    })
+}
+
+/// One line per kind of warning of a sweep's rows, with the runs it concerns: `rows` gives each
+/// row's run index and its `warnings` field, `total` the sweep's runs.
+#[pyfunction]
+fn warning_lines(rows: Vec<(usize, String)>, total: usize) -> Vec<String> {
+    let parsed: Vec<(usize, Vec<rs::logs::Warning>)> = rows
+        .iter()
+        .map(|(k, w)| (*k, rs::logs::from_field(w)))
+        .collect();
+    rs::logs::lines(parsed.iter().map(|(k, w)| (*k, w.as_slice())), total)
+}
+
 /// Runs one point of a sweep, given by its scenario text (from `sweep_plan`): what a Dask task
 /// does. Returns the row's results; with `signals`, also the run (as `run` returns it) under
 /// the key `run`, from the same simulation.
@@ -508,8 +537,22 @@ fn run_point<'py>(
         spec,
         scenario: scenario.to_owned(),
     };
-    let out = py.detach(|| rs::simulate(&point.spec, &fmu_dir));
-    let d = result_dict(py, &Row::of(point.clone(), &out))?;
+    let (out, warnings) = py.detach(|| {
+        WORKERS.with(|w| {
+            let mut workers = w.borrow_mut();
+            let worker = match workers.iter().position(|w| w.fmu_dir() == fmu_dir) {
+                Some(k) => &mut workers[k],
+                None => {
+                    workers.push(rs::Worker::new(&fmu_dir));
+                    workers.last_mut().expect("just pushed")
+                }
+            };
+            rs::logs::capture(|| worker.simulate(&point.spec))
+        })
+    });
+    let mut row = Row::of(point.clone(), &out);
+    row.warnings = warnings;
+    let d = result_dict(py, &row)?;
     if signals {
         d.set_item("run", run_dict(py, &point.spec, &out)?)?;
     }
@@ -563,6 +606,7 @@ fn write_sweep_outputs(
                 completed: get(d, "completed")?,
                 stable: get(d, "stable")?,
                 error: get(d, "error")?,
+                warnings: rs::logs::from_field(&get::<String>(d, "warnings")?),
             })
         })
         .collect::<PyResult<Vec<Row>>>()?;
@@ -616,7 +660,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
         .unwrap_or(log::LevelFilter::Warn);
     let logger = pyo3_log::Logger::new(py, pyo3_log::Caching::LoggersAndLevels)?.filter(level);
     // A second import of the module in one process keeps the first logger.
-    if log::set_boxed_logger(Box::new(FmuLog(logger))).is_ok() {
+    if log::set_boxed_logger(Box::new(rs::logs::Capturing(FmuLog(logger)))).is_ok() {
         log::set_max_level(level);
     }
     m.add("ScenarioError", py.get_type::<ScenarioError>())?;
@@ -634,5 +678,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sweep_local, m)?)?;
     m.add_function(wrap_pyfunction!(run_point, m)?)?;
     m.add_function(wrap_pyfunction!(write_sweep_outputs, m)?)?;
+    m.add_function(wrap_pyfunction!(load_time, m)?)?;
+    m.add_function(wrap_pyfunction!(warning_lines, m)?)?;
     Ok(())
 }
