@@ -133,8 +133,12 @@ fn main_job(fmu_dir: &std::path::Path) -> Result<()> {
     runner::ensure_fmus(fmu_dir)?;
     let spec = RunSpec::default();
     let dir = PathBuf::from("out").join(&spec.name);
-    let out = runner::run_and_report(&spec, fmu_dir, &dir)?;
-    runner::animate_run(&spec, &out, &dir, &Default::default())?;
+    runner::run_report_and_animate(
+        &spec,
+        &dir,
+        || runner::simulate(&spec, fmu_dir),
+        Some(&Default::default()),
+    )?;
     println!(
         "  total wall time:             {:.3} s",
         start.elapsed().as_secs_f64()
@@ -163,11 +167,13 @@ fn run_file(
         runner::ensure_fmus(fmu_dir)?;
     }
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(&spec.name));
-    let result = runner::run_and_report(&spec, fmu_dir, &out)?;
     // A run that stopped early is animated too: it shows how.
-    if let Some(opts) = &animation {
-        runner::animate_run(&spec, &result, &out, opts)?;
-    }
+    let (result, _) = runner::run_report_and_animate(
+        &spec,
+        &out,
+        || runner::simulate(&spec, fmu_dir),
+        animation.as_ref(),
+    )?;
     match result.error {
         Some(e) => Err(format!("the run stopped early: {e}").into()),
         None => Ok(()),

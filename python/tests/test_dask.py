@@ -217,3 +217,37 @@ def test_the_command_line_runs_a_sweep_on_a_running_cluster(client, tmp_path):
     assert f"on {address}: 2 workers" in done.stdout and "grid: 12 runs" in done.stdout
     flexjoint.sweep(file, out=tmp_path / "local")
     assert (tmp_path / "dask" / "summary.csv").read_bytes() == (tmp_path / "local" / "summary.csv").read_bytes()
+
+
+def _load_time_on_this_worker(fmu_dir):
+    # Runs as a task: on the worker's executor thread, the one that ran the sweep's tasks.
+    from flexjoint import _native
+
+    return _native.load_time(fmu_dir)
+
+
+def test_workers_load_the_fmus_once_and_the_warnings_come_by_kind(client, capfd):
+    # GRID's K_theta[2] = 4.5 and 7 are unstable behind the delay, 7 also with feedthrough:
+    # the controller FMU warns in those runs, once each.
+    remote = flexjoint.sweep(GRID, client, progress=False)
+    warned = [r for r in remote if r["warnings"]]
+    assert warned and all(
+        r["warnings"] == "controller FMU: the sampled motor loop of joint 2 is unstable ×1" for r in warned
+    ), [r["warnings"] for r in warned]
+    assert all(not r["warnings"] for r in remote if r["stable"]), "a stable run has no warning"
+    err = capfd.readouterr().err
+    lines = [l for l in err.splitlines() if "warning: controller FMU: the sampled motor loop" in l]
+    assert len(lines) == 1, err
+    assert f"in {len(warned)} of {len(remote)} runs" in lines[0]
+    # The local sweep's rows carry the same warnings.
+    local = flexjoint.sweep(GRID, progress=False)
+    assert [r["warnings"] for r in local] == [r["warnings"] for r in remote]
+    # Each worker's thread loaded the FMUs once and kept them for every later task.
+    folder = flexjoint.fmu_dir()
+    workers = list(client.scheduler_info()["workers"])
+    first = [client.submit(_load_time_on_this_worker, folder, workers=[w], pure=False).result() for w in workers]
+    flexjoint.sweep(GRID, client, progress=False, batch=1)
+    again = [client.submit(_load_time_on_this_worker, folder, workers=[w], pure=False).result() for w in workers]
+    ran = [t for t in first if t is not None]
+    assert ran, "no worker ran a task of the sweep"
+    assert [t for t in again if t is not None][: len(ran)] == ran, "a worker loaded the FMUs again"

@@ -141,8 +141,8 @@ def test_a_run_that_cannot_load_its_fmus_raises_the_runners_message(tmp_path):
 
 
 def test_the_fmus_log_lines_reach_pythons_logging(caplog):
-    # A 1e9 N push throws the plant far outside the model's range; the controller FMU refuses to
-    # give the non-finite torque its law computes, and its log line says so. Behind a one-step
+    # A 1e9 N push throws the plant far outside the model's range in one step; the plant FMU
+    # refuses the next, whose state would not stay finite, and its log line says so. Behind a one-step
     # delay the paper's K_theta[2] = 4.5 is unstable (docs/control-law.md (39)): its warning
     # comes first.
     absurd = {
@@ -155,10 +155,11 @@ def test_the_fmus_log_lines_reach_pythons_logging(caplog):
         with pytest.raises(flexjoint.RunError, match="see the FMU's log above") as e:
             flexjoint.run(absurd)
     assert len(e.value.run) > 0
-    fmu = [r for r in caplog.records if r.name == "flexjoint.fmu.controller"]
-    assert any(r.levelname == "ERROR" and "the law produced a non-finite" in r.getMessage() for r in fmu), [
+    plant = [r for r in caplog.records if r.name == "flexjoint.fmu.plant"]
+    assert any(r.levelname == "WARNING" and "beyond what the model can integrate" in r.getMessage() for r in plant), [
         (r.name, r.levelname, r.getMessage()) for r in caplog.records
     ]
+    fmu = [r for r in caplog.records if r.name == "flexjoint.fmu.controller"]
     assert any(r.levelname == "WARNING" and "sampled motor loop of joint" in r.getMessage() for r in fmu)
 
 

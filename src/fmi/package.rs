@@ -178,7 +178,11 @@ fn write_fmu_version(
     ];
     for (name, data) in files {
         let opts = if name.starts_with("binaries/") {
-            opts.unix_permissions(0o755)
+            // The binary is stored, not deflated (FMI allows both): an importer then unpacks it
+            // by copying, which takes a few milliseconds against 20 to 30 for inflating it
+            // (measured, issue 28), for an archive of 6.5 rather than 2.4 MB.
+            opts.compression_method(zip::CompressionMethod::Stored)
+                .unix_permissions(0o755)
         } else {
             opts.unix_permissions(0o644)
         };

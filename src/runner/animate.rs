@@ -472,6 +472,21 @@ impl Palette {
         })
     }
 
+    /// The palette indices of a row of RGB pixels, appended to `out`. Drawn rows are long runs
+    /// of one colour (white, a line), so a pixel like the one before takes its index unlooked.
+    fn map_row(&mut self, rgb: &[u8], out: &mut Vec<u8>) {
+        let mut last: Option<([u8; 3], u8)> = None;
+        for p in rgb.chunks_exact(3) {
+            let c = [p[0], p[1], p[2]];
+            let index = match last {
+                Some((l, i)) if l == c => i,
+                _ => self.index(c),
+            };
+            last = Some((c, index));
+            out.push(index);
+        }
+    }
+
     fn table(&self) -> Vec<u8> {
         self.colors.iter().flatten().copied().collect()
     }
@@ -529,51 +544,49 @@ pub fn write(
     let view = View::of(scene, records);
     let top = deflection_top(records);
     let plan = polyline(records.iter().map(|r| view.pixel(r.p_d)));
-    let (w, h) = (SIZE.0 as usize, SIZE.1 as usize);
-    let mut palette = Palette::new();
+    let drawing = Drawing {
+        scene,
+        view: &view,
+        top,
+        plan: &plan,
+        records,
+        opts,
+    };
+    // The frames are drawn and encoded on every core, in contiguous parts: each part draws the
+    // frame before its first again (from scratch) to know what changed, so the file is the
+    // same, to the byte, whatever the number of parts.
+    let parts = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, shown.len().div_ceil(8).max(1));
+    let size = shown.len().div_ceil(parts);
+    let encoded: Vec<Result<Vec<gif::Frame<'static>>, String>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..parts)
+            .map(|p| {
+                let range = p * size..((p + 1) * size).min(shown.len());
+                let (shown, drawing) = (&shown, &drawing);
+                s.spawn(move || drawing.part(shown, range).map_err(|e| e.to_string()))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err("a frame's drawing panicked".into()))
+            })
+            .collect()
+    });
     let file =
         std::fs::File::create(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     let mut gif = gif::Encoder::new(
         std::io::BufWriter::new(file),
         SIZE.0 as u16,
         SIZE.1 as u16,
-        &palette.table(),
+        &Palette::new().table(),
     )?;
     gif.set_repeat(gif::Repeat::Infinite)?;
-    let mut rgb = vec![0u8; 3 * w * h];
-    let mut before: Option<Vec<u8>> = None;
-    for &k in &shown {
-        {
-            let root = BitMapBackend::with_buffer(&mut rgb, SIZE).into_drawing_area();
-            draw_frame(&root, scene, &view, top, &plan, records, k, opts)?;
-            root.present()?;
-        }
-        let (left, top_row, width, height) = match &before {
-            None => (0, 0, w, h),
-            // An unchanged frame still takes its time: one pixel, as it was.
-            Some(b) => changed(b, &rgb, w).unwrap_or((0, 0, 1, 1)),
-        };
-        // Only the changed part is looked up in the palette and encoded.
-        let part: Vec<u8> = rgb
-            .chunks_exact(3 * w)
-            .skip(top_row)
-            .take(height)
-            .flat_map(|row| row[3 * left..3 * (left + width)].chunks_exact(3))
-            .map(|p| palette.index([p[0], p[1], p[2]]))
-            .collect();
-        gif.write_frame(&gif::Frame {
-            delay: opts.delay_cs() as u16,
-            dispose: gif::DisposalMethod::Keep,
-            left: left as u16,
-            top: top_row as u16,
-            width: width as u16,
-            height: height as u16,
-            buffer: std::borrow::Cow::Owned(part),
-            ..gif::Frame::default()
-        })?;
-        match &mut before {
-            Some(b) => b.copy_from_slice(&rgb),
-            None => before = Some(rgb.clone()),
+    for part in encoded {
+        for frame in part? {
+            gif.write_lzw_pre_encoded_frame(&frame)?;
         }
     }
     let mut out = gif.into_inner()?;
@@ -586,6 +599,83 @@ pub fn write(
         bytes,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// What every frame of one animation is drawn from.
+struct Drawing<'a> {
+    scene: &'a Scene,
+    view: &'a View,
+    top: f64,
+    plan: &'a [(i32, i32)],
+    records: &'a [Record],
+    opts: &'a Options,
+}
+
+impl Drawing<'_> {
+    fn draw(&self, rgb: &mut [u8], k: usize) -> DrawResult {
+        let root = BitMapBackend::with_buffer(rgb, SIZE).into_drawing_area();
+        draw_frame(
+            &root,
+            self.scene,
+            self.view,
+            self.top,
+            self.plan,
+            self.records,
+            k,
+            self.opts,
+        )?;
+        root.present()?;
+        Ok(())
+    }
+
+    /// The frames `range` of `shown`, each the rectangle that changed since the frame before
+    /// (the first frame whole), mapped to the palette and LZW-encoded.
+    fn part(
+        &self,
+        shown: &[usize],
+        range: std::ops::Range<usize>,
+    ) -> Result<Vec<gif::Frame<'static>>, Box<dyn std::error::Error>> {
+        let (w, h) = (SIZE.0 as usize, SIZE.1 as usize);
+        let mut palette = Palette::new();
+        let mut rgb = vec![0u8; 3 * w * h];
+        let mut before: Option<Vec<u8>> = None;
+        if range.start > 0 {
+            let mut b = vec![0u8; 3 * w * h];
+            self.draw(&mut b, shown[range.start - 1])?;
+            before = Some(b);
+        }
+        let mut out = Vec::with_capacity(range.len());
+        for &k in &shown[range] {
+            self.draw(&mut rgb, k)?;
+            let (left, top_row, width, height) = match &before {
+                None => (0, 0, w, h),
+                // An unchanged frame still takes its time: one pixel, as it was.
+                Some(b) => changed(b, &rgb, w).unwrap_or((0, 0, 1, 1)),
+            };
+            // Only the changed part is looked up in the palette and encoded.
+            let mut part = Vec::with_capacity(width * height);
+            for row in rgb.chunks_exact(3 * w).skip(top_row).take(height) {
+                palette.map_row(&row[3 * left..3 * (left + width)], &mut part);
+            }
+            let mut frame = gif::Frame {
+                delay: self.opts.delay_cs() as u16,
+                dispose: gif::DisposalMethod::Keep,
+                left: left as u16,
+                top: top_row as u16,
+                width: width as u16,
+                height: height as u16,
+                buffer: std::borrow::Cow::Owned(part),
+                ..gif::Frame::default()
+            };
+            frame.make_lzw_pre_encoded();
+            out.push(frame);
+            match &mut before {
+                Some(b) => b.copy_from_slice(&rgb),
+                None => before = Some(rgb.clone()),
+            }
+        }
+        Ok(out)
+    }
 }
 
 /// One frame: record `k` of `records`.

@@ -419,8 +419,15 @@ pub struct Pair {
 impl Pair {
     pub fn load(fmu_dir: &FsPath) -> Result<Self, CosimError> {
         let start = std::time::Instant::now();
-        let ctl = Slave::load(&fmu_dir.join("ImpedanceController.fmu"), "controller")?;
-        let plant = Slave::load(&fmu_dir.join("FlexibleJointArm.fmu"), "plant")?;
+        // The two are unpacked side by side (the copying and parsing of one does not wait for
+        // the other's); each is instantiated here.
+        let (ctl, plant) = std::thread::scope(|s| {
+            let plant = s.spawn(|| Fmu::open(&fmu_dir.join("FlexibleJointArm.fmu")));
+            let ctl = Fmu::open(&fmu_dir.join("ImpedanceController.fmu"));
+            (ctl, plant.join().expect("unpacking an FMU does not panic"))
+        });
+        let ctl = Slave::of(std::sync::Arc::new(ctl?), "controller")?;
+        let plant = Slave::of(std::sync::Arc::new(plant?), "plant")?;
         Ok(Pair {
             ctl,
             plant,

@@ -154,6 +154,19 @@ pub fn run_and_report_with(
     out_dir: &Path,
     run: impl FnOnce() -> RunOutput,
 ) -> Result<RunOutput, Box<dyn std::error::Error>> {
+    run_report_and_animate(spec, out_dir, run, None).map(|(out, _)| out)
+}
+
+/// [`run_and_report_with`], and with `animation` the run's animation ([`animate_run`]) too,
+/// drawn while the CSV and the figures are written: the three take the run's records alone,
+/// so they go side by side on the cores rather than one after the other (issue 28). The
+/// animation's line comes after the summary.
+pub fn run_report_and_animate(
+    spec: &RunSpec,
+    out_dir: &Path,
+    run: impl FnOnce() -> RunOutput,
+    animation: Option<&animate::Options>,
+) -> Result<(RunOutput, Option<animate::Written>), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(out_dir)
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
     let out = run();
@@ -163,11 +176,32 @@ pub fn run_and_report_with(
             .unwrap_or_else(|| "the run produced no samples".into())
             .into());
     }
+    type Drawn<T> = Result<T, String>;
     let csv = out_dir.join("results.csv");
-    results::write_csv(&csv, &out.records)?;
-    let pictures = figures::write_all(out_dir, &out.records).map_err(|e| {
-        format!("cannot draw the figures: {e} (are fonts installed? fonts-dejavu-core)")
-    })?;
+    let (written, csv_done, pictures) = std::thread::scope(|s| {
+        let gif = animation.map(|opts| {
+            let (out, path) = (&out, out_dir.join(animate::FILE_NAME));
+            s.spawn(move || -> Drawn<animate::Written> {
+                animate::write(&path, &animate::Scene::of(spec), &out.records, opts)
+                    .map_err(|e| format!("cannot draw {}: {e}", path.display()))
+            })
+        });
+        let table = s.spawn(|| -> Drawn<()> {
+            results::write_csv(&csv, &out.records)
+                .map_err(|e| format!("cannot write {}: {e}", csv.display()))
+        });
+        let pictures = figures::write_all(out_dir, &out.records).map_err(|e| {
+            format!("cannot draw the figures: {e} (are fonts installed? fonts-dejavu-core)")
+        });
+        let joined = |what: &str| format!("writing {what} panicked");
+        (
+            gif.map(|h| h.join().unwrap_or_else(|_| Err(joined("the animation")))),
+            table.join().unwrap_or_else(|_| Err(joined("the CSV"))),
+            pictures,
+        )
+    });
+    csv_done?;
+    let pictures = pictures?;
     let mut text = Vec::new();
     let backend = match (&out.hil, spec.backend) {
         (Some(h), _) => h.backend(),
@@ -249,7 +283,15 @@ pub fn run_and_report_with(
     )?;
     std::fs::write(out_dir.join("summary.txt"), &text)?;
     std::io::stdout().write_all(&text)?;
-    Ok(out)
+    let written = match (written, animation) {
+        (Some(w), Some(opts)) => {
+            let w = w?;
+            println!("{}", w.line(opts));
+            Some(w)
+        }
+        _ => None,
+    };
+    Ok((out, written))
 }
 
 /// Writes the run's animation ([`animate::FILE_NAME`]) into `out_dir` and prints what it cost,

@@ -447,14 +447,18 @@ pub fn run(
     keep: &Keep,
 ) -> Result<Vec<Row>, Box<dyn std::error::Error>> {
     std::fs::create_dir_all(out_dir)?;
+    let start = std::time::Instant::now();
     let rows = run_all_keeping(sweep, fmu_dir, keep);
+    let ran = start.elapsed().as_secs_f64();
     let summary = write_outputs(sweep, &rows, out_dir)?;
     let stable = rows.iter().filter(|r| r.stable).count();
     println!(
-        "{}: {} runs, {} stable; {}",
+        "{}: {} runs, {} stable, in {ran:.2} s ({:.0} runs/s; the summary and figures {:.2} s more); {}",
         sweep.name,
         rows.len(),
         stable,
+        rows.len() as f64 / ran.max(1e-9),
+        start.elapsed().as_secs_f64() - ran,
         summary.display()
     );
     Ok(rows)
@@ -652,6 +656,9 @@ fn map(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::erro
     Ok(())
 }
 
+/// The most lines of [`metrics`]: a second field of more values is drawn as points.
+const MAX_LINES: usize = 8;
+
 /// Four panels over the first field, one line per value of the second (and per coupling):
 /// tracking error while free, compliance of every push, torque ripple, and the time joint 2
 /// spends at its drive's limit (beyond it, where u_max is the paper's). A first field spanning
@@ -697,10 +704,28 @@ fn metrics(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::
     let several_couplings = rows
         .iter()
         .any(|r| r.point.coupling != rows[0].point.coupling);
-    // The lines: one per (second field's value, coupling), in the order of the rows.
+    // The lines: one per (second field's value, coupling), in the order of the rows. A second
+    // field of many values (random samples) would be a line and a legend entry per run: then
+    // each coupling's runs are points over the first field instead, with no line.
+    let mut seconds: Vec<f64> = Vec::new();
+    for r in rows {
+        if let Some(&v) = r.point.values.get(1) {
+            if !seconds.contains(&v) && seconds.len() <= MAX_LINES {
+                seconds.push(v);
+            }
+        }
+    }
+    let scatter = seconds.len() > MAX_LINES;
+    let second_of = |r: &Row| {
+        if scatter {
+            None
+        } else {
+            r.point.values.get(1).copied()
+        }
+    };
     let mut lines: Vec<(Option<f64>, String)> = Vec::new();
     for r in rows {
-        let key = (r.point.values.get(1).copied(), r.point.coupling.clone());
+        let key = (second_of(r), r.point.coupling.clone());
         if !lines.contains(&key) {
             lines.push(key);
         }
@@ -721,9 +746,7 @@ fn metrics(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::
         for (n, (second, coupling)) in lines.iter().enumerate() {
             let pts: Vec<&Row> = rows
                 .iter()
-                .filter(|r| {
-                    r.point.values.get(1).copied() == *second && &r.point.coupling == coupling
-                })
+                .filter(|r| second_of(r) == *second && &r.point.coupling == coupling)
                 .collect();
             let width = pts.first().map_or(0, |r| f(r).len());
             for j in 0..width {
@@ -746,12 +769,20 @@ fn metrics(path: &Path, sweep: &Sweep, rows: &[Row]) -> Result<(), Box<dyn std::
                         String::new()
                     },
                 );
-                c.draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))?
-                    .label(label)
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                    });
-                c.draw_series(line.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
+                let points =
+                    c.draw_series(line.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
+                if scatter {
+                    let label = format!("{label} ({} runs)", pts.len());
+                    points
+                        .label(label.trim_start())
+                        .legend(move |(x, y)| Circle::new((x + 10, y), 3, color.filled()));
+                } else {
+                    c.draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))?
+                        .label(label)
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                        });
+                }
             }
         }
         c.configure_series_labels()

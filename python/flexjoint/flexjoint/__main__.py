@@ -29,7 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sweep", help="run a sweep file: locally, or on a Dask cluster with --dask")
     s.add_argument("sweep")
     s.add_argument("--out", help="output folder; default out/sweep-<name>")
-    s.add_argument("--batch", type=int, default=1, help="runs per Dask task (default 1)")
+    s.add_argument("--batch", type=int, default=None, help="runs per Dask task (default: 8 tasks a worker)")
     s.add_argument(
         "--dask",
         metavar="ADDRESS",
