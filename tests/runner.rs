@@ -317,6 +317,67 @@ fn a_sweep_runs_every_point_and_maps_stability() {
     assert_eq!(p.spec.plant.arm.i_m[1], p.spec.controller.arm.i_m[1]);
 }
 
+/// A sweep through the FMUs as a user runs it: the controller FMU's warning of the unstable
+/// runs is one line for its kind after the progress bar, naming the runs, not one line a run;
+/// each row of summary.csv says what its run was warned of; `--save-runs` writes each run's
+/// results.csv, and without it no run's file is written.
+#[test]
+fn a_sweep_prints_one_line_per_kind_of_warning() {
+    let dir = tempdir().join("warned");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("warned.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "base = \"{}\"\ncouplings = [\"direct\"]\n[set]\nduration = 0.2\n\
+             [grid]\n\"gains.K_theta[2]\" = [2.0, 7.0, 2.5, 8.0]\n",
+            repo().join("scenarios/paper.toml").display()
+        ),
+    )
+    .unwrap();
+    let sweep = |extra: &[&str], out: &str| {
+        let done = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+            .env_remove("RUST_LOG")
+            .arg("--fmu-dir")
+            .arg(fmus())
+            .arg("sweep")
+            .arg(&file)
+            .arg("--out")
+            .arg(dir.join(out))
+            .args(extra)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&done.stderr).into_owned();
+        assert!(done.status.success(), "{err}");
+        err
+    };
+    let err = sweep(&[], "plain");
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains("FMU")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].starts_with(
+            "  warning: controller FMU: the sampled motor loop of joint 2 is unstable: \
+             in 2 of 4 runs (run 1, 3); first, run 1: t = 0, step h = 0.001 s: the sampled"
+        ),
+        "{err}"
+    );
+    let csv = std::fs::read_to_string(dir.join("plain/summary.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    assert_eq!(header.last(), Some(&"warnings"));
+    let warned: Vec<bool> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.ends_with("controller FMU: the sampled motor loop of joint 2 is unstable ×1"))
+        .collect();
+    assert_eq!(warned, [false, true, false, true], "{csv}");
+    assert!(!dir.join("plain/runs").exists());
+    sweep(&["--save-runs"], "kept");
+    for k in 0..4 {
+        let records = read_csv(&dir.join(format!("kept/runs/{k}/results.csv"))).unwrap();
+        assert_eq!(records.len(), 200, "run {k}");
+    }
+}
+
 #[test]
 fn bad_sweep_files_are_refused_with_the_field() {
     let dir = tempdir();

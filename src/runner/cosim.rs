@@ -412,6 +412,7 @@ const CONTROLLER_OUT: [&str; 11] = [
 pub struct Pair {
     ctl: Slave,
     plant: Slave,
+    wiring: Wiring,
     /// Wall time of unpacking, loading and instantiating both (s).
     pub load_time: f64,
 }
@@ -429,6 +430,7 @@ impl Pair {
         let ctl = Slave::of(std::sync::Arc::new(ctl?), "controller")?;
         let plant = Slave::of(std::sync::Arc::new(plant?), "plant")?;
         Ok(Pair {
+            wiring: Wiring::of(&ctl, &plant)?,
             ctl,
             plant,
             load_time: start.elapsed().as_secs_f64(),
@@ -465,7 +467,7 @@ impl Pair {
         ctl.exit_init()?;
         plant.exit_init()?;
         *setup = start.elapsed().as_secs_f64();
-        co_simulate(spec, ctl, plant, records)?;
+        co_simulate_wired(spec, ctl, plant, &self.wiring, records)?;
         ctl.terminate();
         plant.terminate();
         Ok(())
@@ -485,6 +487,34 @@ pub fn run(spec: &RunSpec, fmu_dir: &FsPath) -> (Vec<Record>, Option<CosimError>
     }
 }
 
+/// The connections of the loop as value references, looked up once per pair of FMUs: the
+/// plant's outputs to the controller's inputs, the controller's torque to the plant, the push,
+/// and what is recorded.
+pub struct Wiring {
+    plant_out: Vec<u32>,
+    plant_in: Vec<u32>,
+    ctl_in: Vec<u32>,
+    ctl_out: Vec<u32>,
+    saturated: u32,
+}
+
+impl Wiring {
+    pub fn of(ctl: &Slave, plant: &Slave) -> Result<Self, CosimError> {
+        let mut plant_out: Vec<&str> = PLANT_OUT_TO_CONTROLLER.to_vec();
+        plant_out.extend_from_slice(FORCE_RATE);
+        plant_out.extend(["p[1]", "p[2]"]);
+        let mut ctl_in: Vec<&str> = CONTROLLER_IN.to_vec();
+        ctl_in.extend_from_slice(FORCE_RATE);
+        Ok(Wiring {
+            plant_out: plant.vrs(&plant_out)?,
+            plant_in: plant.vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])?,
+            ctl_in: ctl.vrs(&ctl_in)?,
+            ctl_out: ctl.vrs(&CONTROLLER_OUT)?,
+            saturated: ctl.vrs(&["saturated"])?[0],
+        })
+    }
+}
+
 /// Steps the initialized controller and plant-like FMU (the plant, or FlexibleJointArmHIL) over
 /// the scenario, recording each communication point.
 pub fn co_simulate(
@@ -493,16 +523,26 @@ pub fn co_simulate(
     plant: &mut Slave,
     records: &mut Vec<Record>,
 ) -> Result<(), CosimError> {
-    let mut plant_out: Vec<&str> = PLANT_OUT_TO_CONTROLLER.to_vec();
-    plant_out.extend_from_slice(FORCE_RATE);
-    plant_out.extend(["p[1]", "p[2]"]);
-    let plant_out = plant.vrs(&plant_out)?;
-    let plant_in = plant.vrs(&["u[1]", "u[2]", "F_ext[1]", "F_ext[2]"])?;
-    let mut ctl_in: Vec<&str> = CONTROLLER_IN.to_vec();
-    ctl_in.extend_from_slice(FORCE_RATE);
-    let ctl_in = ctl.vrs(&ctl_in)?;
-    let ctl_out = ctl.vrs(&CONTROLLER_OUT)?;
-    let saturated = ctl.vrs(&["saturated"])?[0];
+    let wiring = Wiring::of(ctl, plant)?;
+    co_simulate_wired(spec, ctl, plant, &wiring, records)
+}
+
+/// [`co_simulate`] with the connections already looked up.
+pub fn co_simulate_wired(
+    spec: &RunSpec,
+    ctl: &mut Slave,
+    plant: &mut Slave,
+    wiring: &Wiring,
+    records: &mut Vec<Record>,
+) -> Result<(), CosimError> {
+    let Wiring {
+        plant_out,
+        plant_in,
+        ctl_in,
+        ctl_out,
+        saturated,
+    } = wiring;
+    let saturated = *saturated;
 
     let n = (spec.duration / spec.step).round() as usize;
     records.reserve(n);
@@ -524,11 +564,11 @@ pub fn co_simulate(
         let (f_ext, _) = spec.push.at(t);
         // The push is the plant's input at t; its sensor output F depends on it directly.
         plant.put(&plant_in[2..], &f_ext, t)?;
-        plant.get(&plant_out, &mut y, t)?;
+        plant.get(plant_out, &mut y, t)?;
         // The plant's first twelve outputs are the controller's inputs, in their order.
         let measured = Inputs::from_array(std::array::from_fn(|i| y[i]));
-        ctl.put(&ctl_in, &y[..12], t)?;
-        ctl.get(&ctl_out, &mut c, t)?;
+        ctl.put(ctl_in, &y[..12], t)?;
+        ctl.get(ctl_out, &mut c, t)?;
         let u = [c[0], c[1]];
         let applied = match spec.coupling {
             Coupling::DirectFeedthrough => u,

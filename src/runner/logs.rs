@@ -248,8 +248,8 @@ mod tests {
             count: n,
             first: format!("{k}, in full"),
         };
-        let r1 = vec![w("controller FMU: a", 1)];
-        let r2 = vec![w("controller FMU: a", 2), w("plant FMU: b", 1)];
+        let r1 = [w("controller FMU: a", 1)];
+        let r2 = [w("controller FMU: a", 2), w("plant FMU: b", 1)];
         let rows = [(0, &r1[..]), (3, &r2[..])];
         let l = lines(rows.into_iter(), 5);
         assert_eq!(
