@@ -544,11 +544,17 @@ pub fn write(
     let view = View::of(scene, records);
     let top = deflection_top(records);
     let plan = polyline(records.iter().map(|r| view.pixel(r.p_d)));
+    let mut background = vec![0u8; 3 * SIZE.0 as usize * SIZE.1 as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut background, SIZE).into_drawing_area();
+        draw_background(&root, scene, &view, top, &plan)?;
+        root.present()?;
+    }
     let drawing = Drawing {
+        background,
         scene,
         view: &view,
         top,
-        plan: &plan,
         records,
         opts,
     };
@@ -603,23 +609,24 @@ pub fn write(
 
 /// What every frame of one animation is drawn from.
 struct Drawing<'a> {
+    /// The frames' common background, RGB ([`draw_background`]).
+    background: Vec<u8>,
     scene: &'a Scene,
     view: &'a View,
     top: f64,
-    plan: &'a [(i32, i32)],
     records: &'a [Record],
     opts: &'a Options,
 }
 
 impl Drawing<'_> {
     fn draw(&self, rgb: &mut [u8], k: usize) -> DrawResult {
+        rgb.copy_from_slice(&self.background);
         let root = BitMapBackend::with_buffer(rgb, SIZE).into_drawing_area();
         draw_frame(
             &root,
             self.scene,
             self.view,
             self.top,
-            self.plan,
             self.records,
             k,
             self.opts,
@@ -678,21 +685,36 @@ impl Drawing<'_> {
     }
 }
 
-/// One frame: record `k` of `records`.
-#[allow(clippy::too_many_arguments)]
-fn draw_frame(
+/// What every frame shares, drawn once: the legend and scales, the wall and the planned path.
+/// A frame draws over it ([`draw_frame`]); what it draws first (the title, the push's label)
+/// lies outside the view, where the wall and the path are not, so the order is as it was.
+fn draw_background(
     root: &Area,
     scene: &Scene,
     view: &View,
     top: f64,
     plan: &[(i32, i32)],
+) -> DrawResult {
+    root.fill(&WHITE)?;
+    legend(root, scene, view, top)?;
+    if let Some(w) = &scene.wall {
+        wall(root, view, w)?;
+    }
+    root.draw(&PathElement::new(plan.to_vec(), PLAN_COLOR.stroke_width(2)))?;
+    Ok(())
+}
+
+/// One frame: record `k` of `records`, over the [`draw_background`].
+fn draw_frame(
+    root: &Area,
+    scene: &Scene,
+    view: &View,
+    top: f64,
     records: &[Record],
     k: usize,
     opts: &Options,
 ) -> DrawResult {
     let r = &records[k];
-    root.fill(&WHITE)?;
-    legend(root, scene, view, top)?;
     let pace = if opts.speed == 1.0 {
         String::new()
     } else {
@@ -711,10 +733,6 @@ fn draw_frame(
             (280, 13),
         )?;
     }
-    if let Some(w) = &scene.wall {
-        wall(root, view, w)?;
-    }
-    root.draw(&PathElement::new(plan.to_vec(), PLAN_COLOR.stroke_width(2)))?;
     let trace = polyline(records[..=k].iter().map(|r| view.pixel(r.p)));
     root.draw(&PathElement::new(trace, TRACE_COLOR.stroke_width(2)))?;
     // The base: a grey block under joint 1.
