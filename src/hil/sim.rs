@@ -10,7 +10,9 @@ use crate::plant::{ArmState, ReferencePlant, Sensor, SensorParams};
 
 /// A plant that a simulated robot can wrap: the reference plant, the Rapier plant.
 pub trait SimPlant: Send + 'static {
-    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64);
+    /// One period with u and f_ext held; an error where the plant cannot integrate it (its
+    /// state would leave the finite numbers), the plant then left where it was.
+    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) -> Result<(), String>;
     fn arm_state(&self) -> ArmState;
     /// Force on the robot's end effector from its environment (a wall), without the push.
     fn contact_force(&self) -> [f64; 2];
@@ -24,8 +26,10 @@ pub trait SimPlant: Send + 'static {
 }
 
 impl SimPlant for ReferencePlant {
-    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
-        ReferencePlant::step(self, u, f_ext, h)
+    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) -> Result<(), String> {
+        // The oracle steps whatever comes: a state that overflowed reads as not finite.
+        ReferencePlant::step(self, u, f_ext, h);
+        Ok(())
     }
     fn arm_state(&self) -> ArmState {
         *self.state()
@@ -45,8 +49,8 @@ impl SimPlant for ReferencePlant {
 }
 
 impl SimPlant for RapierPlant {
-    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) {
-        RapierPlant::step(self, u, f_ext, h)
+    fn step(&mut self, u: [f64; 2], f_ext: [f64; 2], h: f64) -> Result<(), String> {
+        RapierPlant::try_step(self, u, f_ext, h).map_err(|e| e.to_string())
     }
     fn arm_state(&self) -> ArmState {
         self.state()
@@ -81,6 +85,9 @@ pub struct SimRobot<P: SimPlant> {
     sensor: Sensor,
     /// Time since start, summed over the driver's periods (the sensor's sample times).
     t: f64,
+    /// Why the plant refused a period: every read fails until [`RobotDriver::recover`], as a
+    /// robot's sensors that stopped answering would.
+    failed: Option<String>,
 }
 
 impl<P: SimPlant> SimRobot<P> {
@@ -99,6 +106,7 @@ impl<P: SimPlant> SimRobot<P> {
             push: [0.0; 2],
             sensor,
             t: 0.0,
+            failed: None,
         }
     }
 }
@@ -112,6 +120,9 @@ impl<P: SimPlant> RobotDriver for SimRobot<P> {
         }
     }
     fn read(&mut self) -> Result<Sensors, RobotError> {
+        if let Some(why) = &self.failed {
+            return Err(RobotError(format!("the simulated arm stopped: {why}")));
+        }
         // Once per tick: the sample is taken and committed at once. The driver reports no force
         // rate, so the truth's is not needed, and the reading's is 0 as a robot's is.
         let truth = Truth {
@@ -136,11 +147,14 @@ impl<P: SimPlant> RobotDriver for SimRobot<P> {
         self.push = f;
     }
     fn advance(&mut self, h: f64) {
-        self.plant.step(self.u, self.push, h);
+        if self.failed.is_none() {
+            self.failed = self.plant.step(self.u, self.push, h).err();
+        }
         self.t += h;
     }
     /// A simulated arm whose state overflowed (pushed past what its integrator holds: values
-    /// that are not finite, or beyond any motion of an arm) starts again at its initial pose, so
+    /// that are not finite, or beyond any motion of an arm) or whose plant refused a period
+    /// starts again at its initial pose, so
     /// that re-arming clears the fault without a restart. A sane state is left alone.
     fn recover(&mut self) -> Result<(), RobotError> {
         let s = self.plant.arm_state();
@@ -150,10 +164,11 @@ impl<P: SimPlant> RobotDriver for SimRobot<P> {
             && sane(&s.qd, MAX_RATE)
             && sane(&s.dtheta_m, MAX_RATE)
             && sane(&self.plant.contact_force(), f64::INFINITY);
-        if !ok {
+        if !ok || self.failed.is_some() {
             self.plant = self.plant.rebuilt().map_err(RobotError)?;
             self.u = [0.0; 2];
             self.push = [0.0; 2];
+            self.failed = None;
         }
         Ok(())
     }
@@ -180,6 +195,20 @@ mod tests {
                 .all(|v| v.is_finite()),
             "a 1e300 N push overflows the arm: {broken:?}"
         );
+        r.recover().unwrap();
+        assert_eq!(r.read().unwrap(), rest);
+    }
+
+    #[test]
+    fn a_rapier_arm_that_refuses_a_period_fails_its_reads_until_recovered() {
+        let mut r = SimRobot::new(RapierPlant::new(PlantParams::default()).unwrap());
+        let rest = r.read().unwrap();
+        r.set_push([1e300, 0.0]);
+        for _ in 0..3 {
+            r.advance(1e-3);
+        }
+        let e = r.read().unwrap_err();
+        assert!(e.0.contains("no longer be finite"), "{e:?}");
         r.recover().unwrap();
         assert_eq!(r.read().unwrap(), rest);
     }
