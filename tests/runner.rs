@@ -488,6 +488,20 @@ fn a_worker_loads_once_and_a_failed_run_leaves_the_next_unchanged() {
         "controller FMU: the sampled motor loop of joint 2 is unstable"
     );
     assert_eq!(worker.loads(), 1);
+    // FMUs packaged anew since they were loaded (a newer file) are loaded anew, once.
+    std::fs::File::options()
+        .write(true)
+        .open(fmus().join("FlexibleJointArm.fmu"))
+        .unwrap()
+        .set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(1))
+        .unwrap();
+    let renewed = sweep::run_point_with(&points[0], &mut worker, None);
+    sweep::run_point_with(&points[0], &mut worker, None);
+    assert_eq!(worker.loads(), 2);
+    assert_eq!(
+        format!("{renewed:?}"),
+        format!("{:?}", sweep::run_point(&points[0], fmus()))
+    );
 }
 
 /// A run an FMU stops says so, and the FMU's own line that says why is printed before it (the

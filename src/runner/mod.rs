@@ -51,6 +51,9 @@ pub fn simulate(spec: &RunSpec, fmu_dir: &Path) -> RunOutput {
 pub struct Worker {
     fmu_dir: std::path::PathBuf,
     pair: Option<cosim::Pair>,
+    /// The FMU files' modification times when they were loaded: FMUs packaged anew since (a
+    /// rebuild in the same Python session) are loaded anew.
+    stamp: Option<[std::time::SystemTime; 2]>,
     loads: usize,
 }
 
@@ -59,6 +62,7 @@ impl Worker {
         Worker {
             fmu_dir: fmu_dir.to_path_buf(),
             pair: None,
+            stamp: None,
             loads: 0,
         }
     }
@@ -77,6 +81,18 @@ impl Worker {
     /// Wall time of loading the FMUs (s), once they are loaded.
     pub fn load_time(&self) -> Option<f64> {
         self.pair.as_ref().map(|p| p.load_time)
+    }
+
+    fn stamp_now(&self) -> Option<[std::time::SystemTime; 2]> {
+        let time = |name: &str| {
+            std::fs::metadata(self.fmu_dir.join(name))
+                .and_then(|m| m.modified())
+                .ok()
+        };
+        Some([
+            time("ImpedanceController.fmu")?,
+            time("FlexibleJointArm.fmu")?,
+        ])
     }
 
     /// Runs the scenario with its backend. A run that fails leaves the FMUs to the next run,
@@ -106,6 +122,10 @@ impl Worker {
                 )
             }
             Backend::Fmu => {
+                let stamp = self.stamp_now();
+                if stamp.is_none() || stamp != self.stamp {
+                    self.pair = None;
+                }
                 let loaded = match self.pair.take() {
                     Some(p) => Ok((p, 0.0)),
                     None => {
@@ -120,6 +140,7 @@ impl Worker {
                     Ok((mut pair, load)) => {
                         let (records, err, setup) = pair.run(spec);
                         self.pair = Some(pair);
+                        self.stamp = stamp;
                         (records, err.map(|e| e.to_string()), load + setup)
                     }
                     Err(e) => (Vec::new(), Some(e.to_string()), 0.0),
