@@ -8,7 +8,7 @@ What it measures, in this order, on a sweep of seeded random gains of a short sc
 1 ms through the FMUs, a push):
   - the compute limit: the co-simulation alone of one run, in this process (the median over 40
     runs of the runner's own timing of its steps), times the runs, divided by the cores;
-  - runs/s and efficiency (limit / wall) of: the local sweep (`flexjoint sweep FILE`, the
+  - runs/s and efficiency (limit / wall) of, and the CPU time spent by: the local sweep (`flexjoint sweep FILE`, the
     runner's threads, the whole command as a user runs it); the same through the Python
     package (`flexjoint.sweep(sweep)`); a LocalCluster of `--workers` processes through the
     package (`flexjoint.sweep(sweep, client)`, its default batch);
@@ -25,6 +25,7 @@ import logging
 import math
 import os
 import pathlib
+import resource
 import statistics
 import subprocess
 import sys
@@ -59,6 +60,16 @@ def load_time_here(fmu_dir):
     # A task, so that it runs on the worker's executor thread: the thread that ran the sweep's
     # tasks and holds their loaded FMUs.
     return _native.load_time(fmu_dir)
+
+
+def cpu_self() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def load() -> str:
@@ -128,6 +139,13 @@ def main():
         )
         client = Client(cluster)
         best = {}
+
+        def cpu_now():
+            # This process (the client, the scheduler's thread, the local sweep's threads), the
+            # command line once it ended, and every worker process.
+            workers = client.run(cpu_self)
+            return cpu_self() + cpu_children() + sum(workers.values())
+
         try:
             client.wait_for_workers(args.workers)
             client.gather(client.map(noop, range(4), pure=False))
@@ -138,16 +156,22 @@ def main():
                     ("local sweep (Python)", lambda: flexjoint.sweep(sweep, progress=False)),
                     (f"LocalCluster, {args.workers} workers", lambda: flexjoint.sweep(sweep, client, progress=False)),
                 ):
+                    c0 = cpu_now()
                     t0 = time.perf_counter()
                     result = call()
                     wall = time.perf_counter() - t0
+                    cpu = cpu_now() - c0
                     if result is not None:
                         rows = result.to_pandas()
                         if local is None:
                             local = rows
                         assert rows.equals(local), f"{label}: rows differ from the local sweep's"
-                    best[label] = min(best.get(label, math.inf), wall)
-                    print(f"round {r}: {label:28s} {n / wall:7.1f} runs/s ({wall:6.3f} s), load {load()}")
+                    if wall < best.get(label, (math.inf, 0))[0]:
+                        best[label] = (wall, cpu)
+                    print(
+                        f"round {r}: {label:28s} {n / wall:7.1f} runs/s ({wall:6.3f} s, {cpu:6.3f} CPU-s: "
+                        f"{cpu / wall:.2f} cores), load {load()}"
+                    )
             workers = list(client.scheduler_info()["workers"])
             loads = [client.submit(load_time_here, fmus, workers=[w], pure=False).result() for w in workers]
             walls = []
@@ -161,11 +185,21 @@ def main():
             cluster.close()
 
     batch = max(1, math.ceil(n / (flexjoint.TASKS_PER_WORKER * args.workers)))
-    dask_wall = best[f"LocalCluster, {args.workers} workers"]
+    dask_wall = best[f"LocalCluster, {args.workers} workers"][0]
     print(f"\nbest of {args.rounds} rounds (rows equal in every one); compute limit {limit:.3f} s:")
-    print(f"  {'':28s} {'runs/s':>8s} {'wall s':>7s} {'limit / wall':>12s}")
-    for label, wall in best.items():
-        print(f"  {label:28s} {n / wall:8.1f} {wall:7.3f} {limit / wall:12.0%}")
+    print(
+        f"  {'':28s} {'runs/s':>8s} {'wall s':>7s} {'limit / wall':>12s} {'CPU-s':>6s} {'cores used':>10s}"
+        f" {'limit x cores / CPU':>19s}"
+    )
+    for label, (wall, cpu) in best.items():
+        print(
+            f"  {label:28s} {n / wall:8.1f} {wall:7.3f} {limit / wall:12.0%} {cpu:6.3f} {cpu / wall:10.2f}"
+            f" {limit * cores / cpu:19.0%}"
+        )
+    print(
+        "  (limit x cores / CPU: the share of the CPU time the sweep spent that was its runs' "
+        "co-simulation; the cores used below the machine's are what the machine's other load took)"
+    )
     print(
         f"Dask: {1e3 * per_task:.2f} ms per task doing nothing (best of 3 x 1000); the sweep's "
         f"{math.ceil(n / batch)} tasks of {batch} runs cost "
