@@ -1745,7 +1745,14 @@ fn the_hil_adapter_has_every_input_and_output_of_the_plant_plus_its_link_diagnos
             "held_periods",
             "missed_deadlines",
             "overruns",
-            "link_rtt"
+            "link_rtt",
+            "command_delay",
+            "arming_rtt",
+            "commands_sent",
+            "commands_applied",
+            "lost_commands",
+            "rejected_commands",
+            "pending_commands"
         ]
     );
     let last_plant_vr = plant.iter().map(|v| v.1).max().unwrap();

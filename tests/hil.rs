@@ -36,6 +36,12 @@ const H: f64 = 1e-3;
 
 /// Limits that the paper's experiment never reaches, so that the link is compared with the plant
 /// alone (the default limits are the physical arm's, which the push of 3 N comes close to).
+/// An Arm with no command delay, as a client on a fast link asks.
+const ARM: Body = Body::Arm {
+    delay: 0,
+    rtt_us: 0,
+};
+
 fn wide_limits() -> Limits {
     Limits {
         u_max: [25.0, 25.0],
@@ -558,7 +564,7 @@ impl RawClient {
     }
 
     fn arm(&mut self) {
-        match self.request(Body::Arm) {
+        match self.request(ARM) {
             Some(Body::Status(DriverStatus {
                 state: DriverState::Armed,
                 ..
@@ -1659,7 +1665,7 @@ impl Stranger {
                 nonce: [7; 16],
                 cookie: [0; 16],
             },
-            Body::Arm,
+            ARM,
             Body::Command {
                 for_tick: tick,
                 u: [0.2, 0.1],
@@ -1837,7 +1843,7 @@ fn a_stranger_cannot_release_or_take_a_session_after_its_estop() {
     nothing_moved(&d, &x, &before, "Faulted after the e-stop");
     // The client itself must release before arming.
     assert!(matches!(
-        c.request(Body::Arm),
+        c.request(ARM),
         Some(Body::Refused {
             reason: Fault::EStop,
             ..
@@ -2162,7 +2168,7 @@ fn estops_are_released_only_by_who_may() {
         (DriverState::Faulted, Fault::EStop)
     );
     assert!(refused(c.request(Body::Release), Kind::Release));
-    assert!(refused(c.request(Body::Arm), Kind::Arm));
+    assert!(refused(c.request(ARM), Kind::Arm));
     let before = d.snapshot();
     let mut x = Stranger::new(d.addr());
     x.attack(c.session, before.tick);
@@ -2186,7 +2192,7 @@ fn estops_are_released_only_by_who_may() {
     d.operator(Operator::Release);
     std::thread::sleep(Duration::from_millis(20));
     assert_eq!(d.snapshot().estop, estop::HARDWARE);
-    assert!(refused(c.request(Body::Arm), Kind::Arm));
+    assert!(refused(c.request(ARM), Kind::Arm));
     hardware.store(false, Ordering::Relaxed);
     wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
     c.arm();
@@ -2219,7 +2225,7 @@ fn estops_are_released_only_by_who_may() {
     );
     let mut next = RawClient::connect(d.addr(), d.auth());
     assert!(refused(next.request(Body::Release), Kind::Release));
-    assert!(refused(next.request(Body::Arm), Kind::Arm));
+    assert!(refused(next.request(ARM), Kind::Arm));
     assert_eq!(d.snapshot().estop, estop::OPERATOR);
     d.operator(Operator::Release);
     wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
@@ -2263,7 +2269,7 @@ fn pushes_beyond_the_limit_are_rejected_and_every_fault_clears_by_rearming() {
     broken.store(true, Ordering::Relaxed);
     wait_for(&d, Duration::from_secs(2), |s| s.fault == Fault::Sensor);
     assert!(matches!(
-        c.request(Body::Arm),
+        c.request(ARM),
         Some(Body::Refused {
             reason: Fault::Sensor,
             ..
@@ -2599,9 +2605,13 @@ fn the_datagram_fuzz_seeds_are_the_protocol_of_this_version() {
             state: DriverState::Ready,
             fault: Fault::None,
             capabilities: capabilities::VIRTUAL_PUSH,
+            max_delay: 10,
             host: HostInfo::default(),
         },
-        Body::Arm,
+        Body::Arm {
+            delay: 2,
+            rtt_us: 1500,
+        },
         Body::Disarm,
         Body::EStop,
         Body::Release,
@@ -2622,6 +2632,7 @@ fn the_datagram_fuzz_seeds_are_the_protocol_of_this_version() {
             state: DriverState::Faulted,
             fault: Fault::Deflection,
             estop: estop::OPERATOR,
+            delay: 0,
             host: HostInfo::default(),
             counters: Default::default(),
         }),

@@ -58,7 +58,11 @@ enum Op {
 
 fn body(kind: u8, tick: u64, u: [f64; 2], f_ext: [f64; 2], cl: &Client) -> Body {
     match Kind::from_u8(kind % 16) {
-        Some(Kind::Arm) => Body::Arm,
+        // The delay asked for from the tick's low byte: within the driver's budget and beyond.
+        Some(Kind::Arm) => Body::Arm {
+            delay: (tick % 16) as u16,
+            rtt_us: 0,
+        },
         Some(Kind::Disarm) => Body::Disarm,
         Some(Kind::EStop) => Body::EStop,
         Some(Kind::Release) => Body::Release,

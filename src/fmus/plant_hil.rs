@@ -42,6 +42,13 @@ crate::vr_layout! {
     pub MISSED_DEADLINES: 1,
     pub OVERRUNS: 1,
     pub LINK_RTT: 1,
+    pub COMMAND_DELAY: 1,
+    pub ARMING_RTT: 1,
+    pub COMMANDS_SENT: 1,
+    pub COMMANDS_APPLIED: 1,
+    pub LOST_COMMANDS: 1,
+    pub REJECTED_COMMANDS: 1,
+    pub PENDING_COMMANDS: 1,
 }
 
 /// Log category of link events that do not fail a step (a command applied late, an overrun).
@@ -126,8 +133,9 @@ fn build_description() -> ModelDescription {
         "realtime",
         Value::Boolean(true),
         None,
-        "A step (fmiXDoStep(t, h)) returns no earlier than the wall-clock instant of t + h, counted \
-         from arming",
+        "a step (fmiXDoStep(t, h)) ends when the driver's measurement of the tick of t + h is in, \
+         so the driver's ticks pace the co-simulation (a measurement taken late costs that step \
+         alone); the robot cannot be outrun, so false paces the same way",
     );
     fixed_parameter(
         &mut b,
@@ -152,8 +160,9 @@ fn build_description() -> ModelDescription {
         b.integer_output(
             "late_commands",
             Some(vec![]),
-            "link diagnostics, since arming: steps whose command the driver did not apply in its \
-             period (lost, late or reordered), covered by holding the previous torque",
+            "link diagnostics, since arming: commands the driver dropped as late (they came after \
+             their tick, or a newer one overtook them), as the driver counts them; the torque \
+             before was held",
         ),
         LATE_COMMANDS,
         "late_commands",
@@ -200,6 +209,69 @@ fn build_description() -> ModelDescription {
         LINK_RTT,
         "link_rtt",
     );
+    expect(
+        b.integer_output(
+            "command_delay",
+            Some(vec![]),
+            "the command delay d agreed at arming (driver periods): a command answering the \
+             measurement of tick k is applied at tick k + d; 0 on a fast link. Give it to the \
+             controller's loop_delay_steps (in its steps) for its stability check",
+        ),
+        COMMAND_DELAY,
+        "command_delay",
+    );
+    expect(
+        b.real_output(
+            "arming_rtt",
+            Some("s"),
+            Some(vec![]),
+            "the longest round trip of the latency probes at arming, from which command_delay \
+             was agreed",
+        ),
+        ARMING_RTT,
+        "arming_rtt",
+    );
+    let counts = [
+        (
+            COMMANDS_SENT,
+            "commands_sent",
+            "commands sent, one per step; commands_sent = commands_applied + late_commands + \
+             lost_commands + rejected_commands + pending_commands",
+        ),
+        (
+            COMMANDS_APPLIED,
+            "commands_applied",
+            "commands the driver applied at their tick, as it counts them",
+        ),
+        (
+            LOST_COMMANDS,
+            "lost_commands",
+            "commands whose tick the driver has reported and that it never received (lost on \
+             the link; one still on its way counts late when it comes)",
+        ),
+        (
+            REJECTED_COMMANDS,
+            "rejected_commands",
+            "commands the driver rejected (invalid, or their tick came while not armed), as it \
+             counts them",
+        ),
+        (
+            PENDING_COMMANDS,
+            "pending_commands",
+            "commands whose tick (for_tick + command_delay) is still to come",
+        ),
+    ];
+    for (vr, name, what) in counts {
+        expect(
+            b.integer_output(
+                name,
+                Some(vec![]),
+                &format!("link diagnostics, since arming: {what}"),
+            ),
+            vr,
+            name,
+        );
+    }
 
     let mut d = super::arm::description(
         "FlexibleJointArmHIL",
@@ -442,7 +514,9 @@ impl Model for HilFmu {
             &format!(
                 "armed: driver period {} µs, watchdog {} ms, lease {} ms, limits u_max {:?} \
                  N.m, du_max {:?} N.m/s, deflection {:?} rad, f_ext {:?} N, virtual push {}; \
-                 driver loop SCHED_FIFO {}, memory locked {}, CPU {}, spin {} µs; link {}",
+                 driver loop SCHED_FIFO {}, memory locked {}, CPU {}, spin {} µs; link {}; \
+                 round trip {:.3} ms (longest of {} probes), command delay {} period(s) (the \
+                 driver's budget {})",
                 info.period.as_micros(),
                 info.watchdog.as_millis(),
                 info.lease.as_millis(),
@@ -455,7 +529,11 @@ impl Model for HilFmu {
                 info.host.memory_locked,
                 info.host.cpu.map_or("any".into(), |c| c.to_string()),
                 info.host.spin_ns / 1000,
-                key_words(&a.config().auth)
+                key_words(&a.config().auth),
+                a.link_stats().arming_rtt * 1e3,
+                crate::hil::adapter::RTT_PROBES,
+                a.link_stats().command_delay,
+                info.max_delay
             ),
         );
         Ok(())
@@ -479,6 +557,13 @@ impl Model for HilFmu {
         v.set_integer(MISSED_DEADLINES, int(l.missed_deadlines.into()));
         v.set_integer(OVERRUNS, int(l.overruns));
         v.set_real(LINK_RTT, l.link_rtt);
+        v.set_integer(COMMAND_DELAY, int(l.command_delay));
+        v.set_real(ARMING_RTT, l.arming_rtt);
+        v.set_integer(COMMANDS_SENT, int(l.commands_sent));
+        v.set_integer(COMMANDS_APPLIED, int(l.commands_applied));
+        v.set_integer(LOST_COMMANDS, int(l.lost_commands));
+        v.set_integer(REJECTED_COMMANDS, int(l.rejected_commands));
+        v.set_integer(PENDING_COMMANDS, int(l.pending_commands));
         Ok(())
     }
 

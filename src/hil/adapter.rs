@@ -9,10 +9,11 @@ use super::auth::{self, Auth, KeyPair, Nonce};
 use super::os;
 pub use super::protocol::DriverStatus;
 use super::protocol::{
-    self, capabilities, Body, DriverState, Fault, Header, HostInfo, Kind, Limits, LinkCounters,
-    Measurement, SeqWindow, MAX_DATAGRAM,
+    self, capabilities, Body, CommandTally, DriverState, Fault, Header, HostInfo, Kind, Limits,
+    LinkCounters, Measurement, SeqWindow, MAX_DATAGRAM,
 };
 use crate::model::Signals;
+use std::collections::VecDeque;
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::os::fd::AsRawFd;
@@ -28,8 +29,10 @@ pub struct AdapterConfig {
     pub port: u16,
     /// The longest any call waits for the driver, a whole doStep included (pacing too).
     pub timeout: Duration,
-    /// doStep returns no earlier than the wall-clock instant of its end time t + h, counted
-    /// from the moment the robot was armed.
+    /// doStep keeps the robot's pace: it ends when the driver's measurement of the tick of
+    /// t + h is in, so that the driver's ticks pace the co-simulation (never a wall clock
+    /// anchored once). The robot cannot be outrun, so `false` paces the same way; it is kept
+    /// for the masters that set it.
     pub realtime: bool,
     /// The driver's pre-shared key, or [`Auth::Insecure`] (a simulated robot only).
     pub auth: Auth,
@@ -68,6 +71,20 @@ pub enum HilError {
     Refused { what: &'static str, reason: Fault },
     #[error("the driver at {0} is gone (connection refused: no process on that port)")]
     DriverGone(SocketAddr),
+    #[error(
+        "the link's round trip is {rtt_ms:.3} ms (the longest of {probes} probes at arming): a \
+         command needs a delay of {need} driver periods to arrive before its tick, beyond the \
+         driver's budget of {max} (its --max-delay){by}; not armed, rather than left to trip \
+         the watchdog"
+    )]
+    Latency {
+        rtt_ms: f64,
+        probes: usize,
+        need: u64,
+        max: u16,
+        /// Who refused: the adapter, from the Welcome's budget, or the driver.
+        by: &'static str,
+    },
 }
 
 /// The outcome of a step, mapped by the FMU to fmi2OK, fmi2Discard, fmi2Error.
@@ -102,12 +119,34 @@ pub struct AdapterCounters {
     pub overruns: u64,
 }
 
-/// The link's diagnostics since arming (the FMU's outputs `late_commands`, `held_periods`,
-/// `missed_deadlines`, `overruns`, `link_rtt`).
+/// The link's diagnostics since arming (the FMU's outputs `commands_sent`, `commands_applied`,
+/// `late_commands`, `lost_commands`, `rejected_commands`, `pending_commands`, `command_delay`,
+/// `arming_rtt`, `held_periods`, `missed_deadlines`, `overruns`, `link_rtt`).
+///
+/// They add up: `commands_sent = commands_applied + late_commands + lost_commands +
+/// rejected_commands + pending_commands`, the applied, late and rejected ones as the driver
+/// counts them in its newest measurement.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LinkStats {
-    /// Steps whose command the driver did not apply in its period (it held the torque before).
+    /// Commands sent since arming, one per step.
+    pub commands_sent: u64,
+    /// Applied by the driver at their tick (the driver's count).
+    pub commands_applied: u64,
+    /// Dropped by the driver because their tick had passed when they came, or a newer command
+    /// had overtaken them (the driver's count).
     pub late_commands: u64,
+    /// Sent, due (the driver has reported their tick), and never received by the driver: lost
+    /// on the link (or still on it: such a command, when it comes, is late).
+    pub lost_commands: u64,
+    /// Dropped by the driver as invalid or while not armed (the driver's count).
+    pub rejected_commands: u64,
+    /// Sent and not yet due: their tick, `for_tick + command_delay`, is still to come in the
+    /// measurements (at most about `command_delay / n + 1` for a step of n periods).
+    pub pending_commands: u64,
+    /// The command delay agreed at arming (driver periods).
+    pub command_delay: u64,
+    /// The longest round trip of the probes at arming (s), from which the delay was agreed.
+    pub arming_rtt: f64,
     /// Driver periods run on a held torque (the driver's count, from its measurements).
     pub held_periods: u32,
     /// Deadlines the driver's loop missed (the driver's count).
@@ -138,6 +177,22 @@ pub struct DriverInfo {
     pub limits: Limits,
     pub virtual_push: bool,
     pub host: HostInfo,
+    /// The largest command delay (periods) the driver agrees to.
+    pub max_delay: u16,
+}
+
+/// Latency probes (Ping) at arming: the longest round trip of these sets the command delay.
+/// Sixteen make the longest of a link with 2 ms ± 1 ms each way at least 5 ms 7 times in 8.
+pub const RTT_PROBES: usize = 16;
+
+/// The command delay (driver periods) for a link whose longest measured round trip is `rtt_ns`:
+/// a command answering tick k leaves the client a round trip after the driver sent tick k, plus
+/// the master's step, and must reach the driver before it runs tick k + d + 1. The margin over
+/// the measured round trip (a fifth of it, plus 0.2 ms for the master's step and the hosts'
+/// scheduling) covers the jitter that the probes did not see.
+pub fn command_delay_for(rtt_ns: u64, period_ns: u64) -> u64 {
+    let need = rtt_ns + rtt_ns / 5 + 200_000;
+    need.div_ceil(period_ns.max(1)).saturating_sub(1)
 }
 
 /// A connected, possibly armed, session with a driver.
@@ -159,8 +214,11 @@ pub struct HilAdapter {
     info: DriverInfo,
     last: Option<Measurement>,
     armed: bool,
-    /// Monotonic time of arming and the co-simulation time it maps to.
-    epoch_ns: u64,
+    /// The command delay agreed at arming (periods).
+    delay: u64,
+    /// The `for_tick` of each command sent that is not yet due, oldest first (see
+    /// [`LinkStats::pending_commands`]).
+    undue: VecDeque<u64>,
     /// The driver tick of the first armed measurement, at co-simulation time `t_start`.
     k0: u64,
     t_start: f64,
@@ -220,10 +278,12 @@ impl HilAdapter {
                 limits: Limits::default(),
                 virtual_push: false,
                 host: HostInfo::default(),
+                max_delay: 0,
             },
             last: None,
             armed: false,
-            epoch_ns: 0,
+            delay: 0,
+            undue: VecDeque::new(),
             k0: 0,
             t_start: 0.0,
             f_ext: [0.0; 2],
@@ -237,16 +297,48 @@ impl HilAdapter {
     /// Arms the robot (or re-arms it after a fault) and takes its first armed measurement as
     /// the outputs at co-simulation time `t_start`. A session that the driver closed meanwhile
     /// (its lease ran out while the co-simulation was idle) is opened anew first.
+    ///
+    /// Before the Arm, [`RTT_PROBES`] pings measure the link's round trip, and the Arm asks for
+    /// the command delay it needs ([`command_delay_for`]); a link beyond the driver's budget is
+    /// refused here, with its round trip ([`HilError::Latency`]).
     pub fn arm(&mut self, t_start: f64) -> Result<(), HilError> {
         self.armed = false;
         let mut reopened = false;
         'session: loop {
+            let rtt_ns = match self.probe_rtt() {
+                Ok(r) => r,
+                Err(HilError::Refused {
+                    reason: Fault::NoSession,
+                    ..
+                }) if !reopened => {
+                    reopened = true;
+                    self.handshake()?;
+                    continue 'session;
+                }
+                Err(e) => return Err(e),
+            };
+            let period_ns = self.info.period.as_nanos() as u64;
+            let need = command_delay_for(rtt_ns, period_ns);
+            let max = self.info.max_delay;
+            let latency = |by| HilError::Latency {
+                rtt_ms: rtt_ns as f64 * 1e-6,
+                probes: RTT_PROBES,
+                need,
+                max,
+                by,
+            };
+            if need > u64::from(self.info.max_delay) {
+                return Err(latency(""));
+            }
             let deadline = protocol::monotonic_ns() + self.timeout_ns();
             let retry = (self.timeout_ns() / 5).max(1_000_000);
             let mut armed = false;
             loop {
                 if !armed {
-                    self.send(Body::Arm);
+                    self.send(Body::Arm {
+                        delay: need as u16,
+                        rtt_us: u32::try_from(rtt_ns / 1000).unwrap_or(u32::MAX),
+                    });
                 }
                 let until = (protocol::monotonic_ns() + retry).min(deadline);
                 while let Event::Datagram(d) = self.next(until)? {
@@ -264,6 +356,13 @@ impl HilAdapter {
                             continue 'session;
                         }
                         Body::Refused {
+                            request,
+                            reason: Fault::Latency,
+                            ..
+                        } if request == Kind::Arm as u8 => {
+                            return Err(latency(" (the driver refused the Arm)"))
+                        }
+                        Body::Refused {
                             request, reason, ..
                         } if request == Kind::Arm as u8 => {
                             return Err(HilError::Refused {
@@ -271,13 +370,27 @@ impl HilAdapter {
                                 reason,
                             })
                         }
+                        // The first armed measurement says which delay the driver agreed to:
+                        // the one asked for, or this is not the arming we asked for.
                         Body::Measurement(m) if m.state == DriverState::Armed => {
+                            if u64::from(m.delay) != need {
+                                return Err(HilError::Io(format!(
+                                    "the driver armed with a command delay of {} periods, not \
+                                     the {need} asked for",
+                                    m.delay
+                                )));
+                            }
                             self.last = Some(m);
                             self.armed = true;
-                            self.epoch_ns = protocol::monotonic_ns();
+                            self.delay = need;
+                            self.undue.clear();
                             self.k0 = m.tick;
                             self.t_start = t_start;
-                            self.stats = LinkStats::default();
+                            self.stats = LinkStats {
+                                command_delay: need,
+                                arming_rtt: rtt_ns as f64 * 1e-9,
+                                ..LinkStats::default()
+                            };
                             return Ok(());
                         }
                         _ => {}
@@ -288,6 +401,42 @@ impl HilAdapter {
                 }
             }
         }
+    }
+
+    /// The longest round trip of [`RTT_PROBES`] pings (ns), each retried against loss within
+    /// the timeout.
+    fn probe_rtt(&mut self) -> Result<u64, HilError> {
+        let mut longest = 0;
+        for _ in 0..RTT_PROBES {
+            let deadline = protocol::monotonic_ns() + self.timeout_ns();
+            let retry = (self.timeout_ns() / 5).max(1_000_000);
+            'probe: loop {
+                let sent = self.send(Body::Ping);
+                let until = (protocol::monotonic_ns() + retry).min(deadline);
+                while let Event::Datagram(d) = self.next(until)? {
+                    match d.body {
+                        Body::Pong if d.header.echo_ns == sent => {
+                            longest = longest.max(protocol::monotonic_ns() - sent);
+                            break 'probe;
+                        }
+                        Body::Refused {
+                            reason: Fault::NoSession,
+                            ..
+                        } => {
+                            return Err(HilError::Refused {
+                                what: "a ping",
+                                reason: Fault::NoSession,
+                            })
+                        }
+                        _ => {}
+                    }
+                }
+                if protocol::monotonic_ns() >= deadline {
+                    return Err(self.timeout_error("the round-trip probes of arming (Ping)"));
+                }
+            }
+        }
+        Ok(longest)
     }
 
     /// Takes the driver's next measurement, armed or not (outputs before arming).
@@ -462,8 +611,8 @@ impl HilAdapter {
             u,
             f_ext: self.f_ext,
         });
-        let my_seq = self.tx_seq;
-        let waited = last.tick < target;
+        self.stats.commands_sent += 1;
+        self.undue.push_back(last.tick);
         let mut m = last;
         let mut m_echo = 0;
         while m.tick < target {
@@ -532,12 +681,18 @@ impl HilAdapter {
         if m_echo == sent_ns {
             self.stats.link_rtt = protocol::monotonic_ns().saturating_sub(sent_ns) as f64 * 1e-9;
         }
+        let before = self.stats;
+        self.account(&m);
         let mut notes = Vec::new();
-        if waited && m.applied_seq != my_seq {
-            self.counters.not_applied += 1;
-            self.stats.late_commands += 1;
+        let dropped = |now: u64, was: u64| now.saturating_sub(was);
+        let late = dropped(self.stats.late_commands, before.late_commands);
+        let lost = dropped(self.stats.lost_commands, before.lost_commands);
+        let rejected = dropped(self.stats.rejected_commands, before.rejected_commands);
+        if late + lost + rejected > 0 {
+            self.counters.not_applied += late + lost + rejected;
             notes.push(format!(
-                "command {my_seq} was not applied in its driver period (lost, late or reordered): the driver held the previous torque"
+                "{late} command(s) came after their tick (late), {lost} never reached the driver \
+                 (lost), {rejected} were rejected: the driver held the previous torque"
             ));
         }
         if m.tick > target {
@@ -550,17 +705,40 @@ impl HilAdapter {
                 m.tick
             ));
         }
-        if self.cfg.realtime {
-            // Absolute pacing against the arming instant, so that no error accumulates.
-            let due = self.epoch_ns as f64 + (t + h - self.t_start) * 1e9;
-            let due = (due.max(0.0) as u64).min(deadline);
-            os::sleep_until(due);
-        }
+        // No sleep here: the step ended when the measurement of its tick came, so the driver's
+        // ticks are the pace. A measurement taken late costs that step alone: the next one sends
+        // its command at once and waits for its own tick.
         if notes.is_empty() {
             StepStatus::Ok
         } else {
             StepStatus::Noted(format!("t = {t:.6} s: {}", notes.join("; ")))
         }
+    }
+
+    /// The command counters from the driver's tally in `m` and the commands sent: those not
+    /// yet due are pending, the due ones the driver never received are lost.
+    fn account(&mut self, m: &Measurement) {
+        while self
+            .undue
+            .front()
+            .is_some_and(|&for_tick| for_tick + self.delay < m.tick)
+        {
+            self.undue.pop_front();
+        }
+        let CommandTally {
+            applied,
+            late,
+            rejected,
+            ..
+        } = m.commands;
+        let s = &mut self.stats;
+        s.commands_applied = applied.into();
+        s.late_commands = late.into();
+        s.rejected_commands = rejected.into();
+        let decided = s.commands_applied + s.late_commands + s.rejected_commands;
+        let due = s.commands_sent - self.undue.len() as u64;
+        s.lost_commands = due.saturating_sub(decided);
+        s.pending_commands = s.commands_sent - decided - s.lost_commands;
     }
 
     fn lost(&mut self, t: f64, e: HilError) -> StepStatus {

@@ -69,6 +69,11 @@ pub struct DriverArgs {
     /// Watchdog period (ms): no valid command for this long while armed → zero torque, latched.
     #[arg(long, default_value_t = 50)]
     pub watchdog_ms: u64,
+    /// The largest command delay (periods) agreed at arming: a client whose measured round trip
+    /// needs more is refused, with its round trip in the message. A command answering tick k is
+    /// applied at tick k + d; (max + 1) periods must be shorter than the watchdog.
+    #[arg(long, default_value_t = driver::DEFAULT_MAX_DELAY)]
+    pub max_delay: u16,
     /// Session lease (ms): a session whose client sends nothing for this long is closed and the
     /// robot is free for another client; until then every other Hello is refused.
     #[arg(long, default_value_t = driver::DEFAULT_LEASE.as_millis() as u64)]
@@ -327,6 +332,7 @@ pub fn run_driver_cli(mut args: DriverArgs) -> Result<(), Box<dyn std::error::Er
             rate: args.chatter_rate,
             window: args.chatter_window,
         },
+        max_delay: args.max_delay,
     };
     let (handle, robot) = match kind {
         RobotKind::Sim => {

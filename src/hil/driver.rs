@@ -16,8 +16,9 @@
 use super::auth::{self, Auth, KeyPair};
 use super::os;
 use super::protocol::{
-    self, capabilities, estop, flags, Body, Counters, Datagram, DriverState, DriverStatus, Fault,
-    Header, HostInfo, Kind, Limits, Measurement, Nonce, SeqWindow, MAX_DATAGRAM,
+    self, capabilities, estop, flags, Body, CommandTally, Counters, Datagram, DriverState,
+    DriverStatus, Fault, Header, HostInfo, Kind, Limits, Measurement, Nonce, SeqClass, SeqWindow,
+    MAX_DATAGRAM,
 };
 use crate::model::{ArmParams, Vec2};
 use std::collections::VecDeque;
@@ -130,6 +131,21 @@ pub const DEFAULT_LEASE: Duration = Duration::from_secs(2);
 /// At most this many handshakes wait for their client's first datagram at once.
 const MAX_OFFERS: usize = 4;
 
+/// The largest command delay (periods) a driver agrees to by default (`--max-delay`): 10 ms at
+/// 1 kHz, a link of about 9 ms round trip. The controller's stability check
+/// (`loop_delay_steps`) goes to 16 periods of delay in all, and a longer delay is seldom stable
+/// with the paper's gains.
+pub const DEFAULT_MAX_DELAY: u16 = 10;
+
+/// No driver agrees to more than this many periods of command delay (it fits the Status's byte,
+/// and the queue below holds every command a client sends over it).
+pub const MAX_DELAY_LIMIT: u16 = 64;
+
+/// Commands waiting for their tick at most; one more is rejected. A client sends one command per
+/// step, so it has at most `delay + 1` in the queue; the rest of the room is for a key holder's
+/// bursts, which are bounded here rather than allocated for.
+const MAX_QUEUED: usize = 2 * MAX_DELAY_LIMIT as usize + 2;
+
 /// How the driver runs.
 #[derive(Debug, Clone)]
 pub struct DriverConfig {
@@ -158,6 +174,9 @@ pub struct DriverConfig {
     pub record_applied: usize,
     /// When a joint's torque chatters at its limit: [`Fault::Chatter`] (`chatter.rs`).
     pub chatter: chatter::ChatterLimits,
+    /// The largest command delay (periods) agreed at arming; an Arm asking for more is refused
+    /// ([`Fault::Latency`]). `(max_delay + 1) · period` must be shorter than the watchdog.
+    pub max_delay: u16,
 }
 
 impl Default for DriverConfig {
@@ -176,6 +195,7 @@ impl Default for DriverConfig {
             lock_memory: true,
             record_applied: 0,
             chatter: chatter::ChatterLimits::default(),
+            max_delay: DEFAULT_MAX_DELAY,
         }
     }
 }
@@ -185,7 +205,8 @@ impl Default for DriverConfig {
 pub struct Applied {
     pub seq: u32,
     pub for_tick: u64,
-    /// The tick during whose period it was read.
+    /// The tick at which it was applied (the start of the period it drove): `for_tick` plus the
+    /// session's command delay.
     pub tick: u64,
     /// As commanded, and as written after the limits.
     pub u_cmd: [f64; 2],
@@ -238,6 +259,12 @@ pub struct Snapshot {
     /// Each missed deadline's [`MissTrace`], while capture is on.
     pub misses: Vec<MissTrace>,
     pub applied: Vec<Applied>,
+    /// The command delay of the current arming (periods), and the round trip its client
+    /// measured (µs).
+    pub delay: u16,
+    pub client_rtt_us: u32,
+    /// The fate of the session's commands since it last armed.
+    pub commands: CommandTally,
     /// The loop ended with this error.
     pub error: Option<String>,
     /// The robot's last I/O error, in its backend's words (the card's own message), and the
@@ -422,6 +449,13 @@ struct DriverLoop<R: RobotDriver> {
     applied_seq: u32,
     last_valid_ns: u64,
     last: Measurement,
+    /// The command delay of this arming (periods) and the round trip the client measured (µs).
+    delay: u64,
+    client_rtt_us: u32,
+    /// Commands received for a later tick (`for_tick + delay`), oldest first.
+    queue: VecDeque<Queued>,
+    /// The fate of the commands since the session last armed (in each Measurement).
+    tally: CommandTally,
     /// Held periods and missed deadlines since the session last armed (in each Measurement).
     held_since_arm: u32,
     missed_since_arm: u32,
@@ -431,6 +465,17 @@ struct DriverLoop<R: RobotDriver> {
     fault_tick: u64,
     last_applied_tick: u64,
     robot_error: Option<(u64, String)>,
+}
+
+/// A valid command waiting for its tick.
+#[derive(Debug, Clone, Copy)]
+struct Queued {
+    seq: u32,
+    for_tick: u64,
+    /// `for_tick + delay`: the tick it is applied at, never earlier or later.
+    at_tick: u64,
+    u: [f64; 2],
+    f_ext: [f64; 2],
 }
 
 fn invalid(msg: &str) -> io::Error {
@@ -454,6 +499,17 @@ impl<R: RobotDriver> DriverLoop<R> {
             return Err(invalid(
                 "the lease must be longer than the watchdog (a silent client's robot stops \
                  before its session closes)",
+            ));
+        }
+        if cfg.max_delay > MAX_DELAY_LIMIT {
+            return Err(invalid(&format!(
+                "the largest command delay is {MAX_DELAY_LIMIT} periods"
+            )));
+        }
+        if (u64::from(cfg.max_delay) + 1) * period_ns >= watchdog_ns {
+            return Err(invalid(
+                "the largest command delay plus one period must be shorter than the watchdog (a \
+                 delayed command must feed it before it trips)",
             ));
         }
         if cfg.spin.as_nanos() as u64 >= period_ns {
@@ -514,6 +570,10 @@ impl<R: RobotDriver> DriverLoop<R> {
             applied_seq: 0,
             last_valid_ns: 0,
             last: Measurement::default(),
+            delay: 0,
+            client_rtt_us: 0,
+            queue: VecDeque::with_capacity(MAX_QUEUED),
+            tally: CommandTally::default(),
             held_since_arm: 0,
             missed_since_arm: 0,
             host: HostInfo::default(),
@@ -619,6 +679,10 @@ impl<R: RobotDriver> DriverLoop<R> {
         s.fault = self.fault;
         s.estop = self.estop;
         s.counters = self.counters;
+        s.counters.queued = self.queue.len() as u64;
+        s.delay = self.delay as u16;
+        s.client_rtt_us = self.client_rtt_us;
+        s.commands = self.tally;
         s.tick = self.tick;
         s.fault_tick = self.fault_tick;
         s.last_applied_tick = self.last_applied_tick;
@@ -660,6 +724,7 @@ impl<R: RobotDriver> DriverLoop<R> {
         if self.state != DriverState::Faulted {
             self.counters.faults += 1;
         }
+        self.drop_queue();
         self.state = DriverState::Faulted;
         self.fault = fault;
         self.fault_tick = self.tick;
@@ -694,12 +759,54 @@ impl<R: RobotDriver> DriverLoop<R> {
         if self.estop & estop::NETWORK != 0 {
             self.estop = (self.estop & !estop::NETWORK) | estop::OPERATOR;
         }
+        self.drop_queue();
         self.zero_torque();
         self.robot.disable();
         self.closed = Some(s);
     }
 
+    /// The queued commands will find the robot not armed at their tick: rejected, as a command
+    /// that arrives while not armed is.
+    pub(super) fn drop_queue(&mut self) {
+        let n = self.queue.len() as u64;
+        self.queue.clear();
+        self.counters.rejected += n;
+        self.counters.commands_rejected += n;
+        self.tally.rejected = self.tally.rejected.saturating_add(n as u32);
+    }
+
+    /// At the start of the period after tick `self.tick`: the queued commands of this tick are
+    /// applied, in the order they came; those of a tick the loop overslept missed it, and are
+    /// late (never applied later than their tick).
+    pub(super) fn apply_due(&mut self) {
+        while let Some(q) = self.queue.front().copied() {
+            if q.at_tick > self.tick {
+                break;
+            }
+            self.queue.pop_front();
+            if q.at_tick < self.tick {
+                self.count_late_command();
+            } else {
+                self.apply(q);
+            }
+        }
+    }
+
+    pub(super) fn count_late_command(&mut self) {
+        self.counters.late += 1;
+        self.counters.commands_late += 1;
+        self.tally.late = self.tally.late.saturating_add(1);
+    }
+
     fn run_tick(&mut self, expirations: u64) {
+        self.tick_body(expirations);
+        // The measurement of this tick is out: the commands of this tick drive its period.
+        if self.state == DriverState::Armed {
+            self.apply_due();
+        }
+    }
+
+    fn tick_body(&mut self, expirations: u64) {
         // Wall-clock time passed over every expired period, even the overslept ones.
         for _ in 0..expirations {
             self.robot.advance(self.h);
@@ -815,6 +922,8 @@ impl<R: RobotDriver> DriverLoop<R> {
             flags: period_flags,
             held: self.held_since_arm,
             missed: self.missed_since_arm,
+            delay: self.delay as u16,
+            commands: self.tally,
             u_applied,
             ..self.last
         };

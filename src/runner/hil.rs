@@ -56,24 +56,48 @@ impl HilTarget {
     }
 }
 
+/// FlexibleJointArmHIL's integer link diagnostics the report carries, in this order.
+pub const LINK_COUNTS: [&str; 10] = [
+    "command_delay",
+    "commands_sent",
+    "commands_applied",
+    "late_commands",
+    "lost_commands",
+    "rejected_commands",
+    "pending_commands",
+    "held_periods",
+    "missed_deadlines",
+    "overruns",
+];
+
 /// What the summary adds for a run against a robot.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HilReport {
     pub target: String,
     pub driver: DriverInfo,
-    /// FlexibleJointArmHIL's link diagnostics at the end of the run (since arming).
-    pub late_commands: i32,
-    pub held_periods: i32,
-    pub missed_deadlines: i32,
-    pub overruns: i32,
+    /// FlexibleJointArmHIL's link diagnostics at the end of the run (since arming), in the order
+    /// of [`LINK_COUNTS`].
+    pub counts: [i32; LINK_COUNTS.len()],
     /// The last step's round trip (s).
     pub link_rtt: f64,
+    /// The longest round trip of the probes at arming (s).
+    pub arming_rtt: f64,
+    /// The controller's `loop_delay_steps`: the command delay in its steps.
+    pub loop_delay_steps: i32,
     /// Whether the scenario's push was sent (the robot is simulated) or left to the hand.
     pub push_sent: bool,
     pub notes: Vec<String>,
 }
 
 impl HilReport {
+    /// The diagnostic `name` of [`LINK_COUNTS`] (0 for another name).
+    pub fn count(&self, name: &str) -> i32 {
+        LINK_COUNTS
+            .iter()
+            .position(|n| *n == name)
+            .map_or(0, |i| self.counts[i])
+    }
+
     /// The backend's words on the summary's first line.
     pub fn backend(&self) -> String {
         format!(
@@ -95,15 +119,33 @@ impl HilReport {
                 "physical (no virtual push: the push is the hand's, and no compliance is measured)"
             }
         )?;
+        let c = |n| self.count(n);
         writeln!(
             out,
-            "  link:                        {} late commands, {} held periods, {} missed \
-             deadlines, {} overruns, last round trip {:.3} ms",
-            self.late_commands,
-            self.held_periods,
-            self.missed_deadlines,
-            self.overruns,
+            "  link:                        round trip {:.3} ms at arming, command delay {} \
+             period(s) (controller loop_delay_steps {}), last round trip {:.3} ms",
+            1e3 * self.arming_rtt,
+            c("command_delay"),
+            self.loop_delay_steps,
             1e3 * self.link_rtt
+        )?;
+        writeln!(
+            out,
+            "  commands:                    {} sent = {} applied + {} late + {} lost + {} \
+             rejected + {} pending",
+            c("commands_sent"),
+            c("commands_applied"),
+            c("late_commands"),
+            c("lost_commands"),
+            c("rejected_commands"),
+            c("pending_commands"),
+        )?;
+        writeln!(
+            out,
+            "  driver:                      {} held periods, {} missed deadlines, {} overruns",
+            c("held_periods"),
+            c("missed_deadlines"),
+            c("overruns"),
         )?;
         for n in &self.notes {
             writeln!(out, "  note: {n}")?;
@@ -226,35 +268,42 @@ fn session(
     ];
     ctl.setup(&ctl_params, spec.duration).map_err(e)?;
     robot.setup(&robot_params, spec.duration).map_err(e)?;
-    ctl.exit_init().map_err(e)?;
+    // The robot arms first: its session agrees on the command delay, which the controller's
+    // stability check takes as the loop's further delay, in its own steps (a fixed parameter,
+    // still settable in initialization mode).
     robot.exit_init().map_err(e)?;
+    let mut delay = [0];
+    robot
+        .vrs(&["command_delay"])
+        .and_then(|vr| robot.get_integers(&vr, &mut delay, 0.0))
+        .map_err(e)?;
+    let period = driver.period.as_secs_f64();
+    let loop_delay_steps = (f64::from(delay[0]) * period / spec.step - 1e-9)
+        .ceil()
+        .max(0.0) as i32;
+    ctl.set("loop_delay_steps", Value::Integer(loop_delay_steps))
+        .map_err(e)?;
+    ctl.exit_init().map_err(e)?;
     *setup = start.elapsed().as_secs_f64();
     let stepped = cosim::co_simulate(run_spec, &mut ctl, &mut robot, records);
     // The counters as the adapter has them after the last step, a failed one included.
-    let names = [
-        "late_commands",
-        "held_periods",
-        "missed_deadlines",
-        "overruns",
-    ];
     let t = records.last().map_or(0.0, |r| r.t);
-    let mut c = [0; 4];
-    let mut rtt = [0.0];
+    let mut c = [0; LINK_COUNTS.len()];
+    let mut rtt = [0.0; 2];
     let counted = robot
-        .vrs(&names)
+        .vrs(&LINK_COUNTS)
         .and_then(|vrs| robot.get_integers(&vrs, &mut c, t))
-        .and_then(|_| robot.vrs(&["link_rtt"]))
+        .and_then(|_| robot.vrs(&["link_rtt", "arming_rtt"]))
         .and_then(|vr| robot.get(&vr, &mut rtt, t));
     ctl.terminate();
     robot.terminate();
     *report = Some(HilReport {
         target: target.shown(),
         driver,
-        late_commands: c[0],
-        held_periods: c[1],
-        missed_deadlines: c[2],
-        overruns: c[3],
+        counts: c,
         link_rtt: rtt[0],
+        arming_rtt: rtt[1],
+        loop_delay_steps,
         push_sent: driver.virtual_push,
         notes,
     });

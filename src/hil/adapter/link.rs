@@ -35,6 +35,7 @@ impl HilAdapter {
                         lease_ms,
                         limits,
                         capabilities: caps,
+                        max_delay,
                         host,
                         ..
                     } => {
@@ -62,6 +63,7 @@ impl HilAdapter {
                             limits,
                             virtual_push,
                             host,
+                            max_delay,
                         };
                         break;
                     }

@@ -100,8 +100,36 @@ impl<R: RobotDriver> DriverLoop<R> {
             return;
         }
         let c = &mut self.counters;
-        if !s.rx.admit(d.header.seq, &mut c.link, &mut c.late) {
-            return;
+        let is_command = matches!(d.body, Body::Command { .. }) && matches!(slot, Slot::Owner);
+        match s.rx.classify(d.header.seq) {
+            SeqClass::New => {}
+            SeqClass::Duplicate => {
+                // A copy made by the link: not a command of its own.
+                c.link.duplicate += 1;
+                return;
+            }
+            SeqClass::Reordered => {
+                c.link.reordered += 1;
+                if is_command {
+                    // Overtaken by a newer command, which superseded it: it counts as late
+                    // among the session's commands, so that they add up.
+                    c.commands += 1;
+                    c.commands_late += 1;
+                    self.tally.received = self.tally.received.saturating_add(1);
+                    self.tally.late = self.tally.late.saturating_add(1);
+                }
+                return;
+            }
+            SeqClass::Stale => {
+                if is_command {
+                    c.commands += 1;
+                    self.tally.received = self.tally.received.saturating_add(1);
+                    self.count_late_command();
+                } else {
+                    c.late += 1;
+                }
+                return;
+            }
         }
         s.last_peer_ns = d.header.send_ns;
         s.heard_ns = now;
@@ -141,18 +169,27 @@ impl<R: RobotDriver> DriverLoop<R> {
             state: self.state,
             fault: self.fault,
             estop: self.estop,
+            delay: if self.state == DriverState::Armed {
+                self.delay as u8
+            } else {
+                0
+            },
             host: self.host,
-            counters: self.counters,
+            counters: Counters {
+                queued: self.queue.len() as u64,
+                ..self.counters
+            },
         })
     }
 
     /// An authentic, new request of the session that holds the robot.
     fn request(&mut self, d: Datagram) {
         match d.body {
-            Body::Arm => self.arm(),
+            Body::Arm { delay, rtt_us } => self.arm(delay, rtt_us),
             Body::Disarm => {
                 if self.state == DriverState::Armed {
                     self.state = DriverState::Ready;
+                    self.drop_queue();
                     self.zero_torque();
                     self.robot.disable();
                 }
@@ -175,7 +212,11 @@ impl<R: RobotDriver> DriverLoop<R> {
             }
             Body::StatusRequest => self.send(Slot::Owner, self.status_body()),
             Body::Ping => self.send(Slot::Owner, Body::Pong),
-            Body::Command { for_tick, u, f_ext } => self.command(d.header.seq, for_tick, u, f_ext),
+            Body::Command { for_tick, u, f_ext } => {
+                self.counters.commands += 1;
+                self.tally.received = self.tally.received.saturating_add(1);
+                self.command(d.header.seq, for_tick, u, f_ext)
+            }
             Body::Bye => {
                 self.close_session();
                 self.send(Slot::Closed, self.status_body());
@@ -254,6 +295,7 @@ impl<R: RobotDriver> DriverLoop<R> {
             } else {
                 0
             },
+            max_delay: self.cfg.max_delay,
             host: self.host,
         };
         self.send(Slot::Offer(self.offers.len() - 1), welcome);
@@ -290,8 +332,13 @@ impl<R: RobotDriver> DriverLoop<R> {
         }
     }
 
-    fn arm(&mut self) {
-        let refuse = if self.estop != 0 || self.robot.estop_engaged() {
+    fn arm(&mut self, delay: u16, rtt_us: u32) {
+        let refuse = if delay > self.cfg.max_delay {
+            // The link is too slow for this driver: refused before anything changes, so that
+            // the client says so with the round trip it measured, rather than the watchdog
+            // tripping later.
+            Some(Fault::Latency)
+        } else if self.estop != 0 || self.robot.estop_engaged() {
             Some(Fault::EStop)
         } else {
             match self.readings_refuse() {
@@ -322,24 +369,64 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.last_valid_ns = protocol::monotonic_ns();
         self.held_since_arm = 0;
         self.missed_since_arm = 0;
+        // A re-arm starts the session's commands afresh: nothing queued before it is applied.
+        self.queue.clear();
+        self.tally = CommandTally::default();
+        self.delay = u64::from(delay);
+        self.client_rtt_us = rtt_us;
         self.send(Slot::Owner, self.status_body());
     }
 
+    /// A new command of the session: applied at tick `for_tick + delay`, at once when that is the
+    /// current tick, queued when it is still to come, late when it has passed.
     fn command(&mut self, seq: u32, for_tick: u64, u_cmd: [f64; 2], f_ext: [f64; 2]) {
         let l = self.cfg.limits;
         let push_ok = (0..2).all(|i| f_ext[i].is_finite() && f_ext[i].abs() <= l.f_ext_max[i]);
+        let room = self.queue.len() < MAX_QUEUED;
         if self.state != DriverState::Armed
             || !u_cmd.iter().all(|v| v.is_finite())
             || !push_ok
             || for_tick > self.tick
+            || !room
         {
             self.counters.rejected += 1;
+            self.counters.commands_rejected += 1;
+            self.tally.rejected = self.tally.rejected.saturating_add(1);
             return;
         }
-        if for_tick < self.tick {
-            self.counters.late += 1;
-            return;
+        let q = Queued {
+            seq,
+            for_tick,
+            at_tick: for_tick + self.delay,
+            u: u_cmd,
+            f_ext,
+        };
+        if q.at_tick < self.tick {
+            self.count_late_command();
+        } else if q.at_tick == self.tick && self.queue.is_empty() {
+            self.apply(q);
+        } else {
+            // Commands come in sequence order (older ones were dropped above), and each answers
+            // a tick no older than the one before, so the queue stays in the order of its ticks.
+            self.queue.push_back(q);
+            // With the current tick's commands still queued behind an older one (a burst),
+            // they go in their order now.
+            if q.at_tick == self.tick {
+                self.apply_due();
+            }
         }
+    }
+
+    /// Writes a valid command's torque, within the limits, now: its tick has come.
+    pub(super) fn apply(&mut self, q: Queued) {
+        let Queued {
+            seq,
+            for_tick,
+            u: u_cmd,
+            f_ext,
+            ..
+        } = q;
+        let l = self.cfg.limits;
         let mut u = [0.0; 2];
         for i in 0..2 {
             let clipped = u_cmd[i].clamp(-l.u_max[i], l.u_max[i]);
@@ -363,6 +450,7 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.applied_seq = seq;
         self.last_valid_ns = protocol::monotonic_ns();
         self.counters.applied += 1;
+        self.tally.applied = self.tally.applied.saturating_add(1);
         self.last_applied_tick = self.tick;
         if self.pending_applied.len() < self.cfg.record_applied {
             self.pending_applied.push(Applied {

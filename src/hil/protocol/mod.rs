@@ -19,7 +19,7 @@ pub use wire::{
 /// The four bytes every datagram starts with.
 pub const MAGIC: [u8; 4] = *b"FJHL";
 /// The protocol version this code speaks; a receiver drops every other version.
-pub const VERSION: u8 = 3;
+pub const VERSION: u8 = 4;
 /// Header length (bytes).
 pub const HEADER_LEN: usize = 32;
 /// Trailer (the tag) length (bytes).
@@ -83,9 +83,9 @@ impl Kind {
     pub fn payload_len(self) -> usize {
         match self {
             Kind::Hello | Kind::Challenge => NONCE_LEN + COOKIE_LEN,
-            Kind::Welcome => 2 * NONCE_LEN + 4 + 4 + 4 + LIMITS_LEN + 2 + 2 + HOST_LEN,
-            Kind::Arm
-            | Kind::Disarm
+            Kind::Welcome => 2 * NONCE_LEN + 4 + 4 + 4 + LIMITS_LEN + 2 + 2 + 2 + 2 + HOST_LEN,
+            Kind::Arm => 2 + 2 + 4,
+            Kind::Disarm
             | Kind::EStop
             | Kind::Release
             | Kind::StatusRequest
@@ -145,6 +145,9 @@ pub enum Fault {
     /// The robot's hardware cut its outputs by itself (its I/O card's watchdog expired) or its
     /// card failed: the driver's log has the card's message.
     Hardware = 9,
+    /// (reason of a Refused Arm) the command delay the client asked for is beyond the driver's
+    /// budget (`--max-delay`): the link's round trip is too long for this driver.
+    Latency = 10,
 }
 }
 
@@ -171,6 +174,10 @@ impl Fault {
             Fault::Hardware => {
                 "the robot's I/O card cut its outputs (its watchdog expired) or failed: see the \
                  driver's log"
+            }
+            Fault::Latency => {
+                "the command delay asked for is beyond the driver's budget (its --max-delay): \
+                 the link's round trip is too long"
             }
         }
     }
@@ -276,6 +283,11 @@ pub struct Measurement {
     pub held: u32,
     /// Deadlines the driver's loop missed since the session last armed.
     pub missed: u32,
+    /// The command delay agreed at arming (periods): a command answering tick k is applied at
+    /// tick k + delay.
+    pub delay: u16,
+    /// The fate of the session's commands since it last armed.
+    pub commands: CommandTally,
     pub theta: [f64; 2],
     pub dtheta: [f64; 2],
     pub theta_m: [f64; 2],
@@ -289,7 +301,35 @@ pub struct Measurement {
     pub u_applied: [f64; 2],
 }
 
-const MEASUREMENT_LEN: usize = 8 + 8 + 4 + 1 + 1 + 2 + 4 + 4 + 14 * 8;
+const MEASUREMENT_LEN: usize = 8 + 8 + 4 + 1 + 1 + 2 + 4 + 4 + 2 + 2 + 4 * 4 + 14 * 8;
+
+/// What the driver did with the commands of the session since it last armed, in every
+/// Measurement, so that the client's counters add up (docs/hil-protocol.md, "Counters"):
+/// `received = applied + late + rejected + queued`, the queued ones waiting for their tick, and
+/// at the client `sent = received + lost`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CommandTally {
+    /// Commands received: authentic, of the session, each sequence number once (a duplicate is
+    /// not a command of its own).
+    pub received: u32,
+    /// Applied at their tick.
+    pub applied: u32,
+    /// Dropped because their tick had passed (or a newer command had overtaken them).
+    pub late: u32,
+    /// Dropped as invalid: non-finite, a push beyond the limit, from the future, while not armed
+    /// (queued ones when a fault or a disarm comes before their tick), or beyond the queue.
+    pub rejected: u32,
+}
+
+impl CommandTally {
+    /// Received and waiting for their tick.
+    pub fn queued(&self) -> u32 {
+        self.received
+            .saturating_sub(self.applied)
+            .saturating_sub(self.late)
+            .saturating_sub(self.rejected)
+    }
+}
 
 /// What both ends of the link count of the datagrams they receive, in the order of the driver's
 /// Status. Each datagram is `received`, and dropped under at most one of the others.
@@ -358,9 +398,18 @@ pub struct Counters {
     pub sessions: u64,
     /// Sessions closed because their client was silent past the lease.
     pub expired: u64,
+    /// Commands received from the session holding the robot (authentic, each sequence number
+    /// once): `commands = applied + commands_late + commands_rejected + queued`.
+    pub commands: u64,
+    /// Of `late`, the commands.
+    pub commands_late: u64,
+    /// Of `rejected`, the commands.
+    pub commands_rejected: u64,
+    /// Commands waiting now for their tick (the command delay); not a count since start.
+    pub queued: u64,
 }
 
-const N_COUNTERS: usize = 19;
+const N_COUNTERS: usize = 23;
 const COUNTERS_LEN: usize = N_COUNTERS * 8;
 
 impl Counters {
@@ -386,6 +435,10 @@ impl Counters {
             self.held,
             self.sessions,
             self.expired,
+            self.commands,
+            self.commands_late,
+            self.commands_rejected,
+            self.queued,
         ]
     }
     fn from_array(a: [u64; N_COUNTERS]) -> Self {
@@ -411,6 +464,10 @@ impl Counters {
             held: a[16],
             sessions: a[17],
             expired: a[18],
+            commands: a[19],
+            commands_late: a[20],
+            commands_rejected: a[21],
+            queued: a[22],
         }
     }
 }
@@ -422,6 +479,8 @@ pub struct DriverStatus {
     pub fault: Fault,
     /// [`estop`] bits of the e-stops engaged.
     pub estop: u8,
+    /// The command delay of the current arming (periods; 0 while not armed).
+    pub delay: u8,
     pub host: HostInfo,
     pub counters: Counters,
 }
@@ -459,9 +518,17 @@ pub enum Body {
         fault: Fault,
         /// [`capabilities`] bits of the robot.
         capabilities: u16,
+        /// The largest command delay (periods) the driver agrees to at arming.
+        max_delay: u16,
         host: HostInfo,
     },
-    Arm,
+    /// Client → driver: arm, with the command delay the client asks for (periods: a command
+    /// answering tick k is applied at tick k + delay) and the round trip it measured (µs, for
+    /// the driver's log and refusal).
+    Arm {
+        delay: u16,
+        rtt_us: u32,
+    },
     Disarm,
     EStop,
     /// Releases the e-stop this session's EStop engaged; the robot stays disarmed.
@@ -496,7 +563,7 @@ impl Body {
             Body::Hello { .. } => Kind::Hello,
             Body::Challenge { .. } => Kind::Challenge,
             Body::Welcome { .. } => Kind::Welcome,
-            Body::Arm => Kind::Arm,
+            Body::Arm { .. } => Kind::Arm,
             Body::Disarm => Kind::Disarm,
             Body::EStop => Kind::EStop,
             Body::Release => Kind::Release,

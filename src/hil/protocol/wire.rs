@@ -126,6 +126,7 @@ pub fn encode(header: &Header, body: &Body, key: &MacKey, buf: &mut [u8; MAX_DAT
             state,
             fault,
             capabilities,
+            max_delay,
             host,
         } => {
             w.bytes(client_nonce);
@@ -140,10 +141,16 @@ pub fn encode(header: &Header, body: &Body, key: &MacKey, buf: &mut [u8; MAX_DAT
             w.u8(*state as u8);
             w.u8(*fault as u8);
             w.u16(*capabilities);
+            w.u16(*max_delay);
+            w.u16(0);
             w.host(host);
         }
-        Body::Arm
-        | Body::Disarm
+        Body::Arm { delay, rtt_us } => {
+            w.u16(*delay);
+            w.u16(0);
+            w.u32(*rtt_us);
+        }
+        Body::Disarm
         | Body::EStop
         | Body::Release
         | Body::StatusRequest
@@ -164,6 +171,12 @@ pub fn encode(header: &Header, body: &Body, key: &MacKey, buf: &mut [u8; MAX_DAT
             w.u16(m.flags);
             w.u32(m.held);
             w.u32(m.missed);
+            w.u16(m.delay);
+            w.u16(0);
+            w.u32(m.commands.received);
+            w.u32(m.commands.applied);
+            w.u32(m.commands.late);
+            w.u32(m.commands.rejected);
             for v in [
                 m.theta,
                 m.dtheta,
@@ -180,7 +193,7 @@ pub fn encode(header: &Header, body: &Body, key: &MacKey, buf: &mut [u8; MAX_DAT
             w.u8(s.state as u8);
             w.u8(s.fault as u8);
             w.u8(s.estop);
-            w.u8(0);
+            w.u8(s.delay);
             w.host(&s.host);
             for c in s.counters.to_array() {
                 w.u64(c);
@@ -351,9 +364,21 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
             state: r.state()?,
             fault: r.fault()?,
             capabilities: r.u16(),
+            max_delay: {
+                let d = r.u16();
+                let _reserved = r.u16();
+                d
+            },
             host: r.host(),
         },
-        Kind::Arm => Body::Arm,
+        Kind::Arm => {
+            let delay = r.u16();
+            let _reserved = r.u16();
+            Body::Arm {
+                delay,
+                rtt_us: r.u32(),
+            }
+        }
         Kind::Disarm => Body::Disarm,
         Kind::EStop => Body::EStop,
         Kind::Release => Body::Release,
@@ -375,6 +400,14 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
             let flags = r.u16();
             let held = r.u32();
             let missed = r.u32();
+            let delay = r.u16();
+            let _reserved = r.u16();
+            let commands = CommandTally {
+                received: r.u32(),
+                applied: r.u32(),
+                late: r.u32(),
+                rejected: r.u32(),
+            };
             Body::Measurement(Measurement {
                 tick,
                 sample_ns,
@@ -384,6 +417,8 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
                 flags,
                 held,
                 missed,
+                delay,
+                commands,
                 theta: r.f2(),
                 dtheta: r.f2(),
                 theta_m: r.f2(),
@@ -397,13 +432,14 @@ pub fn decode(bytes: &[u8]) -> Result<Datagram, DecodeError> {
             let state = r.state()?;
             let fault = r.fault()?;
             let estop = r.u8();
-            let _reserved = r.u8();
+            let delay = r.u8();
             let host = r.host();
             let counters = Counters::from_array(std::array::from_fn(|_| r.u64()));
             Body::Status(DriverStatus {
                 state,
                 fault,
                 estop,
+                delay,
                 host,
                 counters,
             })
@@ -485,6 +521,7 @@ mod tests {
             state: DriverState::Ready,
             fault: Fault::None,
             capabilities: capabilities::VIRTUAL_PUSH,
+            max_delay: 10,
             host: HostInfo {
                 realtime: true,
                 memory_locked: true,
@@ -492,7 +529,10 @@ mod tests {
                 spin_ns: 150_000,
             },
         });
-        roundtrip(Body::Arm);
+        roundtrip(Body::Arm {
+            delay: 6,
+            rtt_us: 4321,
+        });
         roundtrip(Body::Bye);
         roundtrip(Body::Command {
             for_tick: 77,
@@ -507,15 +547,24 @@ mod tests {
             flags: flags::HELD,
             held: 3,
             missed: 1,
+            delay: 6,
+            commands: CommandTally {
+                received: 9,
+                applied: 5,
+                late: 1,
+                rejected: 1,
+            },
             ..Default::default()
         }));
         roundtrip(Body::Status(DriverStatus {
             state: DriverState::Faulted,
             fault: Fault::Deflection,
             estop: estop::OPERATOR,
+            delay: 3,
             host: HostInfo::default(),
             counters: Counters {
                 late: 3,
+                queued: 4,
                 ticks: 1000,
                 expired: 2,
                 ..Default::default()
