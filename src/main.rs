@@ -40,6 +40,10 @@ enum Command {
         /// The driver's pre-shared key file, with --hil.
         #[arg(long, value_name = "PATH", requires = "hil")]
         key_file: Option<PathBuf>,
+        /// With --hil: agree on at least this command delay (driver periods), whatever the
+        /// link's round trip asks for: a repeatable loop delay, the same on every link.
+        #[arg(long, value_name = "PERIODS", requires = "hil", default_value_t = 0)]
+        min_delay: u16,
         #[command(flatten)]
         animation: runner::animate::AnimationArgs,
     },
@@ -68,6 +72,7 @@ fn main() -> ExitCode {
             out,
             hil,
             key_file,
+            min_delay,
             animation,
         }) => match (hil, key_file) {
             (Some(addr), Some(key)) => run_file_hil(
@@ -76,6 +81,7 @@ fn main() -> ExitCode {
                 out,
                 &addr,
                 &key,
+                min_delay,
                 animation.options(),
             ),
             _ => run_file(&cli.fmu_dir, &scenario, out, animation.options()),
@@ -168,11 +174,13 @@ fn run_file_hil(
     out: Option<PathBuf>,
     addr: &str,
     key: &std::path::Path,
+    min_delay: u16,
     animation: Option<runner::animate::Options>,
 ) -> Result<()> {
     animation.as_ref().map(|a| a.validate()).transpose()?;
     let spec = Scenario::from_file(file)?;
-    let target = runner::hil::HilTarget::parse(addr, key)?;
+    let mut target = runner::hil::HilTarget::parse(addr, key)?;
+    target.min_delay = min_delay;
     runner::ensure_fmus(fmu_dir)?;
     let out = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-hil", spec.name)));
     // The co-simulation is the driver's real-time client: a step it takes late is a period the

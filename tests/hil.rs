@@ -130,6 +130,7 @@ fn adapter_config(addr: SocketAddr, auth: &Auth, timeout_ms: u64) -> AdapterConf
         timeout: Duration::from_millis(timeout_ms),
         realtime: false,
         auth: auth.clone(),
+        min_delay: 0,
     }
 }
 

@@ -49,6 +49,7 @@ crate::vr_layout! {
     pub LOST_COMMANDS: 1,
     pub REJECTED_COMMANDS: 1,
     pub PENDING_COMMANDS: 1,
+    pub MIN_COMMAND_DELAY: 1,
 }
 
 /// Log category of link events that do not fail a step (a command applied late, an overrun).
@@ -202,8 +203,8 @@ fn build_description() -> ModelDescription {
             "link_rtt",
             Some("s"),
             Some(vec![]),
-            "link diagnostics: from sending the last step's command to receiving the \
-             measurement that followed it (the link's round trip plus the wait for the \
+            "link diagnostics: from sending a recent command to receiving the newest \
+             measurement, which echoes it (the link's round trip plus the wait for the \
              driver's tick)",
         ),
         LINK_RTT,
@@ -272,6 +273,20 @@ fn build_description() -> ModelDescription {
             name,
         );
     }
+    fixed_parameter(
+        &mut b,
+        MIN_COMMAND_DELAY,
+        "min_command_delay",
+        Value::Integer(0),
+        None,
+        "agree at arming on at least this command delay (driver periods), whatever the \
+         link's round trip asks for: a loop delay that is the same on every link (0: the \
+         round trip decides)",
+    )
+    .bounds(
+        Some(0.0),
+        Some(f64::from(crate::hil::driver::MAX_DELAY_LIMIT)),
+    );
 
     let mut d = super::arm::description(
         "FlexibleJointArmHIL",
@@ -459,6 +474,16 @@ impl Model for HilFmu {
                 "timeout = {timeout} s: must be between 0.001 and 60 s"
             )));
         }
+        let min_delay = v.integer(MIN_COMMAND_DELAY);
+        let min_delay = u16::try_from(min_delay)
+            .ok()
+            .filter(|d| *d <= crate::hil::driver::MAX_DELAY_LIMIT)
+            .ok_or_else(|| {
+                error(format!(
+                    "min_command_delay = {min_delay}: must be 0 to {}",
+                    crate::hil::driver::MAX_DELAY_LIMIT
+                ))
+            })?;
         let key_file = v.string(KEY_FILE).trim().to_owned();
         let auth = match (key_file.is_empty(), v.boolean(INSECURE)) {
             (false, true) => {
@@ -485,6 +510,7 @@ impl Model for HilFmu {
             timeout: Duration::from_secs_f64(timeout),
             realtime: v.boolean(REALTIME),
             auth,
+            min_delay,
         };
         if self.cfg.as_ref() != Some(&cfg) {
             self.adapter = None;

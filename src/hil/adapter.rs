@@ -36,6 +36,9 @@ pub struct AdapterConfig {
     pub realtime: bool,
     /// The driver's pre-shared key, or [`Auth::Insecure`] (a simulated robot only).
     pub auth: Auth,
+    /// Agree on at least this command delay (periods), whatever the round trip asks for: a
+    /// loop delay that is the same on every link, for repeatable experiments.
+    pub min_delay: u16,
 }
 
 impl AdapterConfig {
@@ -47,6 +50,7 @@ impl AdapterConfig {
             timeout: Duration::from_millis(100),
             realtime: true,
             auth,
+            min_delay: 0,
         }
     }
 }
@@ -153,8 +157,8 @@ pub struct LinkStats {
     pub missed_deadlines: u32,
     /// Steps that ended on a later driver tick than t + h.
     pub overruns: u64,
-    /// From sending the last step's command to receiving the measurement that followed it
-    /// (s): the link's round trip plus the wait for the driver's tick. 0 until known.
+    /// From sending a recent command to receiving the newest measurement, which echoes it (s):
+    /// the link's round trip plus the wait for the driver's tick. 0 until known.
     pub link_rtt: f64,
 }
 
@@ -216,9 +220,9 @@ pub struct HilAdapter {
     armed: bool,
     /// The command delay agreed at arming (periods).
     delay: u64,
-    /// The `for_tick` of each command sent that is not yet due, oldest first (see
+    /// The `for_tick` and `send_ns` of each command sent that is not yet due, oldest first (see
     /// [`LinkStats::pending_commands`]).
-    undue: VecDeque<u64>,
+    undue: VecDeque<(u64, u64)>,
     /// The driver tick of the first armed measurement, at co-simulation time `t_start`.
     k0: u64,
     t_start: f64,
@@ -227,6 +231,8 @@ pub struct HilAdapter {
     stats: LinkStats,
 }
 
+// A datagram lives on the stack for the moment it is handled; boxing it would allocate for each.
+#[allow(clippy::large_enum_variant)]
 enum Event {
     Datagram(protocol::Datagram),
     Timeout,
@@ -318,7 +324,7 @@ impl HilAdapter {
                 Err(e) => return Err(e),
             };
             let period_ns = self.info.period.as_nanos() as u64;
-            let need = command_delay_for(rtt_ns, period_ns);
+            let need = command_delay_for(rtt_ns, period_ns).max(self.cfg.min_delay.into());
             let max = self.info.max_delay;
             let latency = |by| HilError::Latency {
                 rtt_ms: rtt_ns as f64 * 1e-6,
@@ -557,6 +563,16 @@ impl HilAdapter {
     /// t + h, robot time counted from arming; returns at once when the robot is already past it
     /// (the co-simulation catching up after a stall or a lost measurement).
     pub fn do_step(&mut self, t: f64, h: f64, u: [f64; 2]) -> StepStatus {
+        let status = self.step(t, h, u);
+        // The counters add up after every step, one that failed too: its command is pending
+        // until the measurements report its tick.
+        if let Some(m) = self.last {
+            self.account(&m);
+        }
+        status
+    }
+
+    fn step(&mut self, t: f64, h: f64, u: [f64; 2]) -> StepStatus {
         let start = protocol::monotonic_ns();
         let deadline = start + self.timeout_ns();
         let Some(last) = self.last.filter(|_| self.armed) else {
@@ -612,7 +628,7 @@ impl HilAdapter {
             f_ext: self.f_ext,
         });
         self.stats.commands_sent += 1;
-        self.undue.push_back(last.tick);
+        self.undue.push_back((last.tick, sent_ns));
         let mut m = last;
         let mut m_echo = 0;
         while m.tick < target {
@@ -678,8 +694,10 @@ impl HilAdapter {
         self.last = Some(m);
         self.stats.held_periods = m.held;
         self.stats.missed_deadlines = m.missed;
-        if m_echo == sent_ns {
-            self.stats.link_rtt = protocol::monotonic_ns().saturating_sub(sent_ns) as f64 * 1e-9;
+        // The newest measurement echoes the newest datagram the driver had: with a command
+        // delay, one of the commands still pending (this step's on a fast link).
+        if m_echo != 0 && self.undue.iter().any(|&(_, sent)| sent == m_echo) {
+            self.stats.link_rtt = protocol::monotonic_ns().saturating_sub(m_echo) as f64 * 1e-9;
         }
         let before = self.stats;
         self.account(&m);
@@ -721,7 +739,7 @@ impl HilAdapter {
         while self
             .undue
             .front()
-            .is_some_and(|&for_tick| for_tick + self.delay < m.tick)
+            .is_some_and(|&(for_tick, _)| for_tick + self.delay < m.tick)
         {
             self.undue.pop_front();
         }

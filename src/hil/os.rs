@@ -431,6 +431,59 @@ impl AsRawFd for Timer {
     }
 }
 
+/// A TUN device (a layer-3 network interface whose packets this process reads and writes) named
+/// `name`, created for as long as the returned file is open. For the network test's wire
+/// (tests/network.rs), which joins two network namespaces through a pair of them, since the
+/// machines it runs on may have no netem to impair a link with.
+pub fn open_tun(name: &str) -> io::Result<std::fs::File> {
+    // struct ifreq as TUNSETIFF reads it: the name, then the flags in the union's first bytes.
+    #[repr(C)]
+    struct IfReq {
+        name: [libc::c_char; libc::IFNAMSIZ],
+        flags: libc::c_short,
+        _pad: [u8; 22],
+    }
+    if name.is_empty() || name.len() >= libc::IFNAMSIZ || name.contains('\0') {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("TUN name {name:?}: 1 to 15 bytes"),
+        ));
+    }
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open("/dev/net/tun")?;
+    let mut req = IfReq {
+        name: [0; libc::IFNAMSIZ],
+        flags: (libc::IFF_TUN | libc::IFF_NO_PI) as libc::c_short,
+        _pad: [0; 22],
+    };
+    for (d, s) in req.name.iter_mut().zip(name.bytes()) {
+        *d = s as libc::c_char;
+    }
+    // SAFETY: TUNSETIFF reads (and writes back the name into) one struct ifreq, which `req` is in
+    // layout (40 bytes, the name then the flags), valid and exclusively borrowed for the call;
+    // the fd is the open /dev/net/tun.
+    let r = unsafe { libc::ioctl(file.as_raw_fd(), libc::TUNSETIFF, &mut req as *mut IfReq) };
+    if r != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(file)
+}
+
+/// Moves the calling thread (only it) into the network namespace at `path` (for example
+/// `/var/run/netns/NAME`, made by `ip netns add NAME`): the sockets it creates from then on are
+/// that namespace's. For the network test, which runs a driver in a namespace of its own.
+pub fn enter_netns(path: &std::path::Path) -> io::Result<()> {
+    let ns = std::fs::File::open(path)?;
+    // SAFETY: setns takes an open namespace fd, which `ns` holds for the call, and a flag; it
+    // changes only the calling thread's namespace.
+    if unsafe { libc::setns(ns.as_raw_fd(), libc::CLONE_NEWNET) } != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -495,57 +548,4 @@ mod tests {
             .unwrap();
         assert_eq!(w.sleep_ends, 0);
     }
-}
-
-/// A TUN device (a layer-3 network interface whose packets this process reads and writes) named
-/// `name`, created for as long as the returned file is open. For the network test's wire
-/// (tests/network.rs), which joins two network namespaces through a pair of them, since the
-/// machines it runs on may have no netem to impair a link with.
-pub fn open_tun(name: &str) -> io::Result<std::fs::File> {
-    // struct ifreq as TUNSETIFF reads it: the name, then the flags in the union's first bytes.
-    #[repr(C)]
-    struct IfReq {
-        name: [libc::c_char; libc::IFNAMSIZ],
-        flags: libc::c_short,
-        _pad: [u8; 22],
-    }
-    if name.is_empty() || name.len() >= libc::IFNAMSIZ || name.contains('\0') {
-        return Err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            format!("TUN name {name:?}: 1 to 15 bytes"),
-        ));
-    }
-    let file = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .open("/dev/net/tun")?;
-    let mut req = IfReq {
-        name: [0; libc::IFNAMSIZ],
-        flags: (libc::IFF_TUN | libc::IFF_NO_PI) as libc::c_short,
-        _pad: [0; 22],
-    };
-    for (d, s) in req.name.iter_mut().zip(name.bytes()) {
-        *d = s as libc::c_char;
-    }
-    // SAFETY: TUNSETIFF reads (and writes back the name into) one struct ifreq, which `req` is in
-    // layout (40 bytes, the name then the flags), valid and exclusively borrowed for the call;
-    // the fd is the open /dev/net/tun.
-    let r = unsafe { libc::ioctl(file.as_raw_fd(), libc::TUNSETIFF, &mut req as *mut IfReq) };
-    if r != 0 {
-        return Err(io::Error::last_os_error());
-    }
-    Ok(file)
-}
-
-/// Moves the calling thread (only it) into the network namespace at `path` (for example
-/// `/var/run/netns/NAME`, made by `ip netns add NAME`): the sockets it creates from then on are
-/// that namespace's. For the network test, which runs a driver in a namespace of its own.
-pub fn enter_netns(path: &std::path::Path) -> io::Result<()> {
-    let ns = std::fs::File::open(path)?;
-    // SAFETY: setns takes an open namespace fd, which `ns` holds for the call, and a flag; it
-    // changes only the calling thread's namespace.
-    if unsafe { libc::setns(ns.as_raw_fd(), libc::CLONE_NEWNET) } != 0 {
-        return Err(io::Error::last_os_error());
-    }
-    Ok(())
 }

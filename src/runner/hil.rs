@@ -30,6 +30,8 @@ pub struct HilTarget {
     pub key_file: PathBuf,
     /// FlexibleJointArmHIL's `timeout`: the longest wait for the driver in any call (s).
     pub timeout: f64,
+    /// FlexibleJointArmHIL's `min_command_delay` (driver periods).
+    pub min_delay: u16,
 }
 
 impl HilTarget {
@@ -48,6 +50,7 @@ impl HilTarget {
             port,
             key_file: key_file.to_owned(),
             timeout: 0.1,
+            min_delay: 0,
         })
     }
 
@@ -163,6 +166,7 @@ fn probe(target: &HilTarget, auth: &Auth) -> Result<DriverInfo, String> {
         timeout: Duration::from_secs(1),
         realtime: false,
         auth: auth.clone(),
+        min_delay: 0,
     };
     let mut a = HilAdapter::connect(cfg).map_err(|e| {
         format!(
@@ -265,6 +269,10 @@ fn session(
     let robot_params = [
         ("driver_port".to_owned(), Value::Integer(target.port.into())),
         ("timeout".to_owned(), Value::Real(target.timeout)),
+        (
+            "min_command_delay".to_owned(),
+            Value::Integer(target.min_delay.into()),
+        ),
     ];
     ctl.setup(&ctl_params, spec.duration).map_err(e)?;
     robot.setup(&robot_params, spec.duration).map_err(e)?;

@@ -136,8 +136,13 @@ pub fn run_and_report_with(
         .estimator
         .velocities
         .then_some(spec.estimator.cutoff_motor);
+    // Against a robot, the session's agreed command delay is the loop's too.
     let delay = usize::from(spec.coupling == closed_loop::Coupling::OneStepDelay)
-        + usize::from(spec.sensor.delay);
+        + usize::from(spec.sensor.delay)
+        + out
+            .hil
+            .as_ref()
+            .map_or(0, |h| usize::try_from(h.loop_delay_steps).unwrap_or(0));
     if let Ok(c) = crate::control::Controller::new(spec.controller.clone()) {
         let r = c
             .motor_loops(spec.step, motor_cutoff, delay)
