@@ -2788,3 +2788,313 @@ fn the_paper_experiment_never_trips_the_chatter_fault_and_an_unstable_loop_does(
     assert_eq!(joint, 1, "joint 2");
     assert!(t < 1.0, "tripped only at {t} s");
 }
+
+// ---------------------------------------------------------------------------------------------
+// The latency budget (issue 29): the command delay agreed at arming, and pacing on the driver's
+// ticks.
+
+/// A relay between one client and the driver on loopback: every datagram delayed by `delay`
+/// each way (order kept), and the first armed Measurement held back `hold` more. One thread a
+/// direction, each waiting on its socket to the nanosecond.
+struct Relay {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn start_relay(driver: SocketAddr, delay: Duration, hold: Duration) -> Relay {
+    use flexjoint::hil::os::wait_readable;
+    let front = Arc::new(UdpSocket::bind("127.0.0.1:0").unwrap());
+    let back = Arc::new(UdpSocket::bind("127.0.0.1:0").unwrap());
+    back.connect(driver).unwrap();
+    front.set_nonblocking(true).unwrap();
+    back.set_nonblocking(true).unwrap();
+    let addr = front.local_addr().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let client: Arc<Mutex<Option<SocketAddr>>> = Arc::new(Mutex::new(None));
+    let mut threads = Vec::new();
+    for to_driver in [true, false] {
+        let (front, back, stop, client) =
+            (front.clone(), back.clone(), stop.clone(), client.clone());
+        threads.push(std::thread::spawn(move || {
+            // The relay is part of the link it models: real-time priority keeps its delays.
+            try_realtime(45);
+            let src = if to_driver { &front } else { &back };
+            let mut queue: std::collections::VecDeque<(u64, Vec<u8>)> = Default::default();
+            let mut held_first = false;
+            let mut buf = [0u8; 512];
+            while !stop.load(Ordering::Relaxed) {
+                let now = protocol::monotonic_ns();
+                while queue.front().is_some_and(|(due, _)| *due <= now) {
+                    let (_, b) = queue.pop_front().unwrap();
+                    if to_driver {
+                        let _ = back.send(&b);
+                    } else if let Some(c) = *client.lock().unwrap() {
+                        let _ = front.send_to(&b, c);
+                    }
+                }
+                let wake = queue.front().map_or(now + 10_000_000, |(due, _)| *due);
+                if !wait_readable(src.as_raw_fd(), wake).unwrap_or(false) {
+                    continue;
+                }
+                while let Ok((n, from)) = src.recv_from(&mut buf) {
+                    if to_driver {
+                        *client.lock().unwrap() = Some(from);
+                    }
+                    let now = protocol::monotonic_ns();
+                    let mut due = now + delay.as_nanos() as u64;
+                    let armed = matches!(
+                        protocol::decode(&buf[..n]).map(|d| d.body),
+                        Ok(Body::Measurement(Measurement {
+                            state: DriverState::Armed,
+                            ..
+                        }))
+                    );
+                    if armed && !held_first && !to_driver {
+                        held_first = true;
+                        due += hold.as_nanos() as u64;
+                    }
+                    let due = due.max(queue.back().map_or(0, |(d, _)| *d));
+                    queue.push_back((due, buf[..n].to_vec()));
+                }
+            }
+        }));
+    }
+    Relay {
+        addr,
+        stop,
+        threads,
+    }
+}
+
+/// The first armed measurement held back 0.1 to 0.9 ms on its way to a realtime FMU client: that
+/// step alone may lose its command; every later command is applied, because the client's pace
+/// is the driver's ticks, not a wall clock anchored at the late measurement (which locked the
+/// whole session behind the driver: 73 to 87 % of the commands late at 0.6 ms).
+#[test]
+fn a_late_first_measurement_costs_its_own_step_at_most() {
+    let _paced = paced();
+    let realtime = try_realtime(40);
+    let mut report = Vec::new();
+    for hold_us in (100..=900).step_by(100) {
+        let d = reference_driver(paced_driver());
+        let relay = start_relay(d.addr(), Duration::ZERO, Duration::from_micros(hold_us));
+        let mut a = HilAdapter::connect(AdapterConfig {
+            realtime: true,
+            ..adapter_config(relay.addr, d.auth(), 500)
+        })
+        .unwrap();
+        a.arm(0.0).unwrap();
+        let k0 = a.last_measurement().unwrap().tick;
+        let (_, stats) = run_through_link(&mut a, &Push::none(), 500, |_| {});
+        let l = a.link_stats();
+        a.close().unwrap();
+        let s = d.snapshot();
+        let dropped = l.late_commands + l.lost_commands + l.rejected_commands;
+        report.push(format!(
+            "{hold_us} µs: d {}, {}/{} applied, {} late, {} lost, {} held",
+            l.command_delay,
+            l.commands_applied,
+            l.commands_sent,
+            l.late_commands,
+            l.lost_commands,
+            l.held_periods
+        ));
+        assert_eq!(stats.errors + stats.discards, 0, "{hold_us} µs");
+        assert_eq!(l.command_delay, 0, "a loopback link agrees on no delay");
+        // At most the first command is missing from the driver's log: every later step's was
+        // applied, at its own tick.
+        let offsets: Vec<u64> = s.applied.iter().map(|x| x.for_tick - k0).collect();
+        let gaps: Vec<(u64, u64)> = offsets
+            .windows(2)
+            .filter(|w| w[1] != w[0] + 1)
+            .map(|w| (w[0], w[1]))
+            .collect();
+        assert!(
+            dropped <= 1,
+            "held back {hold_us} µs: {dropped} commands dropped (SCHED_FIFO {realtime}): {l:?}; \
+             first applied {:?}, gaps {gaps:?}",
+            offsets.first()
+        );
+        let later: Vec<&driver::Applied> = s.applied.iter().filter(|x| x.for_tick > k0).collect();
+        assert!(
+            later.len() as u64 + 1 >= l.commands_sent - l.pending_commands,
+            "held back {hold_us} µs: {} later commands applied of {}; {l:?}; applied for_ticks \
+             from {k0}: {:?}",
+            later.len(),
+            l.commands_sent,
+            s.applied
+                .iter()
+                .map(|x| x.for_tick - k0)
+                .collect::<Vec<_>>()
+        );
+        assert!(later.iter().all(|x| x.tick == x.for_tick));
+        drop(relay);
+    }
+    eprintln!("late first measurement: {}", report.join("; "));
+}
+
+/// A link whose round trip needs more command delay than the driver's budget is refused at
+/// arming, with its measured round trip in the message, and nothing is armed (no watchdog to
+/// trip later); the driver refuses an Arm that asks for more than its budget by itself too.
+#[test]
+fn a_round_trip_beyond_the_budget_is_refused_at_arming_with_its_measure() {
+    let d = reference_driver(DriverConfig {
+        max_delay: 1,
+        ..quiet()
+    });
+    // 1.5 ms each way: a 3 ms round trip needs 3 periods of delay.
+    let relay = start_relay(d.addr(), Duration::from_micros(1500), Duration::ZERO);
+    let mut a = HilAdapter::connect(adapter_config(relay.addr, d.auth(), 500)).unwrap();
+    let e = a.arm(0.0).unwrap_err();
+    let HilError::Latency {
+        rtt_ms, need, max, ..
+    } = e
+    else {
+        panic!("{e}")
+    };
+    assert!(rtt_ms >= 3.0 && need >= 3 && max == 1, "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("round trip is") && msg.contains("budget of 1"),
+        "{msg}"
+    );
+    assert!(!a.is_armed());
+    let s = d.snapshot();
+    assert_eq!((s.state, s.counters.faults), (DriverState::Ready, 0));
+    a.close().unwrap();
+    drop(relay);
+
+    // A client that asks the driver itself for more.
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    let answer = c.request(Body::Arm {
+        delay: 2,
+        rtt_us: 1800,
+    });
+    assert!(
+        matches!(
+            answer,
+            Some(Body::Refused {
+                request,
+                reason: Fault::Latency,
+                ..
+            }) if request == Kind::Arm as u8
+        ),
+        "{answer:?}"
+    );
+    assert_eq!(d.snapshot().state, DriverState::Ready);
+    // Within the budget it arms, and says which delay it agreed to.
+    match c.request(Body::Arm {
+        delay: 1,
+        rtt_us: 900,
+    }) {
+        Some(Body::Status(DriverStatus {
+            state: DriverState::Armed,
+            delay: 1,
+            ..
+        })) => {}
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(c.next_measurement().delay, 1);
+}
+
+/// With a command delay d, a command answering tick k is applied at tick k + d exactly: not when
+/// it arrives, and not later; the measurements of the ticks in between still show the torque
+/// before it. A command whose tick k + d has passed is late; the queue's commands are rejected
+/// when the robot is disarmed before their tick. Every command is counted once.
+#[test]
+fn a_delayed_command_is_applied_at_its_tick_plus_the_delay_never_earlier_or_later() {
+    let _paced = paced();
+    let d = reference_driver(DriverConfig {
+        record_applied: 1000,
+        watchdog: Duration::from_millis(500),
+        ..quiet()
+    });
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    let delay = 5;
+    match c.request(Body::Arm { delay, rtt_us: 0 }) {
+        Some(Body::Status(DriverStatus {
+            state: DriverState::Armed,
+            ..
+        })) => {}
+        other => panic!("{other:?}"),
+    }
+    let delay = u64::from(delay);
+    // A command for the newest tick, until one reaches the driver within that tick + d.
+    let mut applied = None;
+    for _ in 0..20 {
+        let m = c.measurement();
+        let seq = c.send(Body::Command {
+            for_tick: m.tick,
+            u: [0.3, 0.05],
+            f_ext: [0.0; 2],
+        });
+        // Until its tick comes, every measurement shows the torque before it.
+        loop {
+            let n = c.next_measurement();
+            if n.tick <= m.tick + delay {
+                assert_ne!(n.applied_seq, seq, "applied before its tick: {n:?}");
+                assert_eq!(n.u_applied, [0.0; 2]);
+                continue;
+            }
+            if n.applied_seq == seq {
+                applied = Some((m.tick, seq));
+            }
+            break;
+        }
+        if applied.is_some() {
+            break;
+        }
+    }
+    let (k, seq) = applied.expect("a delayed command applied");
+    let s = d.snapshot();
+    let a = s.applied.iter().find(|a| a.seq == seq).unwrap();
+    assert_eq!((a.for_tick, a.tick), (k, k + delay));
+
+    // Late: its tick plus the delay has passed when it comes.
+    let before = d.snapshot().commands;
+    let m = c.measurement();
+    c.send(Body::Command {
+        for_tick: m.tick.saturating_sub(delay + 3),
+        u: [0.1, 0.0],
+        f_ext: [0.0; 2],
+    });
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.commands.late > before.late
+    });
+    assert_eq!(s.commands.late, before.late + 1);
+    // Queued, then disarmed before their tick: rejected, never applied.
+    let m = c.measurement();
+    let mut queued = Vec::new();
+    for _ in 0..3 {
+        queued.push(c.send(Body::Command {
+            for_tick: m.tick,
+            u: [0.2, 0.0],
+            f_ext: [0.0; 2],
+        }));
+    }
+    let _ = c.request(Body::Disarm);
+    std::thread::sleep(Duration::from_millis(20));
+    let s = d.snapshot();
+    let t = s.commands;
+    // Each was applied at its tick (if the disarm came after it, on a slow machine) or
+    // rejected with the disarm.
+    let applied_now = s.applied.iter().filter(|a| queued.contains(&a.seq));
+    assert!(applied_now.clone().all(|a| a.tick == m.tick + delay));
+    assert_eq!(t.rejected as usize + applied_now.count(), 3, "{t:?}");
+    assert_eq!(s.counters.queued, 0);
+    assert_eq!(t.received, t.applied + t.late + t.rejected, "{t:?}");
+    assert_eq!(
+        s.counters.commands,
+        s.counters.applied + s.counters.commands_late + s.counters.commands_rejected
+    );
+}
