@@ -312,14 +312,21 @@ with the driver named by driver_host and driver_port (Hello, Welcome), arms the 
 first measurement as the outputs at the start time. Each fmiXDoStep(t, h) sends u and F_ext as the
 command answering the measurement of t, then waits for the measurement of the driver tick at
 t + h. h must be a multiple of the driver's period (1 ms by default).</p>
+<p>Before arming it measures the link's round trip (16 pings) and agrees with the driver on a
+command delay of command_delay periods (at least min_command_delay): a command answering tick k is
+applied at tick k + command_delay, so a link of several milliseconds runs with every command
+applied; a link beyond the driver's budget is refused at initialization, with its round trip in
+the message. Give the delay to the controller's loop_delay_steps for its stability check.</p>
 <p>Every datagram is authenticated with the key in key_file (the driver's --key-file); a session
 belongs to this FMU until it terminates, is reset or freed, or stays silent past the driver's
 lease.</p>
 <ul>
 <li>OK: the measurement of t + h arrived. If the command was not applied in time (the driver
 held the previous torque), or the co-simulation fell behind the robot, a line under logHil says
-so (at most one a second), and the outputs late_commands, held_periods, missed_deadlines and
-overruns count it: these are events of normal operation, never a warning.</li>
+so (at most one a second), and the link-diagnostic outputs count it (commands_sent =
+commands_applied + late_commands + lost_commands + rejected_commands + pending_commands;
+held_periods, missed_deadlines, overruns): these are events of normal operation, never a
+warning.</li>
 <li>Discard: no measurement within timeout; the outputs keep the last one. The driver's
 watchdog zeroes the torque if commands stay away.</li>
 <li>Error: the driver faulted (watchdog, deflection limit, e-stop, sensor), closed the

@@ -409,36 +409,58 @@ impl HilAdapter {
         }
     }
 
-    /// The longest round trip of [`RTT_PROBES`] pings (ns), each retried against loss within
-    /// the timeout.
+    /// The longest round trip of [`RTT_PROBES`] pings (ns). They go out a quarter of a
+    /// millisecond apart rather than one after another's answer, so that arming takes about one
+    /// round trip however slow the link; a lost one is sent again within the timeout.
     fn probe_rtt(&mut self) -> Result<u64, HilError> {
-        let mut longest = 0;
-        for _ in 0..RTT_PROBES {
-            let deadline = protocol::monotonic_ns() + self.timeout_ns();
-            let retry = (self.timeout_ns() / 5).max(1_000_000);
-            'probe: loop {
-                let sent = self.send(Body::Ping);
-                let until = (protocol::monotonic_ns() + retry).min(deadline);
-                while let Event::Datagram(d) = self.next(until)? {
-                    match d.body {
-                        Body::Pong if d.header.echo_ns == sent => {
+        const SPACING_NS: u64 = 250_000;
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        let retry = (self.timeout_ns() / 5).max(1_000_000);
+        // The send time of each probe in flight, and how many have been answered.
+        let mut in_flight: Vec<u64> = Vec::with_capacity(RTT_PROBES);
+        let (mut answered, mut started, mut longest) = (0, 0, 0);
+        let mut next_send = protocol::monotonic_ns();
+        while answered < RTT_PROBES {
+            let now = protocol::monotonic_ns();
+            if now >= deadline {
+                return Err(self.timeout_error("the round-trip probes of arming (Ping)"));
+            }
+            // Probes unanswered for the retry interval are lost: their places go out again.
+            let before = in_flight.len();
+            in_flight.retain(|&sent| now - sent < retry);
+            started -= before - in_flight.len();
+            if started < RTT_PROBES && now >= next_send {
+                in_flight.push(self.send(Body::Ping));
+                started += 1;
+                next_send = now + SPACING_NS;
+            }
+            let until = if started < RTT_PROBES {
+                next_send
+            } else {
+                (now + retry).min(deadline)
+            };
+            while let Event::Datagram(d) = self.next(until)? {
+                match d.body {
+                    Body::Pong => {
+                        if let Some(i) = in_flight.iter().position(|&s| s == d.header.echo_ns) {
+                            let sent = in_flight.swap_remove(i);
                             longest = longest.max(protocol::monotonic_ns() - sent);
-                            break 'probe;
+                            answered += 1;
                         }
-                        Body::Refused {
-                            reason: Fault::NoSession,
-                            ..
-                        } => {
-                            return Err(HilError::Refused {
-                                what: "a ping",
-                                reason: Fault::NoSession,
-                            })
-                        }
-                        _ => {}
                     }
+                    Body::Refused {
+                        reason: Fault::NoSession,
+                        ..
+                    } => {
+                        return Err(HilError::Refused {
+                            what: "a ping",
+                            reason: Fault::NoSession,
+                        })
+                    }
+                    _ => {}
                 }
-                if protocol::monotonic_ns() >= deadline {
-                    return Err(self.timeout_error("the round-trip probes of arming (Ping)"));
+                if answered == RTT_PROBES {
+                    break;
                 }
             }
         }

@@ -204,11 +204,14 @@ fn driver_auth(args: &DriverArgs) -> Result<(Auth, String), String> {
 fn status_line(t: f64, s: &Snapshot) -> String {
     let c = s.counters;
     format!(
-        "t={t:.0}s {:?} {} estop={} session={} ticks={} missed={} applied={} held={} late={} dup={} reord={} rejected={} unauth={} foreign={} refused={} corrupt={} faults={} u=[{:.3}, {:.3}] q=[{:.4}, {:.4}] theta_m=[{:.4}, {:.4}] F=[{:.3}, {:.3}]",
+        "t={t:.0}s {:?} {} estop={} session={} delay={} commands={} queued={} ticks={} missed={} applied={} held={} late={} dup={} reord={} rejected={} unauth={} foreign={} refused={} corrupt={} faults={} u=[{:.3}, {:.3}] q=[{:.4}, {:.4}] theta_m=[{:.4}, {:.4}] F=[{:.3}, {:.3}]",
         s.state,
         s.fault,
         s.estop,
         s.session.map_or("none".into(), |(id, peer)| format!("{id:08x}@{peer}")),
+        s.delay,
+        c.commands,
+        c.queued,
         c.ticks,
         c.missed_deadlines,
         c.applied,

@@ -1,7 +1,8 @@
 //! The operating-system calls of the HIL link, and hil's only `unsafe` code: the monotonic clock,
 //! the driver's deadline timer and its hybrid wait ([`Pacer`], and [`MissTrace`]: what a wait saw
 //! of a missed deadline), waits on sockets with nanosecond deadlines, real-time scheduling, memory
-//! locking, CPU pinning, and the signals that stop the driver. Each is a small safe function; the rest of hil calls these and never libc directly.
+//! locking, CPU pinning, the signals that stop the driver, and the TUN devices and network namespaces
+//! that the network test (tests/network.rs) makes its two hosts of. Each is a small safe function; the rest of hil calls these and never libc directly.
 #![allow(unsafe_code)]
 
 use std::io;
