@@ -544,6 +544,12 @@ fn fmu_counts(summary: &str) -> FmuCounts {
 struct Row {
     name: &'static str,
     fmu: FmuCounts,
+    /// The driver's final counts of the session's commands (applied, late, rejected) and the
+    /// commands the wire lost or damaged.
+    applied: u64,
+    late: u64,
+    lost: u64,
+    rejected: u64,
     held: u64,
     watchdog_trips: u64,
     max_mm: f64,
@@ -556,7 +562,7 @@ struct Row {
 /// Nothing stale or corrupt applied, and the counters add up at both ends, against what the
 /// wire carried: every applied command is one the client sent, delivered intact, with its
 /// values, applied at exactly its tick plus the agreed delay, in the order sent.
-fn audit(name: &str, seen: &[Seen], snap: &Snapshot, applied: &[Applied], fmu: &FmuCounts) {
+fn audit(name: &str, seen: &[Seen], snap: &Snapshot, applied: &[Applied], fmu: &FmuCounts) -> u64 {
     // The session of the FMU: the one whose commands crossed the wire.
     let session = seen
         .iter()
@@ -656,6 +662,19 @@ fn audit(name: &str, seen: &[Seen], snap: &Snapshot, applied: &[Applied], fmu: &
         "{name}: {} pending after the last step, with a delay of {d}",
         fmu.pending
     );
+    // Which of the commands (in the order sent) reached the driver and were not applied: for
+    // the table's notes (the first of a session is the one a master sends after initializing).
+    let applied_seqs: std::collections::HashSet<u32> = applied.iter().map(|a| a.seq).collect();
+    let dropped: Vec<usize> = commands
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.fate == Fate::Forwarded && !applied_seqs.contains(&s.seq))
+        .map(|(i, _)| i)
+        .collect();
+    println!(
+        "{name}: commands received and not applied, by their place in the session: {dropped:?}"
+    );
+    lost_on_wire
 }
 
 fn tips(records: &[Record]) -> Vec<[f64; 2]> {
@@ -826,7 +845,7 @@ fn the_hil_session_runs_across_an_impaired_network() {
             assert_eq!(watchdog_trips, 0, "{}: watchdog trips", case.name);
             assert_eq!(records.len(), 3000, "{}", case.name);
         }
-        audit(case.name, &seen, &snap, &snap.applied, &fmu);
+        let lost = audit(case.name, &seen, &snap, &snap.applied, &fmu);
         let t = tips(&records);
         // The delayed link against the clean one at the same delay (run next); every other
         // case against the clean link.
@@ -882,6 +901,10 @@ fn the_hil_session_runs_across_an_impaired_network() {
         rows.push(Row {
             name: case.name,
             fmu,
+            applied: snap.counters.applied,
+            late: snap.counters.commands_late,
+            lost,
+            rejected: snap.counters.commands_rejected,
             held: snap.counters.held,
             watchdog_trips,
             max_mm,
@@ -920,13 +943,24 @@ fn the_hil_session_runs_across_an_impaired_network() {
         "the delayed link agreed on no delay"
     );
     assert_eq!(
-        delayed.fmu.late + delayed.fmu.lost,
-        0,
-        "over the delayed link"
+        (
+            delayed.applied,
+            delayed.late + delayed.lost + delayed.rejected
+        ),
+        (delayed.fmu.sent, 0),
+        "over the delayed link, every command is applied after its delay"
     );
     let held_back = row("first measurement");
-    assert!(held_back.fmu.late <= 1, "after a late first measurement");
+    assert!(
+        held_back.late + held_back.lost <= 1,
+        "after a late first measurement, only the first command may be dropped"
+    );
 
+    println!(
+        "\nApplied, late and rejected are the driver's counts at the end of the session, lost \
+         the commands the wire dropped or damaged; held periods the driver's; d the agreed \
+         command delay; the round trip the longest of the probes at arming."
+    );
     println!(
         "\n| case | applied | late | lost | rejected | held periods | d | round trip | watchdog \
          trips | tip vs clean, max / RMS |\n|---|---|---|---|---|---|---|---|---|---|"
@@ -937,12 +971,12 @@ fn the_hil_session_runs_across_an_impaired_network() {
             "| {}{} | {}/{} ({:.1} %) | {} | {} | {} | {} | {} | {:.2} ms | {} | {:.3} / {:.3} mm{} |",
             r.name,
             if r.completed { "" } else { " (ends: Discard)" },
-            f.applied,
+            r.applied,
             f.sent,
-            100.0 * f.applied as f64 / f.sent.max(1) as f64,
-            f.late,
-            f.lost,
-            f.rejected,
+            100.0 * r.applied as f64 / f.sent.max(1) as f64,
+            r.late,
+            r.lost,
+            r.rejected,
             r.held,
             f.delay,
             f.rtt_ms,

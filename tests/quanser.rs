@@ -950,7 +950,10 @@ fn the_runner_runs_the_paper_scenario_against_the_simulated_driver() {
         summary.contains("simulated (the scenario's push was sent to it)"),
         "{summary}"
     );
-    assert!(summary.contains("late commands"), "{summary}");
+    assert!(
+        summary.contains("command delay") && summary.contains("sent = "),
+        "{summary}"
+    );
     assert!(summary.contains("push 1 at t = 2.30 s"), "{summary}");
     for f in ["results.csv", "fig2_workspace_path.png", "fig4_xy_time.png"] {
         assert!(dir.0.join("out").join(f).is_file(), "{f}");
@@ -969,7 +972,7 @@ fn the_runner_runs_the_paper_scenario_against_the_simulated_driver() {
     let worst = max_distance(&tips(&records), &tips(&reference.records));
     let link = summary
         .lines()
-        .find(|l| l.contains("late commands"))
+        .find(|l| l.contains("sent = "))
         .unwrap_or("");
     eprintln!("runner --hil against driver --sim (reference plant): max tip difference {worst:.3e} m from the reference loop; {}", link.trim());
     assert!(worst < LINK_TOLERANCE_M, "{worst} m apart\n{summary}");
@@ -1459,7 +1462,7 @@ fn a_session_through_the_standin_follows_the_simulator_backend() {
         .fold(0.0, f64::max);
     let link_line = |t: &str| {
         t.lines()
-            .find(|l| l.contains("late commands"))
+            .find(|l| l.contains("sent = "))
             .unwrap_or("")
             .trim()
             .to_owned()

@@ -504,6 +504,7 @@ impl HilAdapter {
         if self.session == 0 {
             return Ok(());
         }
+        self.settle();
         self.armed = false;
         let deadline = protocol::monotonic_ns() + self.timeout_ns();
         let retry = (self.timeout_ns() / 5).max(1_000_000);
@@ -534,6 +535,33 @@ impl HilAdapter {
         self.session = 0;
         self.keys = None;
         result
+    }
+
+    /// With a command delay, the last steps' commands are still to be applied when the
+    /// co-simulation ends: they answered the robot's measurements, so the robot runs them, and
+    /// the session closes after their ticks (within the timeout), with every command counted.
+    fn settle(&mut self) {
+        let Some(&(last_for_tick, _)) = self.undue.back().filter(|_| self.armed) else {
+            return;
+        };
+        let due = last_for_tick + self.delay;
+        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        while self
+            .last
+            .is_some_and(|m| m.tick <= due && m.state == DriverState::Armed)
+        {
+            match self.next(deadline) {
+                Ok(Event::Datagram(protocol::Datagram {
+                    body: Body::Measurement(m),
+                    ..
+                })) => {
+                    self.last = Some(m);
+                    self.account(&m);
+                }
+                Ok(Event::Datagram(_)) => {}
+                Ok(Event::Timeout) | Err(_) => return,
+            }
+        }
     }
 
     /// The driver's state, e-stops, host and counters.
