@@ -2939,6 +2939,20 @@ fn a_late_first_measurement_costs_its_own_step_at_most() {
         );
         let later: Vec<&driver::Applied> = s.applied.iter().filter(|x| x.for_tick > k0).collect();
         assert!(later.iter().all(|x| x.tick == x.for_tick));
+        // And the client is not behind: its commands come a round trip and a step after their
+        // tick, not the hold later (a client locked behind the late measurement sends each one
+        // that much late, which only starts to lose commands once the hold nears a period).
+        let mut after: Vec<u64> = later.iter().map(|x| x.after_tick_ns).collect();
+        after.sort_unstable();
+        let median_us = after.get(after.len() / 2).copied().unwrap_or(0) / 1000;
+        report.push(format!("median {median_us} µs after the tick"));
+        if hold_us >= 400 {
+            assert!(
+                median_us < hold_us / 2,
+                "held back {hold_us} µs: the commands come {median_us} µs after their tick \
+                 (median): the client is behind the driver"
+            );
+        }
         drop(relay);
     }
     eprintln!("late first measurement: {}", report.join("; "));

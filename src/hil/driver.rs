@@ -212,6 +212,9 @@ pub struct Applied {
     pub u_cmd: [f64; 2],
     pub u: [f64; 2],
     pub f_ext: [f64; 2],
+    /// How long after its tick it was applied (ns): when it came, for a command applied at once;
+    /// the tick's own work, for a delayed one.
+    pub after_tick_ns: u64,
 }
 
 /// What the operator at the driver may do (the CLI reads them from its stdin): never the

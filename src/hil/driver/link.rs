@@ -460,6 +460,7 @@ impl<R: RobotDriver> DriverLoop<R> {
                 u_cmd,
                 u,
                 f_ext,
+                after_tick_ns: protocol::monotonic_ns().saturating_sub(self.last.sample_ns),
             });
         }
     }
