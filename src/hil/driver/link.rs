@@ -369,8 +369,9 @@ impl<R: RobotDriver> DriverLoop<R> {
         self.last_valid_ns = protocol::monotonic_ns();
         self.held_since_arm = 0;
         self.missed_since_arm = 0;
-        // A re-arm starts the session's commands afresh: nothing queued before it is applied.
-        self.queue.clear();
+        // A re-arm starts the session's commands afresh: nothing queued before it is applied (a
+        // re-arm while armed finds some: rejected, as the driver counts since it started).
+        self.drop_queue();
         self.tally = CommandTally::default();
         self.delay = u64::from(delay);
         self.client_rtt_us = rtt_us;
