@@ -1089,9 +1089,12 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
     }
     std::thread::sleep(Duration::from_millis(20));
     let snap = d.snapshot();
-    check_against_proxy(&log.lock().unwrap(), &snap, &a.counters(), &seen);
+    // A probe the proxy delayed (3 ms, or beyond the timeout: lost and sent again) makes the
+    // session agree on a command delay: the commands are then applied that much later.
+    let delay = a.link_stats().command_delay;
+    check_against_proxy(&log.lock().unwrap(), &snap, &a.counters(), &seen, delay);
     assert!(d.is_running());
-    eprintln!("faulty link: {stats:?}");
+    eprintln!("faulty link: {stats:?}, command delay {delay}");
     // The loop stays sound: the tip keeps near its path (it yields to the push by ≈ 86 mm).
     let controller = Controller::new(paper_numbers()).unwrap();
     for (k, p) in tips.iter().enumerate().take(900) {
@@ -1105,7 +1108,13 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
 }
 
 /// Checks the proxy's record against what both ends counted and used.
-fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, seen: &[Measurement]) {
+fn check_against_proxy(
+    lg: &ProxyLog,
+    snap: &Snapshot,
+    ac: &AdapterCounters,
+    seen: &[Measurement],
+    delay: u64,
+) {
     let c = snap.counters;
     eprintln!(
         "injected toward the driver {:?}\ninjected toward the adapter {:?}\ndriver counters {c:?}\nadapter counters {ac:?}",
@@ -1134,7 +1143,7 @@ fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, see
     );
     assert!(ac.link.duplicate >= 1 && ac.link.reordered >= 1, "{ac:?}");
     // Every applied command is one the client sent, bit for bit, applied in the period of the
-    // measurement it answered, in increasing sequence order.
+    // measurement it answered (plus the agreed delay), in increasing sequence order.
     assert!(snap.applied.len() > 1000, "{} applied", snap.applied.len());
     let mut last_seq = 0;
     for a in &snap.applied {
@@ -1149,7 +1158,12 @@ fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, see
             "applied command {} differs from the one sent",
             a.seq
         );
-        assert_eq!(a.tick, a.for_tick, "command {} applied late", a.seq);
+        assert_eq!(
+            a.tick,
+            a.for_tick + delay,
+            "command {} applied at another tick than its own plus the delay {delay}",
+            a.seq
+        );
         assert!(a.seq > last_seq, "command {} applied out of order", a.seq);
         last_seq = a.seq;
     }

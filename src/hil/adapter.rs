@@ -411,10 +411,12 @@ impl HilAdapter {
 
     /// The longest round trip of [`RTT_PROBES`] pings (ns). They go out a quarter of a
     /// millisecond apart rather than one after another's answer, so that arming takes about one
-    /// round trip however slow the link; a lost one is sent again within the timeout.
+    /// round trip however slow the link; a lost one is sent again. The timeout runs from the
+    /// last answer, as it would for probes one after another: a lossy link takes longer, a dead
+    /// one fails within the timeout.
     fn probe_rtt(&mut self) -> Result<u64, HilError> {
         const SPACING_NS: u64 = 250_000;
-        let deadline = protocol::monotonic_ns() + self.timeout_ns();
+        let mut deadline = protocol::monotonic_ns() + self.timeout_ns();
         let retry = (self.timeout_ns() / 5).max(1_000_000);
         // The send time of each probe in flight, and how many have been answered.
         let mut in_flight: Vec<u64> = Vec::with_capacity(RTT_PROBES);
@@ -444,8 +446,10 @@ impl HilAdapter {
                     Body::Pong => {
                         if let Some(i) = in_flight.iter().position(|&s| s == d.header.echo_ns) {
                             let sent = in_flight.swap_remove(i);
-                            longest = longest.max(protocol::monotonic_ns() - sent);
+                            let now = protocol::monotonic_ns();
+                            longest = longest.max(now - sent);
                             answered += 1;
+                            deadline = now + self.timeout_ns();
                         }
                     }
                     Body::Refused {
