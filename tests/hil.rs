@@ -36,6 +36,12 @@ const H: f64 = 1e-3;
 
 /// Limits that the paper's experiment never reaches, so that the link is compared with the plant
 /// alone (the default limits are the physical arm's, which the push of 3 N comes close to).
+/// An Arm with no command delay, as a client on a fast link asks.
+const ARM: Body = Body::Arm {
+    delay: 0,
+    rtt_us: 0,
+};
+
 fn wide_limits() -> Limits {
     Limits {
         u_max: [25.0, 25.0],
@@ -124,6 +130,7 @@ fn adapter_config(addr: SocketAddr, auth: &Auth, timeout_ms: u64) -> AdapterConf
         timeout: Duration::from_millis(timeout_ms),
         realtime: false,
         auth: auth.clone(),
+        min_delay: 0,
     }
 }
 
@@ -558,7 +565,7 @@ impl RawClient {
     }
 
     fn arm(&mut self) {
-        match self.request(Body::Arm) {
+        match self.request(ARM) {
             Some(Body::Status(DriverStatus {
                 state: DriverState::Armed,
                 ..
@@ -1082,9 +1089,12 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
     }
     std::thread::sleep(Duration::from_millis(20));
     let snap = d.snapshot();
-    check_against_proxy(&log.lock().unwrap(), &snap, &a.counters(), &seen);
+    // A probe the proxy delayed (3 ms, or beyond the timeout: lost and sent again) makes the
+    // session agree on a command delay: the commands are then applied that much later.
+    let delay = a.link_stats().command_delay;
+    check_against_proxy(&log.lock().unwrap(), &snap, &a.counters(), &seen, delay);
     assert!(d.is_running());
-    eprintln!("faulty link: {stats:?}");
+    eprintln!("faulty link: {stats:?}, command delay {delay}");
     // The loop stays sound: the tip keeps near its path (it yields to the push by ≈ 86 mm).
     let controller = Controller::new(paper_numbers()).unwrap();
     for (k, p) in tips.iter().enumerate().take(900) {
@@ -1098,7 +1108,13 @@ fn through_a_faulty_link_nothing_stale_or_corrupt_is_ever_applied() {
 }
 
 /// Checks the proxy's record against what both ends counted and used.
-fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, seen: &[Measurement]) {
+fn check_against_proxy(
+    lg: &ProxyLog,
+    snap: &Snapshot,
+    ac: &AdapterCounters,
+    seen: &[Measurement],
+    delay: u64,
+) {
     let c = snap.counters;
     eprintln!(
         "injected toward the driver {:?}\ninjected toward the adapter {:?}\ndriver counters {c:?}\nadapter counters {ac:?}",
@@ -1127,7 +1143,7 @@ fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, see
     );
     assert!(ac.link.duplicate >= 1 && ac.link.reordered >= 1, "{ac:?}");
     // Every applied command is one the client sent, bit for bit, applied in the period of the
-    // measurement it answered, in increasing sequence order.
+    // measurement it answered (plus the agreed delay), in increasing sequence order.
     assert!(snap.applied.len() > 1000, "{} applied", snap.applied.len());
     let mut last_seq = 0;
     for a in &snap.applied {
@@ -1142,7 +1158,12 @@ fn check_against_proxy(lg: &ProxyLog, snap: &Snapshot, ac: &AdapterCounters, see
             "applied command {} differs from the one sent",
             a.seq
         );
-        assert_eq!(a.tick, a.for_tick, "command {} applied late", a.seq);
+        assert_eq!(
+            a.tick,
+            a.for_tick + delay,
+            "command {} applied at another tick than its own plus the delay {delay}",
+            a.seq
+        );
         assert!(a.seq > last_seq, "command {} applied out of order", a.seq);
         last_seq = a.seq;
     }
@@ -1659,7 +1680,7 @@ impl Stranger {
                 nonce: [7; 16],
                 cookie: [0; 16],
             },
-            Body::Arm,
+            ARM,
             Body::Command {
                 for_tick: tick,
                 u: [0.2, 0.1],
@@ -1837,7 +1858,7 @@ fn a_stranger_cannot_release_or_take_a_session_after_its_estop() {
     nothing_moved(&d, &x, &before, "Faulted after the e-stop");
     // The client itself must release before arming.
     assert!(matches!(
-        c.request(Body::Arm),
+        c.request(ARM),
         Some(Body::Refused {
             reason: Fault::EStop,
             ..
@@ -2162,7 +2183,7 @@ fn estops_are_released_only_by_who_may() {
         (DriverState::Faulted, Fault::EStop)
     );
     assert!(refused(c.request(Body::Release), Kind::Release));
-    assert!(refused(c.request(Body::Arm), Kind::Arm));
+    assert!(refused(c.request(ARM), Kind::Arm));
     let before = d.snapshot();
     let mut x = Stranger::new(d.addr());
     x.attack(c.session, before.tick);
@@ -2186,7 +2207,7 @@ fn estops_are_released_only_by_who_may() {
     d.operator(Operator::Release);
     std::thread::sleep(Duration::from_millis(20));
     assert_eq!(d.snapshot().estop, estop::HARDWARE);
-    assert!(refused(c.request(Body::Arm), Kind::Arm));
+    assert!(refused(c.request(ARM), Kind::Arm));
     hardware.store(false, Ordering::Relaxed);
     wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
     c.arm();
@@ -2219,7 +2240,7 @@ fn estops_are_released_only_by_who_may() {
     );
     let mut next = RawClient::connect(d.addr(), d.auth());
     assert!(refused(next.request(Body::Release), Kind::Release));
-    assert!(refused(next.request(Body::Arm), Kind::Arm));
+    assert!(refused(next.request(ARM), Kind::Arm));
     assert_eq!(d.snapshot().estop, estop::OPERATOR);
     d.operator(Operator::Release);
     wait_for(&d, Duration::from_secs(2), |s| s.estop == 0);
@@ -2263,7 +2284,7 @@ fn pushes_beyond_the_limit_are_rejected_and_every_fault_clears_by_rearming() {
     broken.store(true, Ordering::Relaxed);
     wait_for(&d, Duration::from_secs(2), |s| s.fault == Fault::Sensor);
     assert!(matches!(
-        c.request(Body::Arm),
+        c.request(ARM),
         Some(Body::Refused {
             reason: Fault::Sensor,
             ..
@@ -2599,9 +2620,13 @@ fn the_datagram_fuzz_seeds_are_the_protocol_of_this_version() {
             state: DriverState::Ready,
             fault: Fault::None,
             capabilities: capabilities::VIRTUAL_PUSH,
+            max_delay: 10,
             host: HostInfo::default(),
         },
-        Body::Arm,
+        Body::Arm {
+            delay: 2,
+            rtt_us: 1500,
+        },
         Body::Disarm,
         Body::EStop,
         Body::Release,
@@ -2622,6 +2647,7 @@ fn the_datagram_fuzz_seeds_are_the_protocol_of_this_version() {
             state: DriverState::Faulted,
             fault: Fault::Deflection,
             estop: estop::OPERATOR,
+            delay: 0,
             host: HostInfo::default(),
             counters: Default::default(),
         }),
@@ -2775,4 +2801,339 @@ fn the_paper_experiment_never_trips_the_chatter_fault_and_an_unstable_loop_does(
     let (t, joint) = trips(&unstable).expect("the unstable loop chatters");
     assert_eq!(joint, 1, "joint 2");
     assert!(t < 1.0, "tripped only at {t} s");
+}
+
+// ---------------------------------------------------------------------------------------------
+// The latency budget (issue 29): the command delay agreed at arming, and pacing on the driver's
+// ticks.
+
+/// A relay between one client and the driver on loopback: every datagram delayed by `delay`
+/// each way (order kept), and the first armed Measurement held back `hold` more. One thread a
+/// direction, each waiting on its socket to the nanosecond.
+struct Relay {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn start_relay(driver: SocketAddr, delay: Duration, hold: Duration) -> Relay {
+    use flexjoint::hil::os::wait_readable;
+    let front = Arc::new(UdpSocket::bind("127.0.0.1:0").unwrap());
+    let back = Arc::new(UdpSocket::bind("127.0.0.1:0").unwrap());
+    back.connect(driver).unwrap();
+    front.set_nonblocking(true).unwrap();
+    back.set_nonblocking(true).unwrap();
+    let addr = front.local_addr().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let client: Arc<Mutex<Option<SocketAddr>>> = Arc::new(Mutex::new(None));
+    let mut threads = Vec::new();
+    for to_driver in [true, false] {
+        let (front, back, stop, client) =
+            (front.clone(), back.clone(), stop.clone(), client.clone());
+        threads.push(std::thread::spawn(move || {
+            // The relay is part of the link it models: real-time priority keeps its delays.
+            try_realtime(45);
+            let src = if to_driver { &front } else { &back };
+            let mut queue: std::collections::VecDeque<(u64, Vec<u8>)> = Default::default();
+            let mut held_first = false;
+            let mut buf = [0u8; 512];
+            while !stop.load(Ordering::Relaxed) {
+                let now = protocol::monotonic_ns();
+                while queue.front().is_some_and(|(due, _)| *due <= now) {
+                    let (_, b) = queue.pop_front().unwrap();
+                    if to_driver {
+                        let _ = back.send(&b);
+                    } else if let Some(c) = *client.lock().unwrap() {
+                        let _ = front.send_to(&b, c);
+                    }
+                }
+                let wake = queue.front().map_or(now + 10_000_000, |(due, _)| *due);
+                if !wait_readable(src.as_raw_fd(), wake).unwrap_or(false) {
+                    continue;
+                }
+                while let Ok((n, from)) = src.recv_from(&mut buf) {
+                    if to_driver {
+                        *client.lock().unwrap() = Some(from);
+                    }
+                    let now = protocol::monotonic_ns();
+                    let mut due = now + delay.as_nanos() as u64;
+                    let armed = matches!(
+                        protocol::decode(&buf[..n]).map(|d| d.body),
+                        Ok(Body::Measurement(Measurement {
+                            state: DriverState::Armed,
+                            ..
+                        }))
+                    );
+                    if armed && !held_first && !to_driver {
+                        held_first = true;
+                        due += hold.as_nanos() as u64;
+                    }
+                    let due = due.max(queue.back().map_or(0, |(d, _)| *d));
+                    queue.push_back((due, buf[..n].to_vec()));
+                }
+            }
+        }));
+    }
+    Relay {
+        addr,
+        stop,
+        threads,
+    }
+}
+
+/// The first armed measurement held back 0.1 to 0.9 ms on its way to a realtime FMU client: that
+/// step alone may lose its command; every later command is applied, because the client's pace
+/// is the driver's ticks, not a wall clock anchored at the late measurement (which locked the
+/// whole session behind the driver: 73 to 87 % of the commands late at 0.6 ms).
+#[test]
+fn a_late_first_measurement_costs_its_own_step_at_most() {
+    let _paced = paced();
+    let realtime = try_realtime(40);
+    let mut report = Vec::new();
+    for hold_us in (100..=900).step_by(100) {
+        let d = reference_driver(paced_driver());
+        let relay = start_relay(d.addr(), Duration::ZERO, Duration::from_micros(hold_us));
+        let mut a = HilAdapter::connect(AdapterConfig {
+            realtime: true,
+            ..adapter_config(relay.addr, d.auth(), 500)
+        })
+        .unwrap();
+        a.arm(0.0).unwrap();
+        let k0 = a.last_measurement().unwrap().tick;
+        let (_, stats) = run_through_link(&mut a, &Push::none(), 500, |_| {});
+        let l = a.link_stats();
+        a.close().unwrap();
+        let s = d.snapshot();
+        let dropped = l.late_commands + l.lost_commands + l.rejected_commands;
+        report.push(format!(
+            "{hold_us} µs: d {}, {}/{} applied, {} late, {} lost, {} held, {} overruns",
+            l.command_delay,
+            l.commands_applied,
+            l.commands_sent,
+            l.late_commands,
+            l.lost_commands,
+            l.held_periods,
+            l.overruns
+        ));
+        assert_eq!(stats.errors + stats.discards, 0, "{hold_us} µs");
+        assert_eq!(l.command_delay, 0, "a loopback link agrees on no delay");
+        // At most the first command is missing from the driver's log: every later step's was
+        // applied, at its own tick.
+        // At most the first command is dropped, and one for each step on which the client
+        // itself fell behind the robot (an overrun: the machine kept it from running, as the
+        // tests running beside this one on 2 cores do) or the driver overslept a deadline, and
+        // NOISE more (a client thread descheduled for most of a period without falling behind).
+        // The lock behind the driver dropped most commands after a first measurement held 0.6 to
+        // 0.9 ms (73 to 87 % of them).
+        const NOISE: u64 = 2;
+        let excused = l.overruns + u64::from(l.missed_deadlines);
+        let offsets: Vec<u64> = s.applied.iter().map(|x| x.for_tick - k0).collect();
+        let gaps: Vec<(u64, u64)> = offsets
+            .windows(2)
+            .filter(|w| w[1] > w[0] + 1)
+            .map(|w| (w[0], w[1]))
+            .collect();
+        assert!(
+            dropped <= 1 + excused + NOISE,
+            "held back {hold_us} µs: {dropped} commands dropped with {} overruns and {} missed \
+             deadlines (SCHED_FIFO {realtime}): {l:?}; the first applied answers k0 + {:?}, gaps \
+             {gaps:?}",
+            l.overruns,
+            l.missed_deadlines,
+            offsets.first()
+        );
+        let later: Vec<&driver::Applied> = s.applied.iter().filter(|x| x.for_tick > k0).collect();
+        assert!(later.iter().all(|x| x.tick == x.for_tick));
+        // And the client is not behind: its commands come a round trip and a step after their
+        // tick, not the hold later (a client locked behind the late measurement sends each one
+        // that much late, which only starts to lose commands once the hold nears a period).
+        let mut after: Vec<u64> = later.iter().map(|x| x.after_tick_ns).collect();
+        after.sort_unstable();
+        let median_us = after.get(after.len() / 2).copied().unwrap_or(0) / 1000;
+        report.push(format!("median {median_us} µs after the tick"));
+        if hold_us >= 400 {
+            assert!(
+                median_us < hold_us / 2,
+                "held back {hold_us} µs: the commands come {median_us} µs after their tick \
+                 (median): the client is behind the driver"
+            );
+        }
+        drop(relay);
+    }
+    eprintln!("late first measurement: {}", report.join("; "));
+}
+
+/// A link whose round trip needs more command delay than the driver's budget is refused at
+/// arming, with its measured round trip in the message, and nothing is armed (no watchdog to
+/// trip later); the driver refuses an Arm that asks for more than its budget by itself too.
+#[test]
+fn a_round_trip_beyond_the_budget_is_refused_at_arming_with_its_measure() {
+    let d = reference_driver(DriverConfig {
+        max_delay: 1,
+        ..quiet()
+    });
+    // 1.5 ms each way: a 3 ms round trip needs 3 periods of delay.
+    let relay = start_relay(d.addr(), Duration::from_micros(1500), Duration::ZERO);
+    let mut a = HilAdapter::connect(adapter_config(relay.addr, d.auth(), 500)).unwrap();
+    let e = a.arm(0.0).unwrap_err();
+    let HilError::Latency {
+        rtt_ms, need, max, ..
+    } = e
+    else {
+        panic!("{e}")
+    };
+    assert!(rtt_ms >= 3.0 && need >= 3 && max == 1, "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("round trip is") && msg.contains("budget of 1"),
+        "{msg}"
+    );
+    assert!(!a.is_armed());
+    // Nothing armed, nothing tripped (the session is Ready, or closed by its lease on a machine
+    // that kept this test from running for as long).
+    let s = d.snapshot();
+    assert!(
+        s.state != DriverState::Armed && s.counters.faults == 0,
+        "{s:?}"
+    );
+    let _ = a.close();
+    drop(relay);
+
+    // A client that asks the driver itself for more.
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    let answer = c.request(Body::Arm {
+        delay: 2,
+        rtt_us: 1800,
+    });
+    assert!(
+        matches!(
+            answer,
+            Some(Body::Refused {
+                request,
+                reason: Fault::Latency,
+                ..
+            }) if request == Kind::Arm as u8
+        ),
+        "{answer:?}"
+    );
+    // The driver publishes its snapshot once a tick: the handshake and the refusal may both
+    // have come within one.
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.state == DriverState::Ready
+    });
+    assert_eq!((s.state, s.counters.faults), (DriverState::Ready, 0));
+    // Within the budget it arms, and says which delay it agreed to.
+    match c.request(Body::Arm {
+        delay: 1,
+        rtt_us: 900,
+    }) {
+        Some(Body::Status(DriverStatus {
+            state: DriverState::Armed,
+            delay: 1,
+            ..
+        })) => {}
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(c.next_measurement().delay, 1);
+}
+
+/// With a command delay d, a command answering tick k is applied at tick k + d exactly: not when
+/// it arrives, and not later; the measurements of the ticks in between still show the torque
+/// before it. A command whose tick k + d has passed is late; the queue's commands are rejected
+/// when the robot is disarmed before their tick. Every command is counted once.
+#[test]
+fn a_delayed_command_is_applied_at_its_tick_plus_the_delay_never_earlier_or_later() {
+    let _paced = paced();
+    let d = reference_driver(DriverConfig {
+        record_applied: 1000,
+        watchdog: Duration::from_millis(500),
+        ..quiet()
+    });
+    let mut c = RawClient::connect(d.addr(), d.auth());
+    let delay = 5;
+    match c.request(Body::Arm { delay, rtt_us: 0 }) {
+        Some(Body::Status(DriverStatus {
+            state: DriverState::Armed,
+            ..
+        })) => {}
+        other => panic!("{other:?}"),
+    }
+    let delay = u64::from(delay);
+    // A command for the newest tick, until one reaches the driver within that tick + d.
+    let mut applied = None;
+    for _ in 0..20 {
+        let m = c.measurement();
+        let seq = c.send(Body::Command {
+            for_tick: m.tick,
+            u: [0.3, 0.05],
+            f_ext: [0.0; 2],
+        });
+        // Until its tick comes, every measurement shows the torque before it.
+        loop {
+            let n = c.next_measurement();
+            if n.tick <= m.tick + delay {
+                assert_ne!(n.applied_seq, seq, "applied before its tick: {n:?}");
+                assert_eq!(n.u_applied, [0.0; 2]);
+                continue;
+            }
+            if n.applied_seq == seq {
+                applied = Some((m.tick, seq));
+            }
+            break;
+        }
+        if applied.is_some() {
+            break;
+        }
+    }
+    let (k, seq) = applied.expect("a delayed command applied");
+    let s = d.snapshot();
+    let a = s.applied.iter().find(|a| a.seq == seq).unwrap();
+    assert_eq!((a.for_tick, a.tick), (k, k + delay));
+
+    // Late: its tick plus the delay has passed when it comes.
+    let before = d.snapshot().commands;
+    let m = c.measurement();
+    c.send(Body::Command {
+        for_tick: m.tick.saturating_sub(delay + 3),
+        u: [0.1, 0.0],
+        f_ext: [0.0; 2],
+    });
+    let s = wait_for(&d, Duration::from_secs(2), |s| {
+        s.commands.late > before.late
+    });
+    assert_eq!(s.commands.late, before.late + 1);
+    // Queued, then disarmed before their tick: rejected, never applied.
+    let m = c.measurement();
+    let mut queued = Vec::new();
+    for _ in 0..3 {
+        queued.push(c.send(Body::Command {
+            for_tick: m.tick,
+            u: [0.2, 0.0],
+            f_ext: [0.0; 2],
+        }));
+    }
+    let _ = c.request(Body::Disarm);
+    std::thread::sleep(Duration::from_millis(20));
+    let s = d.snapshot();
+    let t = s.commands;
+    // Each was applied at its tick (if the disarm came after it, on a slow machine) or
+    // rejected with the disarm.
+    let applied_now = s.applied.iter().filter(|a| queued.contains(&a.seq));
+    assert!(applied_now.clone().all(|a| a.tick == m.tick + delay));
+    assert_eq!(t.rejected as usize + applied_now.count(), 3, "{t:?}");
+    assert_eq!(s.counters.queued, 0);
+    assert_eq!(t.received, t.applied + t.late + t.rejected, "{t:?}");
+    assert_eq!(
+        s.counters.commands,
+        s.counters.applied + s.counters.commands_late + s.counters.commands_rejected
+    );
 }

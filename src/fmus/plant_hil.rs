@@ -42,6 +42,14 @@ crate::vr_layout! {
     pub MISSED_DEADLINES: 1,
     pub OVERRUNS: 1,
     pub LINK_RTT: 1,
+    pub COMMAND_DELAY: 1,
+    pub ARMING_RTT: 1,
+    pub COMMANDS_SENT: 1,
+    pub COMMANDS_APPLIED: 1,
+    pub LOST_COMMANDS: 1,
+    pub REJECTED_COMMANDS: 1,
+    pub PENDING_COMMANDS: 1,
+    pub MIN_COMMAND_DELAY: 1,
 }
 
 /// Log category of link events that do not fail a step (a command applied late, an overrun).
@@ -126,8 +134,9 @@ fn build_description() -> ModelDescription {
         "realtime",
         Value::Boolean(true),
         None,
-        "A step (fmiXDoStep(t, h)) returns no earlier than the wall-clock instant of t + h, counted \
-         from arming",
+        "a step (fmiXDoStep(t, h)) ends when the driver's measurement of the tick of t + h is in, \
+         so the driver's ticks pace the co-simulation (a measurement taken late costs that step \
+         alone); the robot cannot be outrun, so false paces the same way",
     );
     fixed_parameter(
         &mut b,
@@ -152,8 +161,9 @@ fn build_description() -> ModelDescription {
         b.integer_output(
             "late_commands",
             Some(vec![]),
-            "link diagnostics, since arming: steps whose command the driver did not apply in its \
-             period (lost, late or reordered), covered by holding the previous torque",
+            "link diagnostics, since arming: commands the driver dropped as late (they came after \
+             their tick, or a newer one overtook them), as the driver counts them; the torque \
+             before was held",
         ),
         LATE_COMMANDS,
         "late_commands",
@@ -193,12 +203,89 @@ fn build_description() -> ModelDescription {
             "link_rtt",
             Some("s"),
             Some(vec![]),
-            "link diagnostics: from sending the last step's command to receiving the \
-             measurement that followed it (the link's round trip plus the wait for the \
+            "link diagnostics: from sending a recent command to receiving the newest \
+             measurement, which echoes it (the link's round trip plus the wait for the \
              driver's tick)",
         ),
         LINK_RTT,
         "link_rtt",
+    );
+    expect(
+        b.integer_output(
+            "command_delay",
+            Some(vec![]),
+            "the command delay d agreed at arming (driver periods): a command answering the \
+             measurement of tick k is applied at tick k + d; 0 on a fast link. Give it to the \
+             controller's loop_delay_steps (in its steps) for its stability check",
+        ),
+        COMMAND_DELAY,
+        "command_delay",
+    );
+    expect(
+        b.real_output(
+            "arming_rtt",
+            Some("s"),
+            Some(vec![]),
+            "the longest round trip of the latency probes at arming, from which command_delay \
+             was agreed",
+        ),
+        ARMING_RTT,
+        "arming_rtt",
+    );
+    let counts = [
+        (
+            COMMANDS_SENT,
+            "commands_sent",
+            "commands sent, one per step; commands_sent = commands_applied + late_commands + \
+             lost_commands + rejected_commands + pending_commands",
+        ),
+        (
+            COMMANDS_APPLIED,
+            "commands_applied",
+            "commands the driver applied at their tick, as it counts them",
+        ),
+        (
+            LOST_COMMANDS,
+            "lost_commands",
+            "commands whose tick the driver has reported and that it never received (lost on \
+             the link; one still on its way counts late when it comes)",
+        ),
+        (
+            REJECTED_COMMANDS,
+            "rejected_commands",
+            "commands the driver rejected (invalid, or their tick came while not armed), as it \
+             counts them",
+        ),
+        (
+            PENDING_COMMANDS,
+            "pending_commands",
+            "commands whose tick (for_tick + command_delay) is still to come",
+        ),
+    ];
+    for (vr, name, what) in counts {
+        expect(
+            b.integer_output(
+                name,
+                Some(vec![]),
+                &format!("link diagnostics, since arming: {what}"),
+            ),
+            vr,
+            name,
+        );
+    }
+    fixed_parameter(
+        &mut b,
+        MIN_COMMAND_DELAY,
+        "min_command_delay",
+        Value::Integer(0),
+        None,
+        "agree at arming on at least this command delay (driver periods), whatever the \
+         link's round trip asks for: a loop delay that is the same on every link (0: the \
+         round trip decides)",
+    )
+    .bounds(
+        Some(0.0),
+        Some(f64::from(crate::hil::driver::MAX_DELAY_LIMIT)),
     );
 
     let mut d = super::arm::description(
@@ -225,14 +312,21 @@ with the driver named by driver_host and driver_port (Hello, Welcome), arms the 
 first measurement as the outputs at the start time. Each fmiXDoStep(t, h) sends u and F_ext as the
 command answering the measurement of t, then waits for the measurement of the driver tick at
 t + h. h must be a multiple of the driver's period (1 ms by default).</p>
+<p>Before arming it measures the link's round trip (16 pings) and agrees with the driver on a
+command delay of command_delay periods (at least min_command_delay): a command answering tick k is
+applied at tick k + command_delay, so a link of several milliseconds runs with every command
+applied; a link beyond the driver's budget is refused at initialization, with its round trip in
+the message. Give the delay to the controller's loop_delay_steps for its stability check.</p>
 <p>Every datagram is authenticated with the key in key_file (the driver's --key-file); a session
 belongs to this FMU until it terminates, is reset or freed, or stays silent past the driver's
 lease.</p>
 <ul>
 <li>OK: the measurement of t + h arrived. If the command was not applied in time (the driver
 held the previous torque), or the co-simulation fell behind the robot, a line under logHil says
-so (at most one a second), and the outputs late_commands, held_periods, missed_deadlines and
-overruns count it: these are events of normal operation, never a warning.</li>
+so (at most one a second), and the link-diagnostic outputs count it (commands_sent =
+commands_applied + late_commands + lost_commands + rejected_commands + pending_commands;
+held_periods, missed_deadlines, overruns): these are events of normal operation, never a
+warning.</li>
 <li>Discard: no measurement within timeout; the outputs keep the last one. The driver's
 watchdog zeroes the torque if commands stay away.</li>
 <li>Error: the driver faulted (watchdog, deflection limit, e-stop, sensor), closed the
@@ -387,6 +481,16 @@ impl Model for HilFmu {
                 "timeout = {timeout} s: must be between 0.001 and 60 s"
             )));
         }
+        let min_delay = v.integer(MIN_COMMAND_DELAY);
+        let min_delay = u16::try_from(min_delay)
+            .ok()
+            .filter(|d| *d <= crate::hil::driver::MAX_DELAY_LIMIT)
+            .ok_or_else(|| {
+                error(format!(
+                    "min_command_delay = {min_delay}: must be 0 to {}",
+                    crate::hil::driver::MAX_DELAY_LIMIT
+                ))
+            })?;
         let key_file = v.string(KEY_FILE).trim().to_owned();
         let auth = match (key_file.is_empty(), v.boolean(INSECURE)) {
             (false, true) => {
@@ -413,6 +517,7 @@ impl Model for HilFmu {
             timeout: Duration::from_secs_f64(timeout),
             realtime: v.boolean(REALTIME),
             auth,
+            min_delay,
         };
         if self.cfg.as_ref() != Some(&cfg) {
             self.adapter = None;
@@ -442,7 +547,9 @@ impl Model for HilFmu {
             &format!(
                 "armed: driver period {} µs, watchdog {} ms, lease {} ms, limits u_max {:?} \
                  N.m, du_max {:?} N.m/s, deflection {:?} rad, f_ext {:?} N, virtual push {}; \
-                 driver loop SCHED_FIFO {}, memory locked {}, CPU {}, spin {} µs; link {}",
+                 driver loop SCHED_FIFO {}, memory locked {}, CPU {}, spin {} µs; link {}; \
+                 round trip {:.3} ms (longest of {} probes), command delay {} period(s) (the \
+                 driver's budget {})",
                 info.period.as_micros(),
                 info.watchdog.as_millis(),
                 info.lease.as_millis(),
@@ -455,7 +562,11 @@ impl Model for HilFmu {
                 info.host.memory_locked,
                 info.host.cpu.map_or("any".into(), |c| c.to_string()),
                 info.host.spin_ns / 1000,
-                key_words(&a.config().auth)
+                key_words(&a.config().auth),
+                a.link_stats().arming_rtt * 1e3,
+                crate::hil::adapter::RTT_PROBES,
+                a.link_stats().command_delay,
+                info.max_delay
             ),
         );
         Ok(())
@@ -479,6 +590,13 @@ impl Model for HilFmu {
         v.set_integer(MISSED_DEADLINES, int(l.missed_deadlines.into()));
         v.set_integer(OVERRUNS, int(l.overruns));
         v.set_real(LINK_RTT, l.link_rtt);
+        v.set_integer(COMMAND_DELAY, int(l.command_delay));
+        v.set_real(ARMING_RTT, l.arming_rtt);
+        v.set_integer(COMMANDS_SENT, int(l.commands_sent));
+        v.set_integer(COMMANDS_APPLIED, int(l.commands_applied));
+        v.set_integer(LOST_COMMANDS, int(l.lost_commands));
+        v.set_integer(REJECTED_COMMANDS, int(l.rejected_commands));
+        v.set_integer(PENDING_COMMANDS, int(l.pending_commands));
         Ok(())
     }
 
