@@ -98,6 +98,9 @@ fuzz_target!(|ops: Vec<Op>| {
     let cfg = DriverConfig {
         watchdog: WATCHDOG,
         lease: LEASE,
+        // Delays up to 4 periods: (4 + 1) ms stays within the 10 ms watchdog, as the driver
+        // requires of its budget.
+        max_delay: 4,
         ..driver_config()
     };
     let mut d = DriverStepper::new(cfg, sim_robot()).expect("a driver");

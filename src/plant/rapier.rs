@@ -761,10 +761,52 @@ impl RapierPlant {
             return Err("the state was saved with other parameters".into());
         }
         let mut world = s.world;
+        self.same_structure(&world)?;
         // The pipelines are workspaces, not state: fresh ones (from deserialization) are exact.
         world.integration_parameters = self.world.integration_parameters;
         self.world = world;
         self.own = s.own;
+        Ok(())
+    }
+
+    /// Whether a restored world has this plant's structure: its bodies, colliders and multibody
+    /// where the handles say, the multibody's links and dofs as built. A state edited by its
+    /// holder could otherwise restore with, say, fewer dofs than its links (found by the fuzz
+    /// target fmu_state), and the next read would index past them.
+    fn same_structure(&self, world: &PhysicsWorld) -> Result<(), String> {
+        let bad = |what: &str| {
+            Err(format!(
+                "not a plant state: {what} differs from the plant's"
+            ))
+        };
+        let h = &self.h;
+        if world.bodies.len() != self.world.bodies.len()
+            || world.colliders.len() != self.world.colliders.len()
+            || h.rotors.iter().any(|&r| world.bodies.get(r).is_none())
+            || world.colliders.get(h.tip).is_none()
+            || h.wall.is_some_and(|w| world.colliders.get(w).is_none())
+        {
+            return bad("the set of bodies and colliders");
+        }
+        let (Some(mb), now) = (
+            world.multibody_joints.get_multibody(h.multibody),
+            self.multibody(),
+        ) else {
+            return bad("the multibody");
+        };
+        if mb.ndofs() != now.ndofs() || mb.num_links() != now.num_links() {
+            return bad("the multibody's dofs");
+        }
+        let links_agree = mb.links().zip(now.links()).all(|(a, b)| {
+            a.assembly_id() == b.assembly_id()
+                && a.rigid_body_handle() == b.rigid_body_handle()
+                && a.joint().ndofs() == b.joint().ndofs()
+                && a.parent_id() == b.parent_id()
+                && world.bodies.get(a.rigid_body_handle()).is_some()
+        });
+        if !links_agree || mb.damping().len() != now.damping().len() {
+            return bad("the multibody's links");
+        }
         Ok(())
     }
 }
