@@ -8,6 +8,9 @@
 //! asserted tightly: what the driver guarantees is checked on its own tick count, and wall-clock
 //! bounds carry generous slack for a loaded machine.
 
+mod common;
+use common::TempDir;
+
 use flexjoint::closed_loop::{self, LoopConfig, Push};
 use flexjoint::control::{Controller, ControllerParams, Inputs};
 use flexjoint::hil::adapter::AdapterCounters;
@@ -1180,22 +1183,6 @@ fn check_against_proxy(
             last_tick
         );
         last_tick = m.tick;
-    }
-}
-
-/// A temporary folder of this test process, removed when dropped.
-struct TempDir(std::path::PathBuf);
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let p = std::env::temp_dir().join(format!("flexjoint-hil-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
 

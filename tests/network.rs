@@ -17,6 +17,7 @@
 
 mod common;
 
+use common::TempDir;
 use flexjoint::hil::auth::{Auth, Psk};
 use flexjoint::hil::driver::{self, Applied, DriverConfig, DriverHandle, Snapshot};
 use flexjoint::hil::os::{enter_netns, monotonic_ns, open_tun, try_realtime, wait_readable};
@@ -406,22 +407,6 @@ fn forward(
 // ---------------------------------------------------------------------------------------------
 // The driver and the runner
 
-/// A temporary folder, removed when dropped.
-struct TempDir(PathBuf);
-impl TempDir {
-    fn new() -> TempDir {
-        let p = std::env::temp_dir().join(format!("flexjoint-network-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// The simulated robot (the exact reference plant) in the driver's namespace, with the defaults
 /// of `flexjoint driver --sim` but wide torque limits (the paper's numbers), the applied log on.
 fn start_driver(hosts: &Hosts, auth: &Auth) -> DriverHandle {
@@ -551,6 +536,8 @@ struct Row {
     lost: u64,
     rejected: u64,
     held: u64,
+    /// The deadlines the driver missed: its machine stalled past a period.
+    stalls: u64,
     watchdog_trips: u64,
     max_mm: f64,
     rms_mm: f64,
@@ -780,7 +767,7 @@ fn the_hil_session_runs_across_an_impaired_network() {
             return;
         }
     };
-    let dir = TempDir::new();
+    let dir = TempDir::new("network");
     let psk = Psk::generate().unwrap();
     let key_path = dir.0.join("hil.key");
     psk.write_new(&key_path).unwrap();
@@ -906,6 +893,7 @@ fn the_hil_session_runs_across_an_impaired_network() {
             lost,
             rejected: snap.counters.commands_rejected,
             held: snap.counters.held,
+            stalls: snap.counters.missed_deadlines,
             watchdog_trips,
             max_mm,
             rms_mm,
@@ -942,13 +930,21 @@ fn the_hil_session_runs_across_an_impaired_network() {
         delayed.fmu.delay >= 1,
         "the delayed link agreed on no delay"
     );
+    // A stall of the driver's machine (a deadline it missed) can outlast the delay's margin and
+    // make up to d + 1 commands late; the link never may. With no missed deadline, none is late.
     assert_eq!(
         (
-            delayed.applied,
-            delayed.late + delayed.lost + delayed.rejected
+            delayed.applied + delayed.late,
+            delayed.lost + delayed.rejected
         ),
         (delayed.fmu.sent, 0),
         "over the delayed link, every command is applied after its delay"
+    );
+    assert!(
+        delayed.late <= (delayed.fmu.delay + 1) * delayed.stalls,
+        "over the delayed link, {} commands late with {} stalls of the machine",
+        delayed.late,
+        delayed.stalls
     );
     let held_back = row("first measurement");
     assert!(

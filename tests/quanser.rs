@@ -10,6 +10,9 @@
 //! Timing is never asserted tightly: the watchdog's expiry is checked against its timeout with
 //! slack for a loaded machine, and the measured figures are printed.
 
+mod common;
+use common::TempDir;
+
 use std::ffi::{c_char, c_double, c_int, c_uint, c_void, CStr, CString};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -76,23 +79,6 @@ fn board_binary() -> &'static Path {
         }
         bin
     })
-}
-
-/// A temporary folder of this test, removed when dropped.
-struct TempDir(PathBuf);
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let p =
-            std::env::temp_dir().join(format!("flexjoint-quanser-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 // The rig of these tests: the paper's arm wired to a card with 8 channels of each kind, joint 1

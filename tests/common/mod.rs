@@ -1,6 +1,6 @@
 //! What the C-ABI test files share: where the repository and this build's library are, the
 //! blessed-artefact comparison, the official FMI headers, the generated C headers, and
-//! reproducible random inputs.
+//! reproducible random inputs, and temporary folders.
 #![allow(dead_code)] // each test binary uses its part
 
 use flexjoint::control::Inputs;
@@ -223,4 +223,23 @@ pub fn exported_symbols() -> Vec<String> {
         .collect();
     names.sort();
     names
+}
+
+/// A temporary folder of this test process (`flexjoint-test-NAME-PID` in the system's), empty
+/// when made and removed when dropped.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    pub fn new(name: &str) -> TempDir {
+        let p = std::env::temp_dir().join(format!("flexjoint-test-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
